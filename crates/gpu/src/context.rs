@@ -1,0 +1,315 @@
+//! Adapter selection and the device the engine runs on.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::sync::Mutex;
+
+use bytemuck::Pod;
+use wgpu::util::DeviceExt;
+
+use crate::{GpuBuf, Shader, WG, preprocess};
+
+/// Environment variable that forces an adapter: `auto`, `gpu`, `software` or a name substring.
+pub const ADAPTER_ENV: &str = "LF_ADAPTER";
+
+/// Which adapter to run on.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum AdapterChoice {
+    /// A real GPU when one is present, else the software adapter.
+    Auto,
+    /// A discrete, integrated or virtual GPU; an error if there is none.
+    Gpu,
+    /// A software (CPU) adapter such as Mesa lavapipe.
+    Software,
+    /// The first adapter whose name contains this text (case-insensitive).
+    Named(String),
+}
+
+impl AdapterChoice {
+    /// Parses `auto`, `gpu`, `software` (or `cpu`), anything else is a name.
+    pub fn parse(s: &str) -> Self {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "" | "auto" => Self::Auto,
+            "gpu" => Self::Gpu,
+            "software" | "cpu" | "lavapipe" => Self::Software,
+            _ => Self::Named(s.trim().to_string()),
+        }
+    }
+
+    /// The explicit choice if given, else `$LF_ADAPTER`, else `Auto`.
+    pub fn resolve(explicit: Option<&str>) -> Self {
+        match explicit {
+            Some(s) => Self::parse(s),
+            None => std::env::var(ADAPTER_ENV).map(|s| Self::parse(&s)).unwrap_or(Self::Auto),
+        }
+    }
+}
+
+#[derive(Debug)]
+pub enum GpuError {
+    NoAdapter { wanted: AdapterChoice, available: Vec<String> },
+    Device { adapter: String, message: String },
+}
+
+impl fmt::Display for GpuError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            GpuError::NoAdapter { wanted, available } => {
+                write!(f, "no adapter matches {wanted:?} (set --adapter or {ADAPTER_ENV}); ")?;
+                if available.is_empty() {
+                    write!(
+                        f,
+                        "wgpu found no adapter at all: install a Vulkan driver, e.g. Debian's \
+                         mesa-vulkan-drivers for the software adapter"
+                    )
+                } else {
+                    write!(f, "available: {}", available.join(", "))
+                }
+            }
+            GpuError::Device { adapter, message } => {
+                write!(f, "could not create a device on adapter {adapter}: {message}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for GpuError {}
+
+/// A device and queue plus the engine's pipeline cache.
+pub struct Gpu {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
+}
+
+fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?}, {})", info.name, info.device_type, info.backend, info.driver_info)
+}
+
+fn is_gpu(t: wgpu::DeviceType) -> bool {
+    matches!(
+        t,
+        wgpu::DeviceType::DiscreteGpu | wgpu::DeviceType::IntegratedGpu | wgpu::DeviceType::VirtualGpu
+    )
+}
+
+impl Gpu {
+    /// Opens the adapter `choice` names. Prefers discrete over integrated GPUs.
+    pub fn new(choice: &AdapterChoice) -> Result<Self, GpuError> {
+        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
+            wgpu::DeviceType::DiscreteGpu => 0,
+            wgpu::DeviceType::IntegratedGpu => 1,
+            wgpu::DeviceType::VirtualGpu => 2,
+            wgpu::DeviceType::Cpu => 3,
+            wgpu::DeviceType::Other => 4,
+        };
+        let mut sorted: Vec<&wgpu::Adapter> = adapters.iter().collect();
+        sorted.sort_by_key(|a| rank(a));
+        let pick = sorted.iter().copied().find(|a| {
+            let info = a.get_info();
+            match choice {
+                AdapterChoice::Auto => is_gpu(info.device_type) || info.device_type == wgpu::DeviceType::Cpu,
+                AdapterChoice::Gpu => is_gpu(info.device_type),
+                AdapterChoice::Software => info.device_type == wgpu::DeviceType::Cpu,
+                AdapterChoice::Named(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
+            }
+        });
+        let Some(adapter) = pick else {
+            return Err(GpuError::NoAdapter {
+                wanted: choice.clone(),
+                available: adapters.iter().map(|a| describe(&a.get_info())).collect(),
+            });
+        };
+        let info = adapter.get_info();
+        let have = adapter.limits();
+        // Ask for the large-buffer limits the adapter has; everything else stays default.
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: have.max_storage_buffer_binding_size.min(1 << 30),
+            max_buffer_size: have.max_buffer_size.min(1 << 32),
+            max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage.min(16),
+            max_bind_groups: have.max_bind_groups.min(4),
+            ..wgpu::Limits::default()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("lfluids"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::Device { adapter: describe(&info), message: e.to_string() })?;
+        Ok(Self::from_device(device, queue, info))
+    }
+
+    /// Wraps a device that another wgpu application already owns.
+    pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Self {
+        Self { device, queue, info, pipelines: Mutex::new(HashMap::new()) }
+    }
+
+    /// The adapter in words, for the line every command prints.
+    pub fn describe(&self) -> String {
+        describe(&self.info)
+    }
+
+    /// True on a software adapter (lavapipe): kernels pick their CPU-friendly variants.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    /// Largest storage binding in bytes; bigger work is chunked to fit.
+    pub fn max_binding_bytes(&self) -> u64 {
+        self.device.limits().max_storage_buffer_binding_size as u64
+    }
+
+    /// The compute pipeline for `entry` of `shader`, compiled once per device.
+    pub fn pipeline(&self, shader: &Shader, entry: &'static str) -> wgpu::ComputePipeline {
+        let mut cache = self.pipelines.lock().unwrap();
+        cache
+            .entry((shader.name, entry))
+            .or_insert_with(|| {
+                let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(shader.name),
+                    source: wgpu::ShaderSource::Wgsl(preprocess(shader.source).into()),
+                });
+                self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: None,
+                    module: &module,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                })
+            })
+            .clone()
+    }
+
+    /// A storage buffer holding `data`.
+    pub fn upload<T: Pod>(&self, label: &str, data: &[T]) -> GpuBuf<T> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        let buffer = if bytes.is_empty() {
+            self.raw_storage(label, std::mem::size_of::<T>().max(4) as u64)
+        } else {
+            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytes,
+                usage: storage_usage(),
+            })
+        };
+        GpuBuf::wrap(buffer, data.len())
+    }
+
+    /// A zeroed storage buffer of `len` elements.
+    pub fn zeros<T: Pod>(&self, label: &str, len: usize) -> GpuBuf<T> {
+        let bytes = (len.max(1) * std::mem::size_of::<T>()) as u64;
+        GpuBuf::wrap(self.raw_storage(label, bytes.max(4)), len)
+    }
+
+    fn raw_storage(&self, label: &str, size: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.next_multiple_of(4),
+            usage: storage_usage(),
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Overwrites the start of `buf` with `data`.
+    pub fn write<T: Pod>(&self, buf: &GpuBuf<T>, data: &[T]) {
+        assert!(data.len() <= buf.len, "write of {} into buffer of {}", data.len(), buf.len);
+        if !data.is_empty() {
+            self.queue.write_buffer(&buf.buffer, 0, bytemuck::cast_slice(data));
+        }
+    }
+
+    /// A uniform buffer holding `value` (kernel parameters).
+    pub fn uniform<T: Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(value),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
+    }
+
+    /// Binds `resources` to group 0 of `pipeline`, at bindings 0, 1, 2, ...
+    pub fn bind(&self, pipeline: &wgpu::ComputePipeline, resources: &[wgpu::BindingResource<'_>]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
+            .iter()
+            .enumerate()
+            .map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() })
+            .collect();
+        self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    }
+
+    /// Workgroup grid for `threads` invocations of a 64-wide 1-D kernel, wrapped into
+    /// 2-D so it never exceeds 65535 groups per dimension (shaders use `flat_index`).
+    pub fn groups(threads: u32) -> (u32, u32) {
+        let groups = threads.div_ceil(WG).max(1);
+        if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) }
+    }
+
+    pub fn encoder(&self) -> wgpu::CommandEncoder {
+        self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+    }
+
+    pub fn submit(&self, encoder: wgpu::CommandEncoder) {
+        self.queue.submit([encoder.finish()]);
+    }
+
+    /// Blocks until all submitted work is done.
+    pub fn wait(&self) {
+        self.device.poll(wgpu::PollType::wait_indefinitely()).expect("device lost while waiting");
+    }
+
+    /// Copies `buf` back to the host (blocking).
+    pub fn read<T: Pod>(&self, buf: &GpuBuf<T>) -> Vec<T> {
+        self.read_range(buf, 0, buf.len)
+    }
+
+    /// Copies elements `start..start+len` of `buf` back to the host (blocking).
+    pub fn read_range<T: Pod>(&self, buf: &GpuBuf<T>, start: usize, len: usize) -> Vec<T> {
+        let size = std::mem::size_of::<T>();
+        let bytes = (len * size) as u64;
+        if bytes == 0 {
+            return Vec::new();
+        }
+        let padded = bytes.next_multiple_of(4);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size: padded,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.encoder();
+        enc.copy_buffer_to_buffer(&buf.buffer, (start * size) as u64, &staging, 0, padded);
+        self.submit(enc);
+        let slice = staging.slice(..);
+        slice.map_async(wgpu::MapMode::Read, |r| r.expect("readback map failed"));
+        self.wait();
+        let view = slice.get_mapped_range().expect("readback view");
+        let out: Vec<T> = bytemuck::pod_collect_to_vec(&view[..bytes as usize]);
+        drop(view);
+        staging.unmap();
+        out
+    }
+}
+
+/// A compute dispatch of `threads` invocations with one bind group.
+pub fn dispatch(pass: &mut wgpu::ComputePass<'_>, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, threads: u32) {
+    let (x, y) = Gpu::groups(threads);
+    pass.set_pipeline(pipeline);
+    pass.set_bind_group(0, bind, &[]);
+    pass.dispatch_workgroups(x, y, 1);
+}
+
+fn storage_usage() -> wgpu::BufferUsages {
+    wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST
+}

@@ -1,0 +1,16 @@
+//! The engine's one door to wgpu: adapter choice, typed buffers, a pipeline cache,
+//! dispatch and readback. Every other crate talks to the GPU through [`Gpu`].
+//!
+//! Library users who already own a `wgpu::Device` hand it over with [`Gpu::from_device`].
+
+mod buffer;
+mod context;
+mod shader;
+
+pub use buffer::GpuBuf;
+pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch};
+pub use shader::{Shader, preprocess};
+pub use wgpu;
+
+/// Threads per workgroup of every 1-D kernel; shaders declare the same number.
+pub const WG: u32 = 64;
