@@ -8,3 +8,4 @@ pub use lf_gpu as gpu;
 pub use lf_grid as grid;
 pub use lf_nn as nn;
 pub use lf_scene as scene;
+pub use lf_sim as sim;

@@ -1,1 +1,96 @@
-fn main() {}
+//! `cargo xtask <job>`: the project's set-up and jobs, so a fresh machine needs one command.
+//!
+//! - `cargo xtask test`: make sure a Vulkan adapter exists (installs Debian's
+//!   mesa-vulkan-drivers for the software adapter when there is none and we are root),
+//!   then run the whole test suite.
+//! - `cargo xtask rollout [ARGS]`: the same set-up, then `lf rollout ARGS` in release mode.
+//! - `cargo xtask bench [ARGS]`: the engine's benchmark side by side with the peers
+//!   (Open3D's CConv ops via `../shared/peers`), whose Python venv it creates on first use.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+}
+
+fn run(cmd: &mut Command) -> Result<(), String> {
+    eprintln!("xtask: {cmd:?}");
+    let status = cmd.status().map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
+    if status.success() { Ok(()) } else { Err(format!("{cmd:?} failed with {status}")) }
+}
+
+/// True when some Vulkan ICD is installed (lavapipe or a GPU driver).
+fn vulkan_present() -> bool {
+    let dirs = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"];
+    std::env::var_os("VK_ICD_FILENAMES").is_some()
+        || std::env::var_os("VK_DRIVER_FILES").is_some()
+        || dirs.iter().any(|d| std::fs::read_dir(d).map(|mut r| r.next().is_some()).unwrap_or(false))
+}
+
+/// Installs the software Vulkan adapter where a machine has no Vulkan driver at all.
+fn ensure_adapter() -> Result<(), String> {
+    if vulkan_present() {
+        return Ok(());
+    }
+    if !Path::new("/usr/bin/apt-get").exists() {
+        return Err("no Vulkan driver found; install one (e.g. Mesa's lavapipe)".into());
+    }
+    let root_user = Command::new("id").arg("-u").output().map(|o| o.stdout == b"0\n").unwrap_or(false);
+    if !root_user {
+        return Err("no Vulkan driver found; run as root or `apt-get install mesa-vulkan-drivers`".into());
+    }
+    run(Command::new("apt-get").args(["update", "-q"]))?;
+    run(Command::new("apt-get").args(["install", "-y", "-q", "mesa-vulkan-drivers"]).env("DEBIAN_FRONTEND", "noninteractive"))
+}
+
+fn cargo() -> Command {
+    let mut c = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    c.current_dir(root());
+    // lavapipe's WSI layer complains without it, although compute never presents.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
+    }
+    c
+}
+
+/// The peers' Python venv (Open3D, torch, SPlisHSPlasH), made once under target/.
+fn peers_python() -> Result<PathBuf, String> {
+    let venv = root().join("target/peers-venv");
+    let python = venv.join("bin/python");
+    if !python.exists() {
+        let setup = root().join("../shared/peers/setup.sh");
+        run(Command::new("bash").arg(&setup).arg(&venv))?;
+    }
+    Ok(python)
+}
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (job, rest) = match args.split_first() {
+        Some((j, r)) => (j.as_str(), r.to_vec()),
+        None => ("help", Vec::new()),
+    };
+    let result = match job {
+        "test" => ensure_adapter().and_then(|_| run(cargo().args(["test", "--workspace"]).args(&rest))),
+        "rollout" => ensure_adapter()
+            .and_then(|_| run(cargo().args(["run", "--release", "-p", "lf-cli", "--", "rollout"]).args(&rest))),
+        "bench" => ensure_adapter().and_then(|_| peers_python()).and_then(|py| {
+            run(cargo()
+                .args(["run", "--release", "-p", "lf-cli", "--", "bench", "--peer-python"])
+                .arg(py)
+                .args(&rest))
+        }),
+        _ => {
+            eprintln!("usage: cargo xtask test|rollout|bench [ARGS]");
+            return ExitCode::from(2);
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("xtask: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

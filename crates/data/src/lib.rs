@@ -1,1 +1,67 @@
-//! placeholder
+//! MCAP rollouts (and later datasets) of particle fluids, readable in Foxglove.
+//!
+//! # File layout
+//!
+//! A rollout is an [MCAP](https://mcap.dev) file (zstd-compressed chunks of about 1 MiB,
+//! with summary and message/chunk/metadata indexes) holding:
+//!
+//! - **One schema**: name `foxglove.PointCloud`, encoding `protobuf`, data a serialized
+//!   `google.protobuf.FileDescriptorSet` with `google/protobuf/timestamp.proto`,
+//!   `foxglove/Vector3.proto`, `foxglove/Quaternion.proto`, `foxglove/Pose.proto`,
+//!   `foxglove/PackedElementField.proto` and `foxglove/PointCloud.proto`, as Foxglove
+//!   publishes them (fields 1–6 of PointCloud).
+//! - **One channel per topic**, message encoding `protobuf`. By convention:
+//!   - [`FLUID_TOPIC`] `/fluid`: fluid particles, one message per frame, fields
+//!     `x, y, z` and then e.g. `speed` (rollouts) or `vx, vy, vz` (datasets).
+//!   - [`BOUNDARY_TOPIC`] `/boundary`: boundary points with their inward normals
+//!     `nx, ny, nz`, written once at time 0 when the boundary is static.
+//!
+//!   Any topic and any set of named per-point f32 fields may be written.
+//! - **Messages**: each a `foxglove.PointCloud` with
+//!   - `timestamp` = simulation time (seconds + nanoseconds), and the MCAP record's
+//!     `log_time` = `publish_time` = the same time in nanoseconds;
+//!   - `frame_id` = `"world"`, `pose` = identity (position 0, orientation w = 1);
+//!   - `fields` = `x, y, z` at byte offsets 0, 4, 8, then the extra fields at 12, 16, ...,
+//!     all `FLOAT32` (NumericType 7), little-endian;
+//!   - `point_stride` = 4 × number of fields; `data` = the points packed back to back
+//!     (point count = `data.len() / point_stride`).
+//! - **Metadata records**: [`ROLLOUT_METADATA`] `lfluids.rollout` holds the run's settings
+//!   as string key/value pairs (what they are is up to the caller: scene, model, dt, ...).
+//!   Other file kinds name their own record (see [`RolloutWriter::create_named`]).
+//!
+//! Files are written under a temporary name in the same directory and renamed into place
+//! by [`RolloutWriter::finish`]; a writer dropped before that deletes its temporary file.
+//!
+//! # Example
+//! ```no_run
+//! # fn main() -> lf_data::Result<()> {
+//! use std::collections::BTreeMap;
+//! let settings = BTreeMap::from([("dt".to_string(), "0.02".to_string())]);
+//! let mut w = lf_data::RolloutWriter::create("out.mcap", settings)?;
+//! let (x, speed) = (vec![[0.0f32, 1.0, 0.0]], vec![0.5f32]);
+//! w.write_frame(lf_data::FLUID_TOPIC, 0.0, &x, &[("speed", &speed)])?;
+//! w.finish()?;
+//! let frames = lf_data::read_point_clouds("out.mcap", lf_data::FLUID_TOPIC)?;
+//! assert_eq!(frames[0].field("speed"), Some(&[0.5f32][..]));
+//! # Ok(()) }
+//! ```
+
+pub mod atomic;
+mod error;
+pub mod pointcloud;
+pub mod protobuf;
+mod reader;
+pub mod schema;
+mod writer;
+
+pub use error::{Error, ErrorKind, Result};
+pub use pointcloud::PointCloudFrame;
+pub use reader::{read_metadata, read_point_clouds};
+pub use writer::RolloutWriter;
+
+/// Topic of the fluid particles.
+pub const FLUID_TOPIC: &str = "/fluid";
+/// Topic of the boundary points and normals.
+pub const BOUNDARY_TOPIC: &str = "/boundary";
+/// Name of the Metadata record with a rollout's settings.
+pub const ROLLOUT_METADATA: &str = "lfluids.rollout";

@@ -94,13 +94,23 @@ fn is_gpu(t: wgpu::DeviceType) -> bool {
     )
 }
 
+fn instance() -> (wgpu::Instance, wgpu::Backends) {
+    let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    (wgpu::Instance::new(desc), backends)
+}
+
+/// Every adapter wgpu can see, described in words.
+pub fn list_adapters() -> Vec<String> {
+    let (instance, backends) = instance();
+    pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| describe(&a.get_info())).collect()
+}
+
 impl Gpu {
     /// Opens the adapter `choice` names. Prefers discrete over integrated GPUs.
     pub fn new(choice: &AdapterChoice) -> Result<Self, GpuError> {
-        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY);
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
+        let (instance, backends) = instance();
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
             wgpu::DeviceType::DiscreteGpu => 0,

@@ -8,7 +8,7 @@ mod context;
 mod shader;
 
 pub use buffer::GpuBuf;
-pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch};
+pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch, list_adapters};
 pub use shader::{Shader, preprocess};
 pub use wgpu;
 

@@ -1,4 +1,6 @@
-//! The CPU twin: brute force, written for clarity.
+//! The CPU twins, written for clarity: brute-force search, scan and counting sort.
+
+use crate::cell::{cell_hash, cell_of, inv_cell_for, table_size_for};
 
 /// Neighbour lists in compressed sparse rows: the neighbours of query `i` are
 /// `index[row_splits[i] as usize..row_splits[i + 1] as usize]`.
@@ -40,4 +42,48 @@ pub fn neighbors_cpu(points: &[[f32; 3]], queries: &[[f32; 3]], radius: f32, ign
         csr.row_splits.push(csr.index.len() as u32);
     }
     csr
+}
+
+/// CPU twin of the GPU scan ([`crate::Scan`]): the exclusive prefix sum of `counts` with
+/// the total appended (length n + 1), in wrapping u32 arithmetic like the kernel.
+pub fn exclusive_scan_cpu(counts: &[u32]) -> Vec<u32> {
+    let mut out = Vec::with_capacity(counts.len() + 1);
+    let mut acc = 0u32;
+    out.push(0);
+    for &c in counts {
+        acc = acc.wrapping_add(c);
+        out.push(acc);
+    }
+    out
+}
+
+/// The counting sort of data points into hashed grid buckets, as [`crate::Grid`] leaves it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SortedCells {
+    /// Bucket `h` holds `sorted_index[cell_start[h]..cell_start[h + 1]]`; length T + 1.
+    pub cell_start: Vec<u32>,
+    /// Point indices grouped by bucket, ascending within each bucket.
+    pub sorted_index: Vec<u32>,
+}
+
+/// CPU twin of [`crate::Grid`]'s build: cells of edge `radius`, `table_size_for(n)` buckets.
+pub fn counting_sort_cpu(points: &[[f32; 3]], radius: f32) -> SortedCells {
+    let table = table_size_for(points.len());
+    let inv_cell = inv_cell_for(radius);
+    let bucket = |p: [f32; 3]| (cell_hash(cell_of(p, inv_cell)) as usize) & (table - 1);
+    let mut counts = vec![0u32; table];
+    for p in points {
+        counts[bucket(*p)] += 1;
+    }
+    let cell_start = exclusive_scan_cpu(&counts);
+    let mut fill = cell_start.clone();
+    let mut sorted_index = vec![0u32; points.len()];
+    // Visiting points in ascending j makes each bucket ascending: the stable order the GPU
+    // restores with its per-bucket sort.
+    for (j, p) in points.iter().enumerate() {
+        let b = bucket(*p);
+        sorted_index[fill[b] as usize] = j as u32;
+        fill[b] += 1;
+    }
+    SortedCells { cell_start, sorted_index }
 }

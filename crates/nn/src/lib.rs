@@ -1,1 +1,15 @@
-//! placeholder
+//! Network layers of the CConv paper (Ummenhofer et al. 2020): the continuous
+//! convolution exactly as Open3D computes it, dense layers and the GEMM both share.
+//! Every GPU stage has a CPU twin with the same semantics (spec `cconv.md`).
+
+pub mod cconv;
+pub mod dense;
+pub mod gemm;
+mod view;
+
+pub use cconv::{
+    CConvInputs, CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
+};
+pub use dense::{Dense, dense_cpu};
+pub use gemm::{CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
+pub use view::{MatView, MatViewMut};

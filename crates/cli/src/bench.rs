@@ -1,0 +1,126 @@
+//! `lf bench`: milliseconds per network step on the CConv paper's example scene (the
+//! `dlf_rollout_full` fixture: 8,000 fluid, 38,706 boundary particles), side by side
+//! with Open3D's CPU ops (`../shared/peers/dlf_reference.py`), and how the step time
+//! changes when only the container grows.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use glam::DVec3;
+use lf_gpu::Gpu;
+use lf_scene::{BoxFaces, Mesh, sample_surface};
+use lf_sim::reference::RolloutFixture;
+use lf_sim::{NetworkConfig, Simulator, Weights};
+
+use crate::{CliResult, fixture, open_gpu};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Timed network steps (after two warm-up steps).
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    /// Python with the peers installed (see ../shared/peers/setup.sh); without it only
+    /// the engine runs.
+    #[arg(long)]
+    peer_python: Option<PathBuf>,
+    /// Skip the container-growth series.
+    #[arg(long)]
+    no_containers: bool,
+    /// Also time a block of about this many fluid particles (e.g. 100000 on a GPU).
+    #[arg(long)]
+    large: Option<usize>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median ms per step of `steps` steps after two warm-up steps.
+fn time_steps(gpu: &Gpu, w: &Weights, bp: &[[f32; 3]], bn: &[[f32; 3]], x: &[[f32; 3]], v: &[[f32; 3]], steps: usize) -> Result<f64, String> {
+    let mut sim = Simulator::new(gpu, w, bp, bn, x, v).map_err(|e| e.to_string())?;
+    let mut times = Vec::new();
+    for i in 0..steps + 2 {
+        let t = Instant::now();
+        sim.step().map_err(|e| e.to_string())?;
+        gpu.wait();
+        if i >= 2 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok(median(times))
+}
+
+/// Inward-facing boundary samples of a closed box `[-hx, hx] × [0, h] × [-hz, hz]`.
+fn container(hx: f64, h: f64, hz: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let mesh = Mesh::cuboid(DVec3::new(-hx, 0.0, -hz), DVec3::new(hx, h, hz), BoxFaces::ALL);
+    let b = sample_surface(&mesh, 0.025, 0);
+    (b.positions, b.normals)
+}
+
+fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
+    let script = fixture::shared("peers/dlf_reference.py");
+    let out = std::env::temp_dir().join(format!("lf-bench-peer-{}.npz", std::process::id()));
+    let o = Command::new(python)
+        .arg(&script)
+        .arg(fixture::pretrained())
+        .arg(&out)
+        .args(["--steps", &(steps + 3).to_string(), "--threads", "2"])
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    let _ = std::fs::remove_file(&out);
+    let text = String::from_utf8_lossy(&o.stdout);
+    if !o.status.success() {
+        return Err(format!("{} failed: {}{}", script.display(), text, String::from_utf8_lossy(&o.stderr)));
+    }
+    eprintln!("peer: {}", text.trim());
+    text.split_whitespace()
+        .find_map(|t| t.strip_prefix("median_step_ms="))
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| format!("no median_step_ms in the peer's output: {text}"))
+}
+
+pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    let fx = RolloutFixture::load(&fixture::rollout_full()).map_err(|e| e.to_string())?;
+    let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default()).map_err(|e| e.to_string())?;
+    let gpu = open_gpu(adapter)?;
+    let (x, v) = (&fx.fluid_positions0, &fx.fluid_velocities0);
+    let ms = time_steps(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v, a.steps)?;
+    println!(
+        "engine: {ms:.1} ms/step ({} fluid, {} boundary) on {}",
+        x.len(),
+        fx.box_positions.len(),
+        gpu.describe()
+    );
+    if let Some(py) = &a.peer_python {
+        let peer_ms = peer(py, a.steps)?;
+        println!("open3d: {peer_ms:.1} ms/step (CPU, 2 threads)");
+        println!("ratio engine/open3d: {:.2}", ms / peer_ms);
+    }
+    if !a.no_containers {
+        println!("container growth (same 8,000 fluid particles):");
+        for (hx, h, hz) in [(1.0, 4.0, 1.0), (2.0, 4.0, 2.0), (4.0, 8.0, 4.0)] {
+            let (bp, bn) = container(hx, h, hz);
+            let ms = time_steps(&gpu, &w, &bp, &bn, x, v, a.steps.min(5))?;
+            println!("  {}×{}×{} m, {} boundary: {ms:.1} ms/step", 2.0 * hx, h, 2.0 * hz, bp.len());
+        }
+    }
+    if let Some(n) = a.large {
+        // A cube of fluid at 2r spacing inside a container large enough for it.
+        let k = (n as f64).cbrt().ceil() as usize;
+        let edge = k as f64 * 0.05;
+        let x: Vec<[f32; 3]> = (0..k * k * k)
+            .map(|i| {
+                let (a, b, c) = (i % k, (i / k) % k, i / (k * k));
+                [(a as f64 * 0.05 - edge / 2.0) as f32, (0.2 + b as f64 * 0.05) as f32, (c as f64 * 0.05 - edge / 2.0) as f32]
+            })
+            .collect();
+        let v = vec![[0.0f32; 3]; x.len()];
+        let half = edge / 2.0 + 0.3;
+        let (bp, bn) = container(half, edge + 1.0, half);
+        let ms = time_steps(&gpu, &w, &bp, &bn, &x, &v, a.steps.min(5))?;
+        println!("large: {} fluid, {} boundary: {ms:.1} ms/step", x.len(), bp.len());
+    }
+    Ok(())
+}

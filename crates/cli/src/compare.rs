@@ -1,0 +1,67 @@
+//! `lf compare`: roll out a reference fixture's scene and compare with Open3D's rollout
+//! at every kept step: particle-wise max error, the paper's mean nearest-particle
+//! distance, finiteness and containment.
+
+use std::path::PathBuf;
+
+use lf_sim::reference::{RolloutFixture, max_position_error, mean_nearest_distance};
+use lf_sim::{NetworkConfig, Simulator, Weights};
+
+use crate::{CliResult, fixture, open_gpu};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Reference rollout (safetensors as `fixtures/dlf/dlf_rollout_*.safetensors`).
+    #[arg(long, default_value_os_t = fixture::rollout_full())]
+    fixture: PathBuf,
+    #[arg(long, default_value_os_t = fixture::pretrained())]
+    model: PathBuf,
+    /// Stop after this many steps (default: the fixture's last kept step).
+    #[arg(long)]
+    steps: Option<i32>,
+}
+
+/// Axis-aligned bounds of a point set.
+pub fn bounds(p: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    p.iter().fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), q| {
+        (std::array::from_fn(|a| lo[a].min(q[a])), std::array::from_fn(|a| hi[a].max(q[a])))
+    })
+}
+
+pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    let fx = RolloutFixture::load(&a.fixture).map_err(|e| e.to_string())?;
+    let weights = Weights::load(&a.model, &NetworkConfig::default()).map_err(|e| e.to_string())?;
+    let gpu = open_gpu(adapter)?;
+    let last = a.steps.unwrap_or(*fx.trajectory_steps.last().unwrap_or(&0));
+    let (lo, hi) = bounds(&fx.box_positions);
+    let mut sim = Simulator::new(
+        &gpu,
+        &weights,
+        &fx.box_positions,
+        &fx.box_normals,
+        &fx.fluid_positions0,
+        &fx.fluid_velocities0,
+    )
+    .map_err(|e| e.to_string())?;
+    println!("step  max_error_m  mean_nearest_m  outside_container");
+    let mut failed = None;
+    for step in 1..=last {
+        sim.step().map_err(|e| e.to_string())?;
+        let Some(k) = fx.trajectory_steps.iter().position(|&s| s == step) else { continue };
+        let x = sim.positions();
+        if x.iter().flatten().any(|c| !c.is_finite()) {
+            failed.get_or_insert(format!("non-finite positions at step {step}"));
+        }
+        let outside = x.iter().filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a])).count();
+        if outside > 0 {
+            failed.get_or_insert(format!("{outside} particles outside the container at step {step}"));
+        }
+        let reference = &fx.trajectory[k];
+        println!(
+            "{step:>4}  {:>11.3e}  {:>14.3e}  {outside}",
+            max_position_error(&x, reference),
+            mean_nearest_distance(reference, &x)
+        );
+    }
+    failed.map_or(Ok(()), Err)
+}

@@ -1,0 +1,119 @@
+//! `lf rollout`: scene + model → MCAP, one `foxglove.PointCloud` per frame.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
+use lf_scene::{Fluid, REMOVAL_INTERVAL, Scene, remove_out_of_scene};
+use lf_sim::{NetworkConfig, Simulator, Weights};
+
+use crate::{CliResult, open_gpu, workspace_path};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Scene JSON in the CConv release's format.
+    #[arg(long, default_value_os_t = workspace_path("assets/scenes/example.json"))]
+    scene: PathBuf,
+    /// Network weights (safetensors, the paper's state_dict names).
+    #[arg(long, default_value_os_t = default_model())]
+    model: PathBuf,
+    /// Network steps (frames at 50 fps) to run.
+    #[arg(long, default_value_t = 250)]
+    frames: u32,
+    /// Output MCAP file, written atomically.
+    #[arg(long, default_value = "out/rollout.mcap")]
+    out: PathBuf,
+}
+
+/// Until the project ships a model of its own, the paper's pretrained weights from the
+/// shared fixtures beside the checkout.
+fn default_model() -> PathBuf {
+    workspace_path("../shared/fixtures/dlf/dlf_pretrained.safetensors")
+}
+
+fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
+    v.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).collect()
+}
+
+pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    let scene = Scene::load(&a.scene).map_err(|e| e.to_string())?;
+    let weights = Weights::load(&a.model, &NetworkConfig::default()).map_err(|e| e.to_string())?;
+    let gpu = open_gpu(adapter)?;
+    let dt = weights.config.dt as f64;
+    let boundary = scene.boundary();
+    let removal = scene.removal_bounds();
+    let mut fluid: Fluid = scene.initial_fluid();
+    let settings = BTreeMap::from([
+        ("scene".to_string(), a.scene.display().to_string()),
+        ("model".to_string(), a.model.display().to_string()),
+        ("frames".to_string(), a.frames.to_string()),
+        ("dt".to_string(), dt.to_string()),
+        ("particle_radius".to_string(), weights.config.particle_radius.to_string()),
+        ("boundary_particles".to_string(), boundary.len().to_string()),
+        ("initial_fluid_particles".to_string(), fluid.len().to_string()),
+        ("adapter".to_string(), gpu.describe()),
+        ("engine".to_string(), format!("lfluids {}", env!("CARGO_PKG_VERSION"))),
+    ]);
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    let mut out = RolloutWriter::create(&a.out, settings).map_err(|e| e.to_string())?;
+    out.write_frame(
+        BOUNDARY_TOPIC,
+        0.0,
+        &boundary.positions,
+        &[
+            ("nx", &boundary.normals.iter().map(|n| n[0]).collect::<Vec<_>>()),
+            ("ny", &boundary.normals.iter().map(|n| n[1]).collect::<Vec<_>>()),
+            ("nz", &boundary.normals.iter().map(|n| n[2]).collect::<Vec<_>>()),
+        ],
+    )
+    .map_err(|e| e.to_string())?;
+    let mut sim = Simulator::new(&gpu, &weights, &boundary.positions, &boundary.normals, &fluid.positions, &fluid.velocities)
+        .map_err(|e| e.to_string())?;
+    eprintln!(
+        "scene {}: {} fluid, {} boundary particles; {} frames",
+        a.scene.display(),
+        fluid.len(),
+        boundary.len(),
+        a.frames
+    );
+    let bar = ProgressBar::new(a.frames as u64).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {msg} [{elapsed_precise} < {eta_precise}]")
+            .expect("valid template"),
+    );
+    out.write_frame(FLUID_TOPIC, 0.0, &fluid.positions, &[("speed", &speeds(&fluid.velocities))])
+        .map_err(|e| e.to_string())?;
+    // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
+    // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
+    for step in 0..a.frames {
+        let mut changed = false;
+        if let Some(new) = scene.emit(step).filter(|_| step > 0) {
+            fluid.append(&new);
+            changed = true;
+        }
+        if let (Some(bounds), true) = (removal, step % REMOVAL_INTERVAL == 0) {
+            changed |= remove_out_of_scene(&mut fluid.positions, &mut fluid.velocities, &bounds) > 0;
+        }
+        if changed {
+            sim.set_fluid(&fluid.positions, &fluid.velocities);
+        }
+        sim.step().map_err(|e| e.to_string())?;
+        fluid.positions = sim.positions();
+        fluid.velocities = sim.velocities();
+        let frame = step + 1;
+        if let Some(i) = fluid.positions.iter().flatten().position(|c| !c.is_finite()) {
+            // Dropping the writer removes the partial file: no half-written output.
+            return Err(format!("rollout diverged at frame {frame}: particle {} is not finite", i / 3));
+        }
+        out.write_frame(FLUID_TOPIC, frame as f64 * dt, &fluid.positions, &[("speed", &speeds(&fluid.velocities))])
+            .map_err(|e| e.to_string())?;
+        bar.set_message(format!("{} particles", fluid.len()));
+        bar.inc(1);
+    }
+    bar.finish();
+    out.finish().map_err(|e| e.to_string())?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}

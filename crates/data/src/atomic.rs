@@ -1,0 +1,208 @@
+//! Write-then-rename output files.
+//!
+//! Data goes to a hidden temporary file in the target's directory (same filesystem, so
+//! the final `rename` is atomic) and replaces the target only on `commit`. Dropping an
+//! uncommitted file deletes the temporary, so a failed run leaves no half-written file
+//! and never clobbers a good one.
+
+use std::fs::{self, File};
+use std::io::{self, BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::error::{Error, Result};
+
+/// Distinguishes temporaries of several writers in one process (tests run in threads).
+static NEXT_TEMP: AtomicU64 = AtomicU64::new(0);
+
+/// A file being written under a temporary name; see the module docs.
+#[derive(Debug)]
+pub struct AtomicFile {
+    target: PathBuf,
+    temp: PathBuf,
+    file: Option<BufWriter<File>>,
+    /// Tracked here because `BufWriter`'s `stream_position` is a seek, which flushes.
+    pos: u64,
+}
+
+impl AtomicFile {
+    /// Creates `.<name>.tmp-<pid>-<n>` next to `target`.
+    pub fn create(target: impl AsRef<Path>) -> Result<Self> {
+        let target = target.as_ref().to_path_buf();
+        let name = target
+            .file_name()
+            .ok_or_else(|| Error::invalid_input(&target, "the output path has no file name"))?;
+        let dir = match target.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let n = NEXT_TEMP.fetch_add(1, Ordering::Relaxed);
+        let mut temp_name = std::ffi::OsString::from(".");
+        temp_name.push(name);
+        temp_name.push(format!(".tmp-{}-{n}", std::process::id()));
+        let temp = dir.join(temp_name);
+        // create_new: never truncate someone else's temporary.
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(&temp)
+            .map_err(|e| {
+                Error::io(
+                    &target,
+                    format!("creating temporary file {}", temp.display()),
+                    e,
+                )
+            })?;
+        Ok(Self {
+            target,
+            temp,
+            file: Some(BufWriter::with_capacity(1 << 20, file)),
+            pos: 0,
+        })
+    }
+
+    /// The path the file will have once committed.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// The temporary path being written.
+    pub fn temp_path(&self) -> &Path {
+        &self.temp
+    }
+
+    /// Flushes, syncs to disk and renames over the target. On error the temporary is
+    /// removed (by `Drop`) and the target is untouched.
+    pub fn commit(mut self) -> Result<()> {
+        let file = self.file.take().expect("file present until commit or drop");
+        let file = file
+            .into_inner()
+            .map_err(|e| Error::io(&self.target, "flushing the temporary file", e.into_error()))?;
+        // Sync before rename so a crash cannot leave the new name on empty data.
+        file.sync_all()
+            .map_err(|e| Error::io(&self.target, "syncing the temporary file", e))?;
+        drop(file);
+        fs::rename(&self.temp, &self.target).map_err(|e| {
+            Error::io(
+                &self.target,
+                format!("renaming {} over the target", self.temp.display()),
+                e,
+            )
+        })?;
+        // Committed: nothing left for Drop to clean up.
+        self.temp = PathBuf::new();
+        if let Some(dir) = self.target.parent().filter(|d| !d.as_os_str().is_empty()) {
+            // Best effort: persist the rename itself. Not every filesystem allows it.
+            let _ = File::open(dir).and_then(|d| d.sync_all());
+        }
+        Ok(())
+    }
+
+    fn file(&mut self) -> &mut BufWriter<File> {
+        self.file
+            .as_mut()
+            .expect("file present until commit or drop")
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if !self.temp.as_os_str().is_empty() {
+            drop(self.file.take());
+            let _ = fs::remove_file(&self.temp);
+        }
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        let n = self.file().write(buf)?;
+        self.pos += n as u64;
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.file().flush()
+    }
+}
+
+impl Seek for AtomicFile {
+    fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
+        self.pos = self.file().seek(pos)?;
+        Ok(self.pos)
+    }
+
+    fn stream_position(&mut self) -> io::Result<u64> {
+        Ok(self.pos)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch_dir(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("lf-data-atomic-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn entries(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    #[test]
+    fn commit_replaces_target() {
+        let dir = scratch_dir("commit");
+        let target = dir.join("out.bin");
+        fs::write(&target, b"old").unwrap();
+        let mut f = AtomicFile::create(&target).unwrap();
+        assert!(
+            f.temp_path()
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with(".out.bin.tmp-")
+        );
+        f.write_all(b"new contents").unwrap();
+        assert_eq!(
+            fs::read(&target).unwrap(),
+            b"old",
+            "target untouched before commit"
+        );
+        f.commit().unwrap();
+        assert_eq!(fs::read(&target).unwrap(), b"new contents");
+        assert_eq!(entries(&dir), ["out.bin"]);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn drop_without_commit_removes_temporary() {
+        let dir = scratch_dir("drop");
+        let target = dir.join("out.bin");
+        fs::write(&target, b"old").unwrap();
+        {
+            let mut f = AtomicFile::create(&target).unwrap();
+            f.write_all(b"half").unwrap();
+            assert!(f.temp_path().exists());
+        }
+        assert_eq!(fs::read(&target).unwrap(), b"old");
+        assert_eq!(entries(&dir), ["out.bin"]);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn missing_directory_error_names_target() {
+        let target = std::env::temp_dir().join("lf-data-no-such-dir/x/out.mcap");
+        let err = AtomicFile::create(&target).unwrap_err();
+        assert_eq!(err.path(), target);
+        assert!(err.to_string().contains("creating temporary file"), "{err}");
+    }
+}

@@ -1,0 +1,456 @@
+//! The `foxglove.PointCloud` message: its protobuf encoding and its column form.
+//!
+//! A point cloud is a packed byte array (`data`, `point_stride` bytes per point) described
+//! by `fields`. We always write little-endian FLOAT32 fields `x, y, z` first and then the
+//! caller's named per-point floats, but decode whatever field order and offsets a message
+//! declares.
+
+use crate::protobuf::{Decoder, Encoder, Value};
+use crate::schema::NUMERIC_TYPES;
+
+/// MCAP schema name: the fully qualified protobuf message name, as Foxglove expects.
+pub const SCHEMA_NAME: &str = "foxglove.PointCloud";
+/// MCAP schema encoding: `data` is a serialized `google.protobuf.FileDescriptorSet`.
+pub const SCHEMA_ENCODING: &str = "protobuf";
+/// MCAP message encoding of the channels.
+pub const MESSAGE_ENCODING: &str = "protobuf";
+/// The frame every cloud is expressed in (identity pose).
+pub const FRAME_ID: &str = "world";
+/// `foxglove.PackedElementField.NumericType.FLOAT32`.
+pub const FLOAT32: u32 = 7;
+/// The position fields, always present, in this order at offsets 0, 4, 8.
+pub const POSITION_FIELDS: [&str; 3] = ["x", "y", "z"];
+
+/// `foxglove.PackedElementField`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PackedElementField {
+    pub name: String,
+    /// Byte offset within one point.
+    pub offset: u32,
+    /// A `NumericType` value (FLOAT32 = 7).
+    pub numeric_type: u32,
+}
+
+/// `foxglove.Pose`: position and orientation quaternion `[x, y, z, w]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub position: [f64; 3],
+    pub orientation: [f64; 4],
+}
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose {
+        position: [0.0; 3],
+        orientation: [0.0, 0.0, 0.0, 1.0],
+    };
+}
+
+impl Default for Pose {
+    /// The protobuf default (all zero), which is what an absent `pose` decodes to.
+    fn default() -> Self {
+        Pose {
+            position: [0.0; 3],
+            orientation: [0.0; 4],
+        }
+    }
+}
+
+/// `foxglove.PointCloud`, field for field.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PointCloud {
+    /// `google.protobuf.Timestamp.seconds`.
+    pub timestamp_sec: i64,
+    /// `google.protobuf.Timestamp.nanos`, in `0..1_000_000_000`.
+    pub timestamp_nsec: i32,
+    pub frame_id: String,
+    pub pose: Pose,
+    pub point_stride: u32,
+    pub fields: Vec<PackedElementField>,
+    pub data: Vec<u8>,
+}
+
+/// One decoded frame in column form, as `read_point_clouds` returns it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointCloudFrame {
+    /// Simulation time in seconds (`time_ns / 1e9`).
+    pub time_s: f64,
+    /// Simulation time in nanoseconds, exactly as stored.
+    pub time_ns: u64,
+    pub positions: Vec<[f32; 3]>,
+    /// The non-position fields in the order the message declares them.
+    pub fields: Vec<(String, Vec<f32>)>,
+}
+
+impl PointCloudFrame {
+    /// The column named `name`, if the frame has it.
+    pub fn field(&self, name: &str) -> Option<&[f32]> {
+        self.fields
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_slice())
+    }
+}
+
+/// Seconds to whole nanoseconds, rounded to nearest; `None` if negative, not finite or
+/// past `u64::MAX` ns (about 584 years).
+pub fn seconds_to_ns(time_s: f64) -> Option<u64> {
+    let ns = (time_s * 1e9).round();
+    // 2^64 is exactly representable; anything at or above it does not fit.
+    (0.0..18_446_744_073_709_551_616.0)
+        .contains(&ns)
+        .then_some(ns as u64)
+}
+
+/// Nanoseconds to seconds, correctly rounded below 2^53 ns (104 days). It inverts
+/// `seconds_to_ns` exactly for every time that is the nearest f64 to a whole number of
+/// nanoseconds (e.g. `k as f64 / 50.0`), because `t * 1e9` then lies within 0.5 of it.
+pub fn ns_to_seconds(ns: u64) -> f64 {
+    ns as f64 / 1e9
+}
+
+fn numeric_type_name(t: u32) -> &'static str {
+    NUMERIC_TYPES
+        .iter()
+        .find(|&&(_, n)| n == t)
+        .map_or("an unknown type", |&(name, _)| name)
+}
+
+impl PointCloud {
+    /// Packs positions and named per-point columns into a cloud in frame "world" with the
+    /// identity pose: `x, y, z` at offsets 0, 4, 8, then the columns in order, all FLOAT32.
+    pub fn from_columns(
+        time_ns: u64,
+        positions: &[[f32; 3]],
+        columns: &[(&str, &[f32])],
+    ) -> Result<Self, String> {
+        let n = positions.len();
+        let mut fields: Vec<PackedElementField> = Vec::with_capacity(3 + columns.len());
+        for (i, name) in POSITION_FIELDS
+            .iter()
+            .chain(columns.iter().map(|(name, _)| name))
+            .enumerate()
+        {
+            if name.is_empty() {
+                return Err("a per-point field has an empty name".into());
+            }
+            if fields.iter().any(|f| f.name == *name) {
+                return Err(format!(
+                    "per-point field `{name}` given twice (x, y, z are the positions)"
+                ));
+            }
+            fields.push(PackedElementField {
+                name: name.to_string(),
+                offset: u32::try_from(4 * i).map_err(|_| "too many fields")?,
+                numeric_type: FLOAT32,
+            });
+        }
+        for (name, column) in columns {
+            if column.len() != n {
+                return Err(format!(
+                    "per-point field `{name}` has {} values, expected one per point ({n})",
+                    column.len()
+                ));
+            }
+        }
+        let stride = 4 * fields.len();
+        let mut data = vec![0u8; n * stride];
+        for (i, point) in data.chunks_exact_mut(stride).enumerate() {
+            let values = positions[i]
+                .iter()
+                .copied()
+                .chain(columns.iter().map(|(_, c)| c[i]));
+            for (slot, v) in point.chunks_exact_mut(4).zip(values) {
+                slot.copy_from_slice(&v.to_le_bytes());
+            }
+        }
+        Ok(PointCloud {
+            timestamp_sec: (time_ns / 1_000_000_000) as i64,
+            timestamp_nsec: (time_ns % 1_000_000_000) as i32,
+            frame_id: FRAME_ID.to_string(),
+            pose: Pose::IDENTITY,
+            point_stride: stride as u32,
+            fields,
+            data,
+        })
+    }
+
+    /// The timestamp in nanoseconds, or an error if it is negative or not normalised.
+    pub fn time_ns(&self) -> Result<u64, String> {
+        let (s, ns) = (self.timestamp_sec, self.timestamp_nsec);
+        if s < 0 || !(0..1_000_000_000).contains(&ns) {
+            return Err(format!(
+                "timestamp {s} s {ns} ns is not a non-negative time"
+            ));
+        }
+        (s as u64)
+            .checked_mul(1_000_000_000)
+            .and_then(|t| t.checked_add(ns as u64))
+            .ok_or_else(|| format!("timestamp {s} s does not fit in u64 nanoseconds"))
+    }
+
+    /// Unpacks the cloud into positions and the other FLOAT32 columns.
+    pub fn to_frame(&self) -> Result<PointCloudFrame, String> {
+        let stride = self.point_stride as usize;
+        let n = match (stride, self.data.len()) {
+            (_, 0) => 0,
+            (0, len) => return Err(format!("point_stride is 0 but data has {len} bytes")),
+            (s, len) if len % s != 0 => {
+                return Err(format!(
+                    "data has {len} bytes, not a multiple of point_stride {s}"
+                ));
+            }
+            (s, len) => len / s,
+        };
+        let column = |f: &PackedElementField| -> Result<Vec<f32>, String> {
+            if f.numeric_type != FLOAT32 {
+                return Err(format!(
+                    "field `{}` is {}, expected FLOAT32",
+                    f.name,
+                    numeric_type_name(f.numeric_type)
+                ));
+            }
+            let off = f.offset as usize;
+            if off + 4 > stride {
+                return Err(format!(
+                    "field `{}` at offset {off} does not fit in point_stride {stride}",
+                    f.name
+                ));
+            }
+            Ok(self
+                .data
+                .chunks_exact(stride)
+                .map(|p| f32::from_le_bytes(p[off..off + 4].try_into().expect("4 bytes")))
+                .collect())
+        };
+        let mut xyz: [Option<Vec<f32>>; 3] = [None, None, None];
+        let mut fields = Vec::new();
+        for f in &self.fields {
+            match POSITION_FIELDS.iter().position(|&p| p == f.name) {
+                Some(axis) => xyz[axis] = Some(column(f)?),
+                None => fields.push((f.name.clone(), column(f)?)),
+            }
+        }
+        let [Some(x), Some(y), Some(z)] = xyz else {
+            return Err("point cloud lacks one of the position fields x, y, z".into());
+        };
+        let positions = (0..n).map(|i| [x[i], y[i], z[i]]).collect();
+        let time_ns = self.time_ns()?;
+        Ok(PointCloudFrame {
+            time_s: ns_to_seconds(time_ns),
+            time_ns,
+            positions,
+            fields,
+        })
+    }
+
+    /// Protobuf encoding. Zero scalars are left out, as proto3 does; the `timestamp` and
+    /// `pose` sub-messages are always written so their presence is explicit.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut e = Encoder::new();
+        e.message(1, |t| {
+            if self.timestamp_sec != 0 {
+                t.varint(1, self.timestamp_sec as u64);
+            }
+            if self.timestamp_nsec != 0 {
+                // int32 varints are sign-extended to 64 bits.
+                t.varint(2, i64::from(self.timestamp_nsec) as u64);
+            }
+        });
+        if !self.frame_id.is_empty() {
+            e.string(2, &self.frame_id);
+        }
+        e.message(3, |p| {
+            p.message(1, |v| encode_doubles(v, &self.pose.position));
+            p.message(2, |q| encode_doubles(q, &self.pose.orientation));
+        });
+        if self.point_stride != 0 {
+            e.fixed32(4, self.point_stride);
+        }
+        for f in &self.fields {
+            e.message(5, |m| {
+                if !f.name.is_empty() {
+                    m.string(1, &f.name);
+                }
+                if f.offset != 0 {
+                    m.fixed32(2, f.offset);
+                }
+                if f.numeric_type != 0 {
+                    m.varint(3, u64::from(f.numeric_type));
+                }
+            });
+        }
+        if !self.data.is_empty() {
+            e.bytes(6, &self.data);
+        }
+        e.into_bytes()
+    }
+
+    /// Decodes a protobuf `foxglove.PointCloud`, fields in any order; unknown fields are
+    /// skipped so newer Foxglove additions (uuid, lineage) do not break reading.
+    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+        let mut pc = PointCloud::default();
+        for f in Decoder::new(bytes) {
+            match f? {
+                (1, Value::Len(b)) => {
+                    for g in Decoder::new(b) {
+                        match g? {
+                            (1, Value::Varint(v)) => pc.timestamp_sec = v as i64,
+                            (2, Value::Varint(v)) => pc.timestamp_nsec = v as i64 as i32,
+                            (n, v) => expect_unknown("timestamp", n, v, &[1, 2])?,
+                        }
+                    }
+                }
+                (2, Value::Len(b)) => {
+                    pc.frame_id = String::from_utf8(b.to_vec())
+                        .map_err(|_| "frame_id is not UTF-8".to_string())?;
+                }
+                (3, Value::Len(b)) => pc.pose = decode_pose(b)?,
+                (4, Value::Fixed32(b)) => pc.point_stride = u32::from_le_bytes(b),
+                (5, Value::Len(b)) => pc.fields.push(decode_field(b)?),
+                (6, Value::Len(b)) => pc.data = b.to_vec(),
+                (n, v) => expect_unknown("PointCloud", n, v, &[1, 2, 3, 4, 5, 6])?,
+            }
+        }
+        Ok(pc)
+    }
+}
+
+/// Accepts an unknown field, rejects a known field number with the wrong wire type.
+fn expect_unknown(msg: &str, n: u32, v: Value<'_>, known: &[u32]) -> Result<(), String> {
+    if known.contains(&n) {
+        Err(format!(
+            "{msg} field {n} has wire type {}, which its schema does not allow",
+            v.wire_name()
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+fn encode_doubles(e: &mut Encoder, values: &[f64]) {
+    for (i, &v) in values.iter().enumerate() {
+        // Compare bits so -0.0 is kept.
+        if v.to_bits() != 0 {
+            e.double(i as u32 + 1, v);
+        }
+    }
+}
+
+fn decode_doubles(msg: &str, b: &[u8], out: &mut [f64]) -> Result<(), String> {
+    for g in Decoder::new(b) {
+        match g? {
+            (n, Value::Fixed64(v)) if (1..=out.len() as u32).contains(&n) => {
+                out[n as usize - 1] = f64::from_le_bytes(v)
+            }
+            (n, v) => {
+                let known: Vec<u32> = (1..=out.len() as u32).collect();
+                expect_unknown(msg, n, v, &known)?
+            }
+        }
+    }
+    Ok(())
+}
+
+fn decode_pose(b: &[u8]) -> Result<Pose, String> {
+    let mut pose = Pose::default();
+    for g in Decoder::new(b) {
+        match g? {
+            (1, Value::Len(v)) => decode_doubles("Vector3", v, &mut pose.position)?,
+            (2, Value::Len(q)) => decode_doubles("Quaternion", q, &mut pose.orientation)?,
+            (n, v) => expect_unknown("Pose", n, v, &[1, 2])?,
+        }
+    }
+    Ok(pose)
+}
+
+fn decode_field(b: &[u8]) -> Result<PackedElementField, String> {
+    let mut f = PackedElementField {
+        name: String::new(),
+        offset: 0,
+        numeric_type: 0,
+    };
+    for g in Decoder::new(b) {
+        match g? {
+            (1, Value::Len(s)) => {
+                f.name = String::from_utf8(s.to_vec())
+                    .map_err(|_| "PackedElementField name is not UTF-8".to_string())?
+            }
+            (2, Value::Fixed32(o)) => f.offset = u32::from_le_bytes(o),
+            (3, Value::Varint(t)) => f.numeric_type = t as u32,
+            (n, v) => expect_unknown("PackedElementField", n, v, &[1, 2, 3])?,
+        }
+    }
+    Ok(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn columns_round_trip_bitwise() {
+        let positions = [[1.0, -2.0, 3.5], [f32::MIN_POSITIVE, -0.0, 1e30]];
+        let speed = [0.25, f32::from_bits(0x7fc0_1234)]; // a NaN with a payload
+        let pc = PointCloud::from_columns(1_500_000_001, &positions, &[("speed", &speed)]).unwrap();
+        assert_eq!(pc.point_stride, 16);
+        assert_eq!(pc.fields[3].offset, 12);
+        let back = PointCloud::decode(&pc.encode()).unwrap();
+        assert_eq!(back, pc);
+        let frame = back.to_frame().unwrap();
+        assert_eq!(frame.time_ns, 1_500_000_001);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(frame.positions.as_flattened()),
+            bits(positions.as_flattened())
+        );
+        assert_eq!(bits(frame.field("speed").unwrap()), bits(&speed));
+    }
+
+    #[test]
+    fn decodes_fields_in_any_order_and_skips_unknown() {
+        let pc = PointCloud::from_columns(7, &[[1.0, 2.0, 3.0]], &[]).unwrap();
+        // Hand-build the same message with fields reversed and an unknown field 100.
+        let mut e = Encoder::new();
+        e.string(100, "uuid");
+        e.bytes(6, &pc.data);
+        for f in pc.fields.iter().rev() {
+            e.message(5, |m| {
+                m.varint(3, u64::from(f.numeric_type));
+                m.fixed32(2, f.offset);
+                m.string(1, &f.name);
+            });
+        }
+        e.fixed32(4, pc.point_stride);
+        e.message(3, |p| {
+            p.message(2, |q| q.double(4, 1.0));
+            p.message(1, |_| {});
+        });
+        e.string(2, FRAME_ID);
+        e.message(1, |t| t.varint(2, 7));
+        let mut back = PointCloud::decode(&e.into_bytes()).unwrap();
+        back.fields.reverse();
+        assert_eq!(back, pc);
+    }
+
+    #[test]
+    fn rejects_mismatched_columns_and_duplicate_names() {
+        let p = [[0.0f32; 3]; 2];
+        let err = PointCloud::from_columns(0, &p, &[("speed", &[1.0])]).unwrap_err();
+        assert!(err.contains("speed") && err.contains("(2)"), "{err}");
+        let err = PointCloud::from_columns(0, &p, &[("x", &[1.0, 2.0])]).unwrap_err();
+        assert!(err.contains("`x`"), "{err}");
+    }
+
+    #[test]
+    fn time_conversion_is_exact_for_frame_times() {
+        for k in 0..10_000u64 {
+            let t = k as f64 / 50.0;
+            let ns = seconds_to_ns(t).unwrap();
+            assert_eq!(ns, k * 20_000_000);
+            assert_eq!(ns_to_seconds(ns).to_bits(), t.to_bits());
+        }
+        assert_eq!(seconds_to_ns(-1.0), None);
+        assert_eq!(seconds_to_ns(f64::NAN), None);
+        assert_eq!(seconds_to_ns(1e12), None);
+    }
+}

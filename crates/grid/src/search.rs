@@ -1,0 +1,282 @@
+//! The query side (`shaders/grid_query.wgsl`): CSR neighbour lists of query points over a
+//! built [`Grid`], in two passes. `count` + scan give `row_splits`; the total (the last
+//! row split) is read back to size `index`, which is the one readback a search needs;
+//! then `fill` writes the lists. The CPU twin of the whole search is [`crate::neighbors_cpu`].
+//!
+//! Buffer layouts (u32): `row_splits[0..=n_queries]`, an exclusive prefix sum with the
+//! total last; `index[row_splits[i]..row_splits[i + 1]]` are the data-point indices of
+//! query i's neighbours, in cell visit order (z, y, x ascending), ascending index within a
+//! cell. Both buffers are capacities and may be longer than the live range.
+
+use std::sync::{Arc, Mutex};
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+
+use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
+use crate::cell::{inv_cell_for, reach_for};
+use crate::{Csr, Grid, Scan, SearchError};
+
+const SHADER: Shader = Shader {
+    name: "grid_query",
+    source: concat!(
+        include_str!("../../../shaders/grid_cell.wgsl"),
+        include_str!("../../../shaders/grid_query.wgsl")
+    ),
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct QueryParams {
+    n_queries: u32,
+    table_mask: u32,
+    inv_cell: f32,
+    r2: f32,
+    reach: f32,
+    ignore_query_points: u32,
+    zero: u32,
+    _pad: u32,
+}
+
+/// Where a search stands between its two passes.
+enum Stage {
+    Idle,
+    /// `count` recorded; the total is in `staging` once the encoder is submitted.
+    Counted { queries: wgpu::Buffer },
+    /// Total read back and `index` sized; `fill` may be recorded.
+    Sized { queries: wgpu::Buffer },
+    Filled,
+}
+
+/// The neighbour lists of one (query set, data grid) pair, e.g. fluid→fluid or
+/// boundary→fluid, and the buffers that make them. Reuse it every step: `row_splits` and
+/// `index` grow (×1.5) only when exceeded, so steady-state steps allocate nothing.
+pub struct NeighborSearch {
+    n_queries: usize,
+    total: u32,
+    row_splits: GpuBuf<u32>,
+    index: GpuBuf<u32>,
+    params: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    scan: Scan,
+    binds: BindCache,
+    stage: Stage,
+}
+
+impl NeighborSearch {
+    pub fn new(gpu: &Gpu) -> Self {
+        Self {
+            n_queries: 0,
+            total: 0,
+            row_splits: gpu.zeros("neighbors row_splits", 1),
+            index: gpu.zeros("neighbors index", 1),
+            params: gpu.uniform("neighbors params", &QueryParams::zeroed()),
+            staging: gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("neighbors total"),
+                size: 4,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            scan: Scan::new(gpu),
+            binds: BindCache::default(),
+            stage: Stage::Idle,
+        }
+    }
+
+    /// Pass 1: records the per-query counts, their scan into `row_splits` and the copy of
+    /// the total into a staging buffer. Submit the encoder, then call [`Self::read_total`]
+    /// (or [`read_totals`] for several searches with one wait).
+    pub fn record_count(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        grid: &Grid,
+        queries: &GpuBuf<[f32; 4]>,
+        n_queries: usize,
+        ignore_query_points: bool,
+    ) -> Result<(), SearchError> {
+        if n_queries > queries.len {
+            return Err(SearchError::TooFewQueries { n: n_queries, len: queries.len });
+        }
+        if n_queries >= u32::MAX as usize / 2 {
+            return Err(SearchError::TooManyQueries(n_queries));
+        }
+        let radius = grid.radius();
+        self.n_queries = n_queries;
+        ensure_len(gpu, &mut self.row_splits, n_queries + 1, "neighbors row_splits");
+        let params = QueryParams {
+            n_queries: n_queries as u32,
+            table_mask: (grid.table_size() - 1) as u32,
+            inv_cell: inv_cell_for(radius),
+            r2: radius * radius,
+            reach: reach_for(radius),
+            ignore_query_points: ignore_query_points as u32,
+            zero: 0,
+            _pad: 0,
+        };
+        write_uniform(gpu, &self.params, &params);
+        let count = gpu.pipeline(&SHADER, "count");
+        let groups = self.bind_groups(gpu, grid, queries);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("neighbors count"), timestamp_writes: None });
+            dispatch(&mut pass, &count, &groups[0], n_queries as u32);
+        }
+        self.scan.record(gpu, encoder, &self.row_splits, n_queries);
+        encoder.copy_buffer_to_buffer(&self.row_splits.buffer, (n_queries * 4) as u64, &self.staging, 0, 4);
+        self.stage = Stage::Counted { queries: queries.buffer.clone() };
+        Ok(())
+    }
+
+    /// Reads the total neighbour count (blocks until the submitted count pass is done) and
+    /// grows `index` if the total exceeds its capacity.
+    pub fn read_total(&mut self, gpu: &Gpu) -> Result<u32, SearchError> {
+        read_totals(gpu, &mut [self])?;
+        Ok(self.total)
+    }
+
+    /// Pass 2: records the fill of `index`. Needs the total (`read_total`) and the same
+    /// grid and query buffer as the count pass.
+    pub fn record_fill(&mut self, gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, grid: &Grid, queries: &GpuBuf<[f32; 4]>) -> Result<(), SearchError> {
+        match &self.stage {
+            Stage::Sized { queries: q } if *q == queries.buffer => {}
+            Stage::Sized { .. } => return Err(SearchError::QueriesChanged),
+            _ => return Err(SearchError::TotalNotRead),
+        }
+        let fill = gpu.pipeline(&SHADER, "fill");
+        let n_queries = self.n_queries as u32;
+        let groups = self.bind_groups(gpu, grid, queries);
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("neighbors fill"), timestamp_writes: None });
+        dispatch(&mut pass, &fill, &groups[1], n_queries);
+        self.stage = Stage::Filled;
+        Ok(())
+    }
+
+    /// The whole search with two submits and the one readback. Returns the total.
+    pub fn search(
+        &mut self,
+        gpu: &Gpu,
+        grid: &Grid,
+        queries: &GpuBuf<[f32; 4]>,
+        n_queries: usize,
+        ignore_query_points: bool,
+    ) -> Result<u32, SearchError> {
+        let mut encoder = gpu.encoder();
+        self.record_count(gpu, &mut encoder, grid, queries, n_queries, ignore_query_points)?;
+        gpu.submit(encoder);
+        self.read_total(gpu)?;
+        let mut encoder = gpu.encoder();
+        self.record_fill(gpu, &mut encoder, grid, queries)?;
+        gpu.submit(encoder);
+        Ok(self.total)
+    }
+
+    fn bind_groups(&mut self, gpu: &Gpu, grid: &Grid, queries: &GpuBuf<[f32; 4]>) -> &[wgpu::BindGroup] {
+        let count = gpu.pipeline(&SHADER, "count");
+        let fill = gpu.pipeline(&SHADER, "fill");
+        let key = [
+            &queries.buffer,
+            &grid.sorted_positions().buffer,
+            &grid.sorted_index().buffer,
+            &grid.cell_start().buffer,
+            &self.row_splits.buffer,
+            &self.index.buffer,
+        ];
+        let (row_splits, index, params) = (&self.row_splits, &self.index, &self.params);
+        self.binds.get(&key, || {
+            let entries = || {
+                [
+                    (0, queries.binding()),
+                    (1, grid.sorted_positions().binding()),
+                    (2, grid.sorted_index().binding()),
+                    (3, grid.cell_start().binding()),
+                    (4, row_splits.binding()),
+                    (5, index.binding()),
+                    (6, params.as_entire_binding()),
+                ]
+            };
+            vec![bind_at(gpu, &count, &entries()), bind_at(gpu, &fill, &entries())]
+        })
+    }
+
+    pub fn n_queries(&self) -> usize {
+        self.n_queries
+    }
+    /// Total neighbours of the last search (valid after `read_total`).
+    pub fn total(&self) -> u32 {
+        self.total
+    }
+    /// Row splits (u32, `n_queries + 1` live entries).
+    pub fn row_splits(&self) -> &GpuBuf<u32> {
+        &self.row_splits
+    }
+    /// Neighbour indices (u32, `total` live entries; the buffer is a capacity).
+    pub fn index(&self) -> &GpuBuf<u32> {
+        &self.index
+    }
+    /// Elements `index` can hold before it must grow.
+    pub fn index_capacity(&self) -> usize {
+        self.index.len
+    }
+    /// `row_splits` bound to exactly its live range.
+    pub fn row_splits_binding(&self) -> wgpu::BindingResource<'_> {
+        live_binding(&self.row_splits, self.n_queries + 1)
+    }
+    /// `index` bound to exactly its live range (one element when the total is 0).
+    pub fn index_binding(&self) -> wgpu::BindingResource<'_> {
+        live_binding(&self.index, self.total as usize)
+    }
+
+    /// Reads the lists back as a [`Csr`] (blocks): for tests and debugging.
+    pub fn read_csr(&self, gpu: &Gpu) -> Csr {
+        Csr {
+            row_splits: gpu.read_range(&self.row_splits, 0, self.n_queries + 1),
+            index: gpu.read_range(&self.index, 0, self.total as usize),
+        }
+    }
+}
+
+fn live_binding(buf: &GpuBuf<u32>, len: usize) -> wgpu::BindingResource<'_> {
+    wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+        buffer: &buf.buffer,
+        offset: 0,
+        size: wgpu::BufferSize::new((len.max(1) * 4) as u64),
+    })
+}
+
+/// Reads the totals of several counted searches with one wait (e.g. fluid→fluid and
+/// boundary→fluid counted in one encoder), growing each `index` as needed.
+pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<(), SearchError> {
+    if searches.iter().any(|s| !matches!(s.stage, Stage::Counted { .. })) {
+        return Err(SearchError::NotCounted);
+    }
+    let results: Vec<Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>> = searches
+        .iter()
+        .map(|s| {
+            let slot = Arc::new(Mutex::new(None));
+            let done = slot.clone();
+            s.staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                *done.lock().expect("map callback lock") = Some(r);
+            });
+            slot
+        })
+        .collect();
+    gpu.wait();
+    for (s, result) in searches.iter_mut().zip(results) {
+        let Stage::Counted { queries } = &s.stage else { unreachable!("checked above") };
+        let queries = queries.clone();
+        match result.lock().expect("map callback lock").take() {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(SearchError::Readback(e.to_string())),
+            None => return Err(SearchError::Readback("map did not complete".into())),
+        }
+        let total = {
+            let view = s.staging.slice(..).get_mapped_range().map_err(|e| SearchError::Readback(e.to_string()))?;
+            u32::from_le_bytes([view[0], view[1], view[2], view[3]])
+        };
+        s.staging.unmap();
+        s.total = total;
+        ensure_len(gpu, &mut s.index, total as usize, "neighbors index");
+        s.stage = Stage::Sized { queries };
+    }
+    Ok(())
+}

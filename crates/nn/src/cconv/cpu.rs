@@ -1,0 +1,73 @@
+//! CPU twin of the CConv forward, written to follow spec §5.4 / §12 literally.
+
+use lf_grid::Csr;
+
+use super::CConvOptions;
+use super::mapping::{ExtentScalars, filter_coordinates, interpolate, map_to_cube, poly6};
+
+/// `out[N_out, C_out]` of one CConv layer, bias included.
+///
+/// `kernel` is `[K_d, K_h, K_w, C_in, C_out]` row-major (= `[L, C_out]`), `inp_feat` is
+/// `[N_in, C_in]`, `csr` lists for each output point its input neighbours.
+pub fn cconv_forward_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    inp_feat: &[f32],
+    out_pos: &[[f32; 3]],
+    csr: &Csr,
+    kernel: &[f32],
+    bias: &[f32],
+) -> Vec<f32> {
+    let (cin, cout) = (opts.in_channels, opts.out_channels);
+    let l = opts.column_len();
+    assert_eq!(kernel.len(), l * cout, "kernel must be [K_d,K_h,K_w,C_in,C_out]");
+    assert_eq!(bias.len(), cout);
+    assert_eq!(inp_feat.len(), inp_pos.len() * cin);
+    assert_eq!(csr.rows(), out_pos.len());
+    let ex = ExtentScalars::new(opts.extent);
+    let mut out = vec![0.0f32; out_pos.len() * cout];
+    let mut col = vec![0.0f32; l];
+    for (i, y) in out_pos.iter().enumerate() {
+        col.fill(0.0);
+        let mut psi = 0.0f32;
+        for &j in csr.neighbors(i) {
+            let x = inp_pos[j as usize];
+            // Input minus output (§2).
+            let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+            let imp = match opts.window {
+                // δ exactly as the search computes it: (dx² + dy²) + dz².
+                Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+                None => 1.0,
+            };
+            psi += imp;
+            let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, &ex), opts);
+            let pairs = interpolate(u, opts);
+            let f = &inp_feat[j as usize * cin..][..cin];
+            for k in 0..pairs.n {
+                let (s, w) = (pairs.s[k] as usize, pairs.w[k]);
+                for c in 0..cin {
+                    col[s * cin + c] += w * (f[c] * imp);
+                }
+            }
+        }
+        let row = &mut out[i * cout..][..cout];
+        for (o, r) in row.iter_mut().enumerate() {
+            let mut acc = 0.0f32;
+            for (t, &ct) in col.iter().enumerate() {
+                acc += ct * kernel[t * cout + o];
+            }
+            *r = acc;
+        }
+        // ψ: window importances if a window is set, else the neighbour count (§5.3).
+        if opts.normalize {
+            let psi = if opts.window.is_some() { psi } else { csr.neighbors(i).len() as f32 };
+            if psi != 0.0 {
+                row.iter_mut().for_each(|r| *r /= psi);
+            }
+        }
+        for (r, b) in row.iter_mut().zip(bias) {
+            *r += b;
+        }
+    }
+    out
+}

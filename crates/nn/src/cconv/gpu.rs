@@ -1,0 +1,213 @@
+//! GPU CConv layer: `shaders/cconv_columns.wgsl` fills the columns of a chunk of output
+//! points, then the shared GEMM (`shaders/gemm.wgsl`) multiplies them with the kernel
+//! `[L, C_out]` and adds the bias. Chunking over output points bounds the columns
+//! scratch (N_out × L floats is 197 MB for the paper's conv1) and has no numeric effect.
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+
+use super::mapping::ExtentScalars;
+use super::{CConvOptions, CoordinateMapping, Interpolation};
+use crate::MatView;
+use crate::gemm::{Gemm, GemmEpilogue, GemmVariant, Rows};
+
+const COLUMNS: Shader = lf_gpu::shader!("cconv_columns");
+
+/// Upper bound for one chunk's columns buffer, so memory stays bounded on any adapter.
+pub const COLUMNS_CAP_BYTES: u64 = 64 << 20;
+
+/// Channels per column-fill invocation (the shader's group size).
+const GROUP: usize = 4;
+
+/// The GPU buffers one CConv call reads. Positions are `[x, y, z, unused]` rows; the
+/// neighbour lists are CSR: `row_splits [n_out + 1]` (exclusive prefix, last = total) and
+/// `index [total]` into the input points, for output point i in `row_splits[i]..row_splits[i+1]`.
+pub struct CConvInputs<'a> {
+    pub inp_positions: &'a GpuBuf<[f32; 4]>,
+    /// `[N_in, C_in]` features, possibly a channel slice of a wider buffer.
+    pub inp_features: MatView<'a>,
+    pub out_positions: &'a GpuBuf<[f32; 4]>,
+    pub n_out: usize,
+    pub row_splits: &'a GpuBuf<u32>,
+    pub index: &'a GpuBuf<u32>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct FillParams {
+    row0: u32,
+    rows: u32,
+    cin: u32,
+    n_groups: u32,
+    feat_stride: u32,
+    feat_offset: u32,
+    col_len: u32,
+    kw: u32,
+    kh: u32,
+    kd: u32,
+    mapping: u32,
+    interp: u32,
+    flags: u32,
+    inv_e: f32,
+    scale2: f32,
+    rr: f32,
+    offset: [f32; 3],
+    _pad: u32,
+}
+
+struct FillSlot {
+    uniform: wgpu::Buffer,
+    params: FillParams,
+    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
+}
+
+/// One continuous-convolution layer with its kernel and bias resident on the GPU and
+/// its scratch (columns, ψ, uniforms, bind groups) reused across calls.
+pub struct CConvLayer {
+    pub opts: CConvOptions,
+    gemm: Gemm,
+    fill: wgpu::ComputePipeline,
+    chunk_rows: usize,
+    columns: Option<GpuBuf<f32>>,
+    psi: Option<GpuBuf<f32>>,
+    slots: Vec<FillSlot>,
+}
+
+impl CConvLayer {
+    /// `kernel [K_d, K_h, K_w, C_in, C_out]` row-major (read as `[L, C_out]`), `bias [C_out]`.
+    pub fn new(gpu: &Gpu, opts: CConvOptions, kernel: &[f32], bias: &[f32]) -> Self {
+        Self::with_gemm_variant(gpu, opts, kernel, bias, GemmVariant::for_gpu(gpu))
+    }
+
+    /// As [`CConvLayer::new`] with an explicit GEMM tile (tests and benchmarks).
+    pub fn with_gemm_variant(gpu: &Gpu, opts: CConvOptions, kernel: &[f32], bias: &[f32], variant: GemmVariant) -> Self {
+        let l = opts.column_len();
+        assert_eq!(kernel.len(), l * opts.out_channels, "kernel must be [K_d,K_h,K_w,C_in,C_out]");
+        let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
+        let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
+        let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
+        Self { opts, gemm, fill: gpu.pipeline(&COLUMNS, "main"), chunk_rows, columns: None, psi: None, slots: Vec::new() }
+    }
+
+    /// Output points per chunk (tests force small chunks; numerics do not change).
+    pub fn set_chunk_rows(&mut self, rows: usize) {
+        assert!(rows > 0);
+        self.chunk_rows = rows;
+    }
+
+    pub fn chunk_rows(&self) -> usize {
+        self.chunk_rows
+    }
+
+    /// Records the column fill and GEMM of every chunk into `pass`, writing
+    /// `out[0..n_out]` (a `[n_out, C_out]` view). `epi.relu_a` applies ReLU to the input
+    /// features as the columns are filled; `accumulate` and `residual` act on the output.
+    /// Uniforms are written at record time, so record a layer once per submission.
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvInputs<'_>,
+        out: MatView<'_>,
+        epi: &GemmEpilogue<'_>,
+    ) {
+        let n_out = inp.n_out;
+        if n_out == 0 {
+            return;
+        }
+        let o = &self.opts;
+        let (cin, l) = (o.in_channels, o.column_len());
+        assert!(inp.out_positions.len >= n_out && inp.row_splits.len > n_out);
+        let fv = inp.inp_features;
+        assert!(fv.offset as usize + cin <= fv.stride as usize || inp.inp_positions.len <= 1);
+        assert!(inp.inp_positions.len == 0 || (inp.inp_positions.len - 1) * fv.stride as usize + fv.offset as usize + cin <= fv.buf.len);
+        let rows_cap = self.chunk_rows.min(n_out);
+        if self.columns.as_ref().is_none_or(|c| c.len < rows_cap * l) {
+            self.columns = Some(gpu.zeros("cconv.columns", rows_cap * l));
+            self.psi = Some(gpu.zeros("cconv.psi", rows_cap));
+        }
+        let columns = self.columns.as_ref().unwrap();
+        let psi = self.psi.as_ref().unwrap();
+        let ex = ExtentScalars::new(o.extent);
+        let [kd, kh, kw] = o.kernel_size.map(|k| k as u32);
+        let flags = (o.window.is_some() as u32)
+            | (o.align_corners as u32) << 1
+            | (o.normalize as u32) << 2
+            | (epi.relu_a as u32) << 3;
+        let n_groups = cin.div_ceil(GROUP);
+        let gemm_epi = GemmEpilogue { relu_a: false, ..*epi };
+        for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
+            let rows = self.chunk_rows.min(n_out - row0);
+            let params = FillParams {
+                row0: row0 as u32,
+                rows: rows as u32,
+                cin: cin as u32,
+                n_groups: n_groups as u32,
+                feat_stride: fv.stride,
+                feat_offset: fv.offset,
+                col_len: l as u32,
+                kw,
+                kh,
+                kd,
+                mapping: match o.coordinate_mapping {
+                    CoordinateMapping::BallToCubeVolumePreserving => 0,
+                    CoordinateMapping::BallToCubeRadial => 1,
+                    CoordinateMapping::Identity => 2,
+                },
+                interp: match o.interpolation {
+                    Interpolation::Linear => 0,
+                    Interpolation::LinearBorder => 1,
+                    Interpolation::NearestNeighbor => 2,
+                },
+                flags,
+                inv_e: ex.inv_e,
+                scale2: ex.scale2,
+                rr: ex.rr,
+                offset: o.offset,
+                _pad: 0,
+            };
+            while self.slots.len() <= c {
+                self.slots.push(FillSlot { uniform: gpu.uniform("cconv.params", &params), params, bind: None });
+            }
+            let s = &mut self.slots[c];
+            if s.params != params {
+                gpu.queue.write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
+                s.params = params;
+            }
+            let key = vec![
+                inp.inp_positions.buffer.clone(),
+                fv.buf.buffer.clone(),
+                inp.out_positions.buffer.clone(),
+                inp.row_splits.buffer.clone(),
+                inp.index.buffer.clone(),
+                columns.buffer.clone(),
+            ];
+            if s.bind.as_ref().is_none_or(|(k, _)| *k != key) {
+                let bind = gpu.bind(
+                    &self.fill,
+                    &[
+                        s.uniform.as_entire_binding(),
+                        inp.inp_positions.binding(),
+                        fv.buf.binding(),
+                        inp.out_positions.binding(),
+                        inp.row_splits.binding(),
+                        inp.index.binding(),
+                        columns.binding(),
+                        psi.binding(),
+                    ],
+                );
+                s.bind = Some((key, bind));
+            }
+            dispatch(pass, &self.fill, &s.bind.as_ref().unwrap().1, (rows * n_groups) as u32);
+            let r = Rows {
+                a: MatView { buf: columns, stride: l as u32, offset: 0 },
+                a_row0: 0,
+                out,
+                out_row0: row0,
+                rows,
+                psi: o.normalize.then_some(psi),
+            };
+            self.gemm.record_rows(gpu, pass, c, &r, &gemm_epi);
+        }
+    }
+}

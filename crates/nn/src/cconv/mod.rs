@@ -1,0 +1,93 @@
+//! Continuous convolution (Ummenhofer et al. 2020) with Open3D's exact forward
+//! semantics (spec `cconv.md` §2–5, §12): fill a "columns" matrix per output point from
+//! its neighbours, then one GEMM with the flattened kernel.
+
+mod cpu;
+mod gpu;
+pub mod mapping;
+
+pub use cpu::cconv_forward_cpu;
+pub use gpu::{CConvInputs, CConvLayer};
+
+/// How a relative position in the filter ball is mapped into the filter's cube (§3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CoordinateMapping {
+    BallToCubeVolumePreserving,
+    BallToCubeRadial,
+    Identity,
+}
+
+/// How continuous filter coordinates become kernel cells (§4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Interpolation {
+    Linear,
+    LinearBorder,
+    NearestNeighbor,
+}
+
+/// Window (neighbour importance) from the normalised squared distance (§5.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Window {
+    /// `clamp((1 − δ/r²)³, 0, 1)`, DLF's choice.
+    Poly6,
+}
+
+/// Constructor arguments of `open3d.ml.torch.layers.ContinuousConv` that change the math.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CConvOptions {
+    pub coordinate_mapping: CoordinateMapping,
+    pub interpolation: Interpolation,
+    pub window: Option<Window>,
+    /// Divide each output row by ψ_i (sum of window importances, else neighbour count).
+    pub normalize: bool,
+    pub align_corners: bool,
+    /// Filter-coordinate shift, used only when `align_corners` is false.
+    pub offset: [f32; 3],
+    /// Recorded for the neighbour search that feeds the layer; the conv itself only sees the lists.
+    pub ignore_query_points: bool,
+    /// Filter diameter; the search radius is `extent/2`.
+    pub extent: f32,
+    /// `[K_d, K_h, K_w]`: kernel axes 0,1,2 are indexed by the z, y, x filter coordinates.
+    pub kernel_size: [usize; 3],
+    pub in_channels: usize,
+    pub out_channels: usize,
+}
+
+impl CConvOptions {
+    /// The paper's layer (§9.1): volume-preserving map, linear, poly6, no normalisation.
+    pub fn dlf(in_channels: usize, out_channels: usize) -> Self {
+        Self {
+            coordinate_mapping: CoordinateMapping::BallToCubeVolumePreserving,
+            interpolation: Interpolation::Linear,
+            window: Some(Window::Poly6),
+            normalize: false,
+            align_corners: true,
+            offset: [0.0; 3],
+            ignore_query_points: true,
+            extent: 0.225,
+            kernel_size: [4, 4, 4],
+            in_channels,
+            out_channels,
+        }
+    }
+
+    /// `(K_w, K_h, K_d)`: the filter size per coordinate axis x, y, z.
+    pub fn filter_size_xyz(&self) -> [usize; 3] {
+        [self.kernel_size[2], self.kernel_size[1], self.kernel_size[0]]
+    }
+
+    /// Number of spatial cells `K_d·K_h·K_w`.
+    pub fn cells(&self) -> usize {
+        self.kernel_size.iter().product()
+    }
+
+    /// Length of one output point's column: `cells · C_in`.
+    pub fn column_len(&self) -> usize {
+        self.cells() * self.in_channels
+    }
+
+    /// Search radius to build the neighbour lists with.
+    pub fn radius(&self) -> f32 {
+        0.5 * self.extent
+    }
+}

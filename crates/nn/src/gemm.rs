@@ -1,0 +1,298 @@
+//! The GEMM every layer ends in (`shaders/gemm.wgsl`):
+//! `out[r, o] = [out_old +] ((Σ_t relu?(A[r,t])·B[t,o]) [/ψ_r] + bias[o]) [+ residual[r,o]]`,
+//! with `t` summed in ascending order (no split-K) so rounding stays close to Open3D's.
+//! A, out and residual are [`MatView`]s (row stride + column offset), so layers read
+//! and write channel slices of concatenated feature buffers.
+
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, Shader, wgpu};
+
+use crate::MatView;
+
+const GEMM_TEMPLATE: Shader = lf_gpu::shader!("gemm");
+
+/// Register tile of one invocation: `tm` rows × `4·tnv` columns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct GemmVariant {
+    pub tm: u32,
+    pub tnv: u32,
+}
+
+impl GemmVariant {
+    /// The tile for an adapter. Software adapters want big barrier-free register tiles;
+    /// a shared-memory tiled kernel for real GPUs would be chosen here too.
+    pub fn for_gpu(gpu: &Gpu) -> Self {
+        if gpu.is_software() { Self { tm: 4, tnv: 2 } } else { Self { tm: 4, tnv: 2 } }
+    }
+
+    /// The WGSL of this variant: the template with its tile constants replaced.
+    pub fn shader(self) -> Shader {
+        static CACHE: OnceLock<Mutex<HashMap<GemmVariant, Shader>>> = OnceLock::new();
+        let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
+        *cache.entry(self).or_insert_with(|| {
+            let src = GEMM_TEMPLATE
+                .source
+                .replace("const TM: u32 = 4u;", &format!("const TM: u32 = {}u;", self.tm))
+                .replace("const TNV: u32 = 2u;", &format!("const TNV: u32 = {}u;", self.tnv));
+            // Leaked once per variant: the pipeline cache keys on `'static` names.
+            Shader {
+                name: Box::leak(format!("gemm_tm{}_tnv{}", self.tm, self.tnv).into_boxed_str()),
+                source: Box::leak(src.into_boxed_str()),
+            }
+        })
+    }
+}
+
+/// Per-call options of the GEMM epilogue (and ReLU on the A operand as it is read).
+#[derive(Clone, Copy, Default)]
+pub struct GemmEpilogue<'a> {
+    /// `relu(A)`: the paper applies ReLU to each layer's input.
+    pub relu_a: bool,
+    /// `out = out + (A·B + bias)`: sums of layers (conv + dense) need no extra kernel.
+    pub accumulate: bool,
+    /// `+ residual[r, o]`, added last (the paper's `(conv + dense) + h`).
+    pub residual: Option<MatView<'a>>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct Params {
+    m: u32,
+    k: u32,
+    n: u32,
+    nv4: u32,
+    a_stride: u32,
+    a_offset: u32,
+    a_row0: u32,
+    out_stride: u32,
+    out_offset: u32,
+    out_row0: u32,
+    res_stride: u32,
+    res_offset: u32,
+    flags: u32,
+    col_tiles: u32,
+    relu_floor: f32,
+    _pad: u32,
+}
+
+/// One dispatch's reusable resources: its uniform and its bind group for the last-seen buffers.
+struct Slot {
+    uniform: wgpu::Buffer,
+    params: Params,
+    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
+}
+
+/// A GEMM with a fixed `B [k, n]` and `bias [n]`, uploaded once.
+pub struct Gemm {
+    pub k: usize,
+    pub n: usize,
+    variant: GemmVariant,
+    nv4: usize,
+    b: GpuBuf<f32>,
+    bias: GpuBuf<f32>,
+    dummy: GpuBuf<f32>,
+    pipeline: wgpu::ComputePipeline,
+    slots: Vec<Slot>,
+}
+
+/// Which part of A and out one dispatch covers (chunking over rows).
+pub(crate) struct Rows<'a> {
+    pub a: MatView<'a>,
+    pub a_row0: usize,
+    pub out: MatView<'a>,
+    pub out_row0: usize,
+    pub rows: usize,
+    /// Per-row divisor ψ (indexed by the chunk-local row), for normalised convs.
+    pub psi: Option<&'a GpuBuf<f32>>,
+}
+
+impl Gemm {
+    /// `b` is `[k, n]` row-major, `bias` is `[n]`.
+    pub fn new(gpu: &Gpu, b: &[f32], bias: &[f32], k: usize, n: usize) -> Self {
+        Self::with_variant(gpu, b, bias, k, n, GemmVariant::for_gpu(gpu))
+    }
+
+    pub fn with_variant(gpu: &Gpu, b: &[f32], bias: &[f32], k: usize, n: usize, variant: GemmVariant) -> Self {
+        assert_eq!(b.len(), k * n, "B must be [k, n]");
+        assert_eq!(bias.len(), n, "bias must be [n]");
+        // Pad B's rows to whole column tiles so the kernel needs no bounds checks on B.
+        let tile = 4 * variant.tnv as usize;
+        let np = n.div_ceil(tile) * tile;
+        let mut bp = vec![0.0f32; k * np];
+        for t in 0..k {
+            bp[t * np..t * np + n].copy_from_slice(&b[t * n..(t + 1) * n]);
+        }
+        let mut biasp = vec![0.0f32; np];
+        biasp[..n].copy_from_slice(bias);
+        let pipeline = gpu.pipeline(&variant.shader(), "main");
+        Self {
+            k,
+            n,
+            variant,
+            nv4: np / 4,
+            b: gpu.upload("gemm.b", &bp),
+            bias: gpu.upload("gemm.bias", &biasp),
+            dummy: gpu.zeros("gemm.dummy", 4),
+            pipeline,
+            slots: Vec::new(),
+        }
+    }
+
+    pub fn variant(&self) -> GemmVariant {
+        self.variant
+    }
+
+    /// Records `out[0..rows] (=|+=) relu?(a[0..rows])·B + bias (+ residual)`.
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        a: MatView<'_>,
+        rows: usize,
+        out: MatView<'_>,
+        epi: &GemmEpilogue<'_>,
+    ) {
+        let r = Rows { a, a_row0: 0, out, out_row0: 0, rows, psi: None };
+        self.record_rows(gpu, pass, 0, &r, epi);
+    }
+
+    /// One dispatch using reusable slot `slot` (one per chunk): its uniform is rewritten
+    /// only when the parameters change, its bind group only when the buffers change.
+    /// A slot holds one set of parameters per submission, so record a slot once per submit.
+    pub(crate) fn record_rows(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        slot: usize,
+        r: &Rows<'_>,
+        epi: &GemmEpilogue<'_>,
+    ) {
+        if r.rows == 0 {
+            return;
+        }
+        let last = |v: &MatView<'_>, row0: usize, cols: usize| {
+            (row0 + r.rows - 1) * v.stride as usize + v.offset as usize + cols
+        };
+        assert!(last(&r.a, r.a_row0, self.k) <= r.a.buf.len, "A view exceeds its buffer");
+        assert!(last(&r.out, r.out_row0, self.n) <= r.out.buf.len, "out view exceeds its buffer");
+        if let Some(res) = &epi.residual {
+            assert!(last(res, r.out_row0, self.n) <= res.buf.len, "residual view exceeds its buffer");
+        }
+        if let Some(psi) = r.psi {
+            assert!(r.rows <= psi.len);
+        }
+        let tile_cols = 4 * self.variant.tnv as usize;
+        let col_tiles = self.n.div_ceil(tile_cols) as u32;
+        let flags = (epi.relu_a as u32)
+            | (epi.accumulate as u32) << 1
+            | (epi.residual.is_some() as u32) << 2
+            | (r.psi.is_some() as u32) << 3;
+        let res = epi.residual.unwrap_or(MatView { buf: &self.dummy, stride: 0, offset: 0 });
+        let params = Params {
+            m: r.rows as u32,
+            k: self.k as u32,
+            n: self.n as u32,
+            nv4: self.nv4 as u32,
+            a_stride: r.a.stride,
+            a_offset: r.a.offset,
+            a_row0: r.a_row0 as u32,
+            out_stride: r.out.stride,
+            out_offset: r.out.offset,
+            out_row0: r.out_row0 as u32,
+            res_stride: res.stride,
+            res_offset: res.offset,
+            flags,
+            col_tiles,
+            relu_floor: if epi.relu_a { 0.0 } else { f32::MIN },
+            _pad: 0,
+        };
+        while self.slots.len() <= slot {
+            self.slots.push(Slot {
+                uniform: gpu.uniform("gemm.params", &params),
+                params,
+                bind: None,
+            });
+        }
+        let s = &mut self.slots[slot];
+        if s.params != params {
+            gpu.queue.write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
+            s.params = params;
+        }
+        let psi = r.psi.unwrap_or(&self.dummy);
+        let key = vec![
+            r.a.buf.buffer.clone(),
+            r.out.buf.buffer.clone(),
+            res.buf.buffer.clone(),
+            psi.buffer.clone(),
+        ];
+        if s.bind.as_ref().is_none_or(|(k, _)| *k != key) {
+            let bind = gpu.bind(
+                &self.pipeline,
+                &[
+                    s.uniform.as_entire_binding(),
+                    r.a.buf.binding(),
+                    self.b.binding(),
+                    self.bias.binding(),
+                    r.out.buf.binding(),
+                    res.buf.binding(),
+                    psi.binding(),
+                ],
+            );
+            s.bind = Some((key, bind));
+        }
+        let rows_per_wg = 64 * self.variant.tm as usize;
+        let groups = col_tiles * r.rows.div_ceil(rows_per_wg) as u32;
+        let (x, y) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &s.bind.as_ref().unwrap().1, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+}
+
+/// Host-side matrix view for the CPU twin: element `(r, c)` is `data[r*stride + offset + c]`.
+#[derive(Clone, Copy)]
+pub struct CpuView<'a> {
+    pub data: &'a [f32],
+    pub stride: usize,
+    pub offset: usize,
+}
+
+/// CPU twin of `shaders/gemm.wgsl` (same operation order, sequential ascending sum).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_cpu(
+    a: CpuView<'_>,
+    rows: usize,
+    b: &[f32],
+    bias: &[f32],
+    k: usize,
+    n: usize,
+    out: &mut [f32],
+    out_stride: usize,
+    out_offset: usize,
+    relu_a: bool,
+    accumulate: bool,
+    residual: Option<CpuView<'_>>,
+) {
+    for r in 0..rows {
+        let arow = &a.data[r * a.stride + a.offset..][..k];
+        for o in 0..n {
+            let mut acc = 0.0f32;
+            for t in 0..k {
+                let av = if relu_a { arow[t].max(0.0) } else { arow[t] };
+                acc += av * b[t * n + o];
+            }
+            let idx = r * out_stride + out_offset + o;
+            let mut v = acc + bias[o];
+            if accumulate {
+                v += out[idx];
+            }
+            if let Some(res) = residual {
+                v += res.data[r * res.stride + res.offset + o];
+            }
+            out[idx] = v;
+        }
+    }
+}

@@ -1,0 +1,73 @@
+//! The network's hyper-parameters (spec `cconv.md` §9.1). The paper's values are the
+//! default; smaller presets change channels, kernel size or radius.
+
+/// Shape of a CConv network in the paper's family.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NetworkConfig {
+    /// Output channels of the layers after the first: the paper's `[32, 64, 64, 3]`.
+    /// The first entry is each of the three first-layer branches' width.
+    pub layer_channels: Vec<usize>,
+    /// `[K_d, K_h, K_w]`.
+    pub kernel_size: [usize; 3],
+    pub particle_radius: f32,
+    /// Filter extent = `radius_scale · 6 · particle_radius` (the ball's diameter).
+    pub radius_scale: f32,
+    /// Time step of one network step (the 50 fps frame).
+    pub dt: f32,
+    pub gravity: [f32; 3],
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            layer_channels: vec![32, 64, 64, 3],
+            kernel_size: [4, 4, 4],
+            particle_radius: 0.025,
+            radius_scale: 1.5,
+            dt: 1.0 / 50.0,
+            gravity: [0.0, -9.81, 0.0],
+        }
+    }
+}
+
+impl NetworkConfig {
+    /// The filter diameter, rounded once to f32 like `np.float32(1.5·6·0.025)`.
+    pub fn filter_extent(&self) -> f32 {
+        (self.radius_scale as f64 * 6.0 * self.particle_radius as f64) as f32
+    }
+
+    /// Search radius: half the extent (0.1125 for the paper).
+    pub fn radius(&self) -> f32 {
+        0.5 * self.filter_extent()
+    }
+
+    /// Spatial cells of one kernel, `K_d·K_h·K_w`.
+    pub fn kernel_cells(&self) -> usize {
+        self.kernel_size.iter().product()
+    }
+
+    /// Every parameter tensor of the network with its shape, in state_dict order.
+    pub fn parameter_shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let [kd, kh, kw] = self.kernel_size;
+        let ch = &self.layer_channels;
+        let mut v = Vec::new();
+        let conv = |v: &mut Vec<(String, Vec<usize>)>, name: &str, cin: usize, cout: usize| {
+            v.push((format!("{name}.kernel"), vec![kd, kh, kw, cin, cout]));
+            v.push((format!("{name}.bias"), vec![cout]));
+        };
+        let dense = |v: &mut Vec<(String, Vec<usize>)>, name: &str, cin: usize, cout: usize| {
+            v.push((format!("{name}.weight"), vec![cout, cin]));
+            v.push((format!("{name}.bias"), vec![cout]));
+        };
+        conv(&mut v, "conv0_fluid", 4, ch[0]);
+        conv(&mut v, "conv0_obstacle", 3, ch[0]);
+        dense(&mut v, "dense0_fluid", 4, ch[0]);
+        let mut cin = 3 * ch[0];
+        for (i, &cout) in ch.iter().enumerate().skip(1) {
+            conv(&mut v, &format!("conv{i}"), cin, cout);
+            dense(&mut v, &format!("dense{i}"), cin, cout);
+            cin = cout;
+        }
+        v
+    }
+}

@@ -1,0 +1,62 @@
+//! CPU twin of one network step ([`crate::Simulator::step`]), built from the layers'
+//! CPU twins and written for clarity, not speed.
+
+use lf_grid::neighbors_cpu;
+use lf_nn::{cconv_forward_cpu, dense_cpu};
+
+use crate::integrate::{correct_cpu, integrate_cpu};
+use crate::network::conv_options;
+use crate::Weights;
+
+/// The result of one step: new positions and velocities, and the fluid neighbour count
+/// of each particle at x* (self excluded).
+pub struct StepCpu {
+    pub x: Vec<[f32; 3]>,
+    pub v: Vec<[f32; 3]>,
+    pub n_fluid_neighbors: Vec<u32>,
+}
+
+fn relu(h: &[f32]) -> Vec<f32> {
+    h.iter().map(|&x| x.max(0.0)).collect()
+}
+
+pub fn step_cpu(w: &Weights, box_pos: &[[f32; 3]], box_normals: &[[f32; 3]], x: &[[f32; 3]], v: &[[f32; 3]]) -> StepCpu {
+    let cfg = &w.config;
+    let ch = &cfg.layer_channels;
+    let n = x.len();
+    let (x_star, v_star) = integrate_cpu(x, v, cfg.dt, cfg.gravity);
+    let radius = cfg.radius();
+    let ff = neighbors_cpu(&x_star, &x_star, radius, true);
+    let bf = neighbors_cpu(box_pos, &x_star, radius, true);
+    let feat0: Vec<f32> = v_star.iter().flat_map(|v| [1.0, v[0], v[1], v[2]]).collect();
+    let normals: Vec<f32> = box_normals.iter().flatten().copied().collect();
+    let conv = |name: &str, cin, cout, inp_pos: &[[f32; 3]], feat: &[f32], csr| {
+        let k = w.get(&format!("{name}.kernel"));
+        cconv_forward_cpu(&conv_options(cfg, cin, cout), inp_pos, feat, &x_star, csr, k, w.get(&format!("{name}.bias")))
+    };
+    let dense = |name: &str, cin, cout, feat: &[f32]| {
+        dense_cpu(feat, n, w.get(&format!("{name}.weight")), w.get(&format!("{name}.bias")), cin, cout, false)
+    };
+    let c0 = ch[0];
+    let obstacle = conv("conv0_obstacle", 3, c0, box_pos, &normals, &bf);
+    let fluid = conv("conv0_fluid", 4, c0, &x_star, &feat0, &ff);
+    let d0 = dense("dense0_fluid", 4, c0, &feat0);
+    let mut h: Vec<f32> = (0..n)
+        .flat_map(|i| [&obstacle, &fluid, &d0].into_iter().flat_map(move |b| b[i * c0..(i + 1) * c0].iter().copied()))
+        .collect();
+    let mut cin = 3 * c0;
+    for (i, &cout) in ch.iter().enumerate().skip(1) {
+        let r = relu(&h);
+        let c = conv(&format!("conv{i}"), cin, cout, &x_star, &r, &ff);
+        let d = dense(&format!("dense{i}"), cin, cout, &r);
+        let mut next: Vec<f32> = c.iter().zip(&d).map(|(a, b)| a + b).collect();
+        if cin == cout {
+            next.iter_mut().zip(&h).for_each(|(y, x)| *y += x);
+        }
+        h = next;
+        cin = cout;
+    }
+    let (x_new, v_new) = correct_cpu(x, &x_star, &h, cfg.dt);
+    let counts = ff.row_splits.windows(2).map(|s| s[1] - s[0]).collect();
+    StepCpu { x: x_new, v: v_new, n_fluid_neighbors: counts }
+}

@@ -1,0 +1,46 @@
+//! The learned simulator of Ummenhofer et al. 2020 ("Lagrangian Fluid Simulation with
+//! Continuous Convolutions"): the explicit integrator, the paper's network assembled
+//! from `lf-nn` layers, and the step loop on the GPU, with a CPU twin of the whole step.
+
+mod config;
+pub mod cpu;
+pub mod integrate;
+mod network;
+pub mod reference;
+mod weights;
+
+pub use config::NetworkConfig;
+pub use network::{Simulator, conv_options};
+pub use weights::{Weights, WeightsError};
+
+use std::fmt;
+
+/// A step that could not run.
+#[derive(Debug)]
+pub enum SimError {
+    Grid(lf_grid::GridError),
+    Search(lf_grid::SearchError),
+}
+
+impl fmt::Display for SimError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SimError::Grid(e) => write!(f, "neighbour grid: {e}"),
+            SimError::Search(e) => write!(f, "neighbour search: {e}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {}
+
+impl From<lf_grid::GridError> for SimError {
+    fn from(e: lf_grid::GridError) -> Self {
+        SimError::Grid(e)
+    }
+}
+
+impl From<lf_grid::SearchError> for SimError {
+    fn from(e: lf_grid::SearchError) -> Self {
+        SimError::Search(e)
+    }
+}

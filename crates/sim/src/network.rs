@@ -1,0 +1,253 @@
+//! The paper's network on the GPU (spec `cconv.md` §9.2), one step per call:
+//! integrate → grid at x* → neighbour lists → layers → correction.
+
+use lf_gpu::{Gpu, GpuBuf};
+use lf_grid::{Grid, NeighborSearch, read_totals};
+use lf_nn::{CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, MatView};
+
+use crate::integrate::{Integrator, IntegratorBuffers};
+use crate::{NetworkConfig, SimError, Weights};
+
+/// The CConv options of every layer of the paper's network, for `cin → cout`.
+pub fn conv_options(config: &NetworkConfig, cin: usize, cout: usize) -> CConvOptions {
+    CConvOptions { extent: config.filter_extent(), kernel_size: config.kernel_size, ..CConvOptions::dlf(cin, cout) }
+}
+
+/// One hidden layer after the first: `conv(relu(h)) + dense(relu(h)) [+ h]`.
+struct Layer {
+    conv: CConvLayer,
+    dense: Dense,
+    channels: usize,
+}
+
+/// Static boundary: points, their normals (the obstacle conv's features) and their grid.
+struct Boundary {
+    positions: GpuBuf<[f32; 4]>,
+    normals: GpuBuf<f32>,
+    grid: Grid,
+    n: usize,
+}
+
+/// Per-particle buffers sized for `n` fluid particles.
+struct Fluid {
+    n: usize,
+    x: GpuBuf<[f32; 4]>,
+    v: GpuBuf<[f32; 4]>,
+    x_star: GpuBuf<[f32; 4]>,
+    /// `F0 = [1, v*]`, `[n, 4]`.
+    feat0: GpuBuf<f32>,
+    /// `h0 = concat(conv0_obstacle, conv0_fluid, dense0_fluid)`, `[n, 3·C0]`.
+    h0: GpuBuf<f32>,
+    /// Outputs of the layers after the first, `[n, channels]` each; the last is the
+    /// position correction before the 1/128 scale.
+    h: Vec<GpuBuf<f32>>,
+    integrator: Integrator,
+}
+
+/// The learned simulator: the paper's network with its state on the GPU.
+pub struct Simulator<'g> {
+    gpu: &'g Gpu,
+    pub config: NetworkConfig,
+    conv0_fluid: CConvLayer,
+    conv0_obstacle: CConvLayer,
+    dense0_fluid: Dense,
+    layers: Vec<Layer>,
+    boundary: Boundary,
+    fluid: Fluid,
+    fluid_grid: Grid,
+    ff: NeighborSearch,
+    bf: NeighborSearch,
+    steps: u64,
+}
+
+fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
+    p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
+}
+
+impl<'g> Simulator<'g> {
+    /// Uploads the weights and the boundary (gridded once) and the initial fluid state.
+    pub fn new(
+        gpu: &'g Gpu,
+        weights: &Weights,
+        boundary_positions: &[[f32; 3]],
+        boundary_normals: &[[f32; 3]],
+        x: &[[f32; 3]],
+        v: &[[f32; 3]],
+    ) -> Result<Self, SimError> {
+        let config = weights.config.clone();
+        let ch = &config.layer_channels;
+        let conv = |name: &str, cin: usize, cout: usize| {
+            CConvLayer::new(
+                gpu,
+                conv_options(&config, cin, cout),
+                weights.get(&format!("{name}.kernel")),
+                weights.get(&format!("{name}.bias")),
+            )
+        };
+        let dense = |name: &str, cin: usize, cout: usize| {
+            Dense::new(gpu, weights.get(&format!("{name}.weight")), weights.get(&format!("{name}.bias")), cin, cout)
+        };
+        let conv0_fluid = conv("conv0_fluid", 4, ch[0]);
+        let conv0_obstacle = conv("conv0_obstacle", 3, ch[0]);
+        let dense0_fluid = dense("dense0_fluid", 4, ch[0]);
+        let mut layers = Vec::new();
+        let mut cin = 3 * ch[0];
+        for (i, &cout) in ch.iter().enumerate().skip(1) {
+            layers.push(Layer {
+                conv: conv(&format!("conv{i}"), cin, cout),
+                dense: dense(&format!("dense{i}"), cin, cout),
+                channels: cout,
+            });
+            cin = cout;
+        }
+        let normals: Vec<f32> = boundary_normals.iter().flatten().copied().collect();
+        let mut boundary = Boundary {
+            positions: gpu.upload("boundary positions", &vec4s(boundary_positions)),
+            normals: gpu.upload("boundary normals", &normals),
+            grid: Grid::new(gpu),
+            n: boundary_positions.len(),
+        };
+        boundary.grid.build(gpu, &boundary.positions, boundary.n, config.radius())?;
+        let fluid = Self::fluid_buffers(gpu, &config, x, v);
+        Ok(Self {
+            gpu,
+            conv0_fluid,
+            conv0_obstacle,
+            dense0_fluid,
+            layers,
+            boundary,
+            fluid,
+            fluid_grid: Grid::new(gpu),
+            ff: NeighborSearch::new(gpu),
+            bf: NeighborSearch::new(gpu),
+            steps: 0,
+            config,
+        })
+    }
+
+    fn fluid_buffers(gpu: &Gpu, config: &NetworkConfig, x: &[[f32; 3]], v: &[[f32; 3]]) -> Fluid {
+        let n = x.len();
+        let c0 = config.layer_channels[0];
+        let x = gpu.upload("x", &vec4s(x));
+        let v = gpu.upload("v", &vec4s(v));
+        let x_star = gpu.zeros("x*", n);
+        let feat0 = gpu.zeros("F0", 4 * n);
+        let h0 = gpu.zeros("h0", 3 * c0 * n);
+        let h: Vec<GpuBuf<f32>> = config.layer_channels[1..].iter().map(|&c| gpu.zeros("h", c * n)).collect();
+        let buffers = IntegratorBuffers {
+            x: &x,
+            v: &v,
+            x_star: &x_star,
+            feat0: &feat0,
+            h: h.last().expect("at least two layers"),
+        };
+        let integrator = Integrator::new(gpu, &buffers, n, config.dt, config.gravity);
+        Fluid { n, x, v, x_star, feat0, h0, h, integrator }
+    }
+
+    /// Replaces the fluid state (particles added by an emitter or removed).
+    pub fn set_fluid(&mut self, x: &[[f32; 3]], v: &[[f32; 3]]) {
+        self.fluid = Self::fluid_buffers(self.gpu, &self.config, x, v);
+    }
+
+    pub fn n_fluid(&self) -> usize {
+        self.fluid.n
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// One network step: x, v ← the network's prediction for the next frame.
+    pub fn step(&mut self) -> Result<(), SimError> {
+        let gpu = self.gpu;
+        let n = self.fluid.n;
+        if n == 0 {
+            self.steps += 1;
+            return Ok(());
+        }
+        let f = &self.fluid;
+        let radius = self.config.radius();
+        // Pass 1: integrate, grid the fluid at x*, count neighbours.
+        let mut enc = gpu.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            f.integrator.record_integrate(&mut pass);
+        }
+        self.fluid_grid.record_build(gpu, &mut enc, &f.x_star, n, radius)?;
+        self.ff.record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
+        self.bf.record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
+        gpu.submit(enc);
+        // The one readback of the step: list lengths, to size the index buffers.
+        read_totals(gpu, &mut [&mut self.ff, &mut self.bf])?;
+
+        // Pass 2: fill the lists, run the layers, correct the positions.
+        let mut enc = gpu.encoder();
+        self.ff.record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
+        self.bf.record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            let c0 = self.config.layer_channels[0];
+            let w0 = 3 * c0;
+            let plain = GemmEpilogue::default();
+            let fluid_lists = |inp_features| CConvInputs {
+                inp_positions: &f.x_star,
+                inp_features,
+                out_positions: &f.x_star,
+                n_out: n,
+                row_splits: self.ff.row_splits(),
+                index: self.ff.index(),
+            };
+            // h0 = concat(obstacle conv, fluid conv, dense): the paper's channel order.
+            let obstacle = CConvInputs {
+                inp_positions: &self.boundary.positions,
+                inp_features: MatView::full(&self.boundary.normals, 3),
+                out_positions: &f.x_star,
+                n_out: n,
+                row_splits: self.bf.row_splits(),
+                index: self.bf.index(),
+            };
+            self.conv0_obstacle.record(gpu, &mut pass, &obstacle, MatView::slice(&f.h0, w0, 0), &plain);
+            let f0 = MatView::full(&f.feat0, 4);
+            self.conv0_fluid.record(gpu, &mut pass, &fluid_lists(f0), MatView::slice(&f.h0, w0, c0), &plain);
+            self.dense0_fluid.record(gpu, &mut pass, f0, n, MatView::slice(&f.h0, w0, 2 * c0), &plain);
+
+            // Then h_{i} = conv(relu(h_{i-1})) + dense(relu(h_{i-1})) [+ h_{i-1}].
+            let (mut prev, mut prev_w): (&GpuBuf<f32>, usize) = (&f.h0, w0);
+            for (l, h) in self.layers.iter_mut().zip(&f.h) {
+                let inp = MatView::full(prev, prev_w);
+                let out = MatView::full(h, l.channels);
+                let relu = GemmEpilogue { relu_a: true, ..Default::default() };
+                l.conv.record(gpu, &mut pass, &fluid_lists(inp), out, &relu);
+                let residual = (prev_w == l.channels).then_some(inp);
+                let sum = GemmEpilogue { relu_a: true, accumulate: true, residual };
+                l.dense.record(gpu, &mut pass, inp, n, out, &sum);
+                prev = h;
+                prev_w = l.channels;
+            }
+            f.integrator.record_correct(&mut pass);
+        }
+        gpu.submit(enc);
+        self.steps += 1;
+        Ok(())
+    }
+
+    pub fn positions(&self) -> Vec<[f32; 3]> {
+        self.gpu.read(&self.fluid.x).iter().map(|p| [p[0], p[1], p[2]]).collect()
+    }
+
+    pub fn velocities(&self) -> Vec<[f32; 3]> {
+        self.gpu.read(&self.fluid.v).iter().map(|p| [p[0], p[1], p[2]]).collect()
+    }
+
+    /// Fluid neighbours of each particle at x* of the last step (self excluded): the `n`
+    /// of the paper's importance weight.
+    pub fn fluid_neighbor_counts(&self) -> Vec<u32> {
+        let rs = self.gpu.read_range(self.ff.row_splits(), 0, self.fluid.n + 1);
+        rs.windows(2).map(|w| w[1] - w[0]).collect()
+    }
+
+    pub fn gpu(&self) -> &'g Gpu {
+        self.gpu
+    }
+}

@@ -1,0 +1,119 @@
+//! The Open3D reference rollouts (`fixtures/dlf/dlf_rollout_*.safetensors`) and the
+//! paper's rollout metric.
+
+use std::path::Path;
+
+use crate::WeightsError;
+
+/// A rollout of the pretrained network computed by Open3D's own ops.
+pub struct RolloutFixture {
+    pub fluid_positions0: Vec<[f32; 3]>,
+    pub fluid_velocities0: Vec<[f32; 3]>,
+    pub box_positions: Vec<[f32; 3]>,
+    pub box_normals: Vec<[f32; 3]>,
+    /// `trajectory[k]` are the positions after `trajectory_steps[k]` steps.
+    pub trajectory: Vec<Vec<[f32; 3]>>,
+    pub trajectory_steps: Vec<i32>,
+    pub n_fluid_neighbors_step1: Vec<f32>,
+}
+
+fn err(path: &Path, name: &str, message: impl Into<String>) -> WeightsError {
+    WeightsError::Tensor { path: path.to_owned(), name: name.into(), message: message.into() }
+}
+
+/// Reads one tensor as rows of `D` values.
+pub fn rows<T: bytemuck::Pod, const D: usize>(
+    st: &safetensors::SafeTensors<'_>,
+    path: &Path,
+    name: &str,
+) -> Result<Vec<[T; D]>, WeightsError> {
+    let view = st.tensor(name).map_err(|_| err(path, name, "missing"))?;
+    let flat: Vec<T> = bytemuck::pod_collect_to_vec(view.data());
+    if flat.len() % D != 0 {
+        return Err(err(path, name, format!("expected rows of {D}, found shape {:?}", view.shape())));
+    }
+    Ok(flat.chunks_exact(D).map(|c| std::array::from_fn(|i| c[i])).collect())
+}
+
+impl RolloutFixture {
+    pub fn load(path: &Path) -> Result<Self, WeightsError> {
+        let bytes = std::fs::read(path)
+            .map_err(|e| WeightsError::Io { path: path.to_owned(), message: e.to_string() })?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| WeightsError::Format { path: path.to_owned(), message: e.to_string() })?;
+        let traj: Vec<[f32; 3]> = rows(&st, path, "trajectory")?;
+        let steps: Vec<[i32; 1]> = rows(&st, path, "trajectory_steps")?;
+        let n = traj.len() / steps.len().max(1);
+        Ok(Self {
+            fluid_positions0: rows(&st, path, "fluid_positions0")?,
+            fluid_velocities0: rows(&st, path, "fluid_velocities0")?,
+            box_positions: rows(&st, path, "box_positions")?,
+            box_normals: rows(&st, path, "box_normals")?,
+            trajectory: traj.chunks(n.max(1)).map(|c| c.to_vec()).collect(),
+            trajectory_steps: steps.into_iter().map(|[s]| s).collect(),
+            n_fluid_neighbors_step1: rows::<f32, 1>(&st, path, "n_fluid_neighbors_step1")?
+                .into_iter()
+                .map(|[c]| c)
+                .collect(),
+        })
+    }
+}
+
+/// Largest per-particle distance between two equally ordered point sets.
+pub fn max_position_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+        .fold(0.0, f32::max)
+}
+
+/// The paper's rollout metric: the mean over `reference` particles of the distance to the
+/// nearest `predicted` particle (order-free, so it suits chaotic late frames).
+pub fn mean_nearest_distance(reference: &[[f32; 3]], predicted: &[[f32; 3]]) -> f64 {
+    if reference.is_empty() || predicted.is_empty() {
+        return f64::NAN;
+    }
+    // A grid of cell 0.05 m over `predicted`; search rings outward until the ring's
+    // inner distance exceeds the best found.
+    let cell = 0.05f64;
+    let key = |p: &[f32; 3]| p.map(|c| (c as f64 / cell).floor() as i64);
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
+    for (j, p) in predicted.iter().enumerate() {
+        grid.entry(key(p)).or_default().push(j);
+    }
+    let mut total = 0.0;
+    for p in reference {
+        let k = key(p);
+        let mut best = f64::INFINITY;
+        for ring in 0i64.. {
+            if (ring - 1).max(0) as f64 * cell > best.sqrt() || ring > 200 {
+                break;
+            }
+            for dx in -ring..=ring {
+                for dy in -ring..=ring {
+                    for dz in -ring..=ring {
+                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
+                            continue;
+                        }
+                        if let Some(js) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            for &j in js {
+                                let q = predicted[j];
+                                let d2 = (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum::<f64>();
+                                best = best.min(d2);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        if best.is_infinite() {
+            // Farther than 200 cells: fall back to brute force.
+            best = predicted
+                .iter()
+                .map(|q| (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum::<f64>())
+                .fold(f64::INFINITY, f64::min);
+        }
+        total += best.sqrt();
+    }
+    total / reference.len() as f64
+}

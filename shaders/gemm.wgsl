@@ -1,0 +1,103 @@
+// out[r, o] = (acc / ψ_r)^[normalize] + bias[o], acc = Σ_{t ascending} relu?(A[r, t]) · B[t, o]
+// then optionally out_old + (...) (accumulate) and + residual[r, o].
+// Barrier-free register tiling for software adapters (lavapipe runs invocations as SIMD
+// lanes and pays heavily for barriers): each invocation owns TM rows × TNV·4 columns.
+// The column tile comes from the workgroup id, so B and bias loads are uniform across
+// lanes (one scalar load, broadcast); lanes differ only in their A rows.
+// No split-K: each output is one sequential sum over ascending t, like the reference.
+
+const TM: u32 = 4u;
+const TNV: u32 = 2u;
+
+struct Params {
+    m: u32,          // rows in this dispatch
+    k: u32,          // reduction length
+    n: u32,          // output columns
+    nv4: u32,        // B / bias row length in vec4 (n padded to 4·TNV by the host)
+    a_stride: u32,
+    a_offset: u32,
+    a_row0: u32,
+    out_stride: u32,
+    out_offset: u32,
+    out_row0: u32,   // also the residual's row origin
+    res_stride: u32,
+    res_offset: u32,
+    flags: u32,      // 1 relu on A, 2 accumulate, 4 residual, 8 divide by psi
+    col_tiles: u32,
+    relu_floor: f32, // 0 with relu, else the lowest f32 so max() is the identity
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> P: Params;
+@group(0) @binding(1) var<storage, read> a: array<f32>;
+@group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(5) var<storage, read> residual: array<f32>;
+@group(0) @binding(6) var<storage, read> psi: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lane: u32) {
+    let wg = wid.x + wid.y * nwg.x;
+    let ct = wg % P.col_tiles;
+    let rb = wg / P.col_tiles;
+    let row_base = rb * 64u * TM + lane;
+    if (row_base >= P.m + 64u * TM) { return; }
+
+    var abase: array<u32, TM>;
+    for (var r = 0u; r < TM; r++) {
+        let row = min(row_base + r * 64u, P.m - 1u);
+        abase[r] = (P.a_row0 + row) * P.a_stride + P.a_offset;
+    }
+    let bcol = ct * TNV;
+    var acc: array<vec4<f32>, TM * TNV>;
+    for (var i = 0u; i < TM * TNV; i++) { acc[i] = vec4<f32>(0.0); }
+    let lo = P.relu_floor;
+
+    let k4 = P.k & ~3u;
+    var t = 0u;
+    for (; t < k4; t += 4u) {
+        for (var u = 0u; u < 4u; u++) {
+            let brow = (t + u) * P.nv4 + bcol;
+            var bv: array<vec4<f32>, TNV>;
+            for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
+            for (var r = 0u; r < TM; r++) {
+                let av = max(a[abase[r] + t + u], lo);
+                for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
+            }
+        }
+    }
+    for (; t < P.k; t++) {
+        let brow = t * P.nv4 + bcol;
+        var bv: array<vec4<f32>, TNV>;
+        for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
+        for (var r = 0u; r < TM; r++) {
+            let av = max(a[abase[r] + t], lo);
+            for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
+        }
+    }
+
+    for (var r = 0u; r < TM; r++) {
+        let row = row_base + r * 64u;
+        if (row >= P.m) { continue; }
+        let grow = P.out_row0 + row;
+        var p = 1.0;
+        var divide = false;
+        if ((P.flags & 8u) != 0u) { p = psi[row]; divide = p != 0.0; }
+        for (var v = 0u; v < TNV; v++) {
+            let bsv = bias[bcol + v];
+            for (var e = 0u; e < 4u; e++) {
+                let col = (bcol + v) * 4u + e;
+                if (col >= P.n) { continue; }
+                var val = acc[r * TNV + v][e];
+                if (divide) { val = val / p; }
+                val = val + bsv[e];
+                let idx = grow * P.out_stride + P.out_offset + col;
+                if ((P.flags & 2u) != 0u) { val = out[idx] + val; }
+                if ((P.flags & 4u) != 0u) { val = val + residual[grow * P.res_stride + P.res_offset + col]; }
+                out[idx] = val;
+            }
+        }
+    }
+}
