@@ -33,7 +33,15 @@ struct Params {
 @group(0) @binding(3) var<storage, read> out_pos: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(5) var<storage, read> nbr_index: array<u32>;
+//COL_BEGIN scalar column access (any C_in); the vec4 variant (C_in % 4 == 0) replaces it
 @group(0) @binding(6) var<storage, read_write> columns: array<f32>;
+fn col_zero(ci: u32, nc: u32) {
+    for (var e = 0u; e < nc; e++) { columns[ci + e] = 0.0; }
+}
+fn col_add(ci: u32, nc: u32, w: f32, f: vec4<f32>) {
+    for (var e = 0u; e < nc; e++) { columns[ci + e] = columns[ci + e] + w * f[e]; }
+}
+//COL_END
 @group(0) @binding(7) var<storage, read_write> psi: array<f32>;
 
 const C4PI: f32 = 1.2732394933700562;
@@ -114,9 +122,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let kk = P.kw * P.kh * P.kd;
     let cbase = i * P.col_len + c0;
 
-    for (var s = 0u; s < kk; s++) {
-        for (var e = 0u; e < nc; e++) { columns[cbase + s * cin + e] = 0.0; }
-    }
+    for (var s = 0u; s < kk; s++) { col_zero(cbase + s * cin, nc); }
 
     let y = out_pos[gi].xyz;
     let begin = row_splits[gi];
@@ -156,10 +162,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             let iy = clamp(i32(round_half_away(u.y)), 0, km.y);
             let iz = clamp(i32(round_half_away(u.z)), 0, km.z);
             let s = (u32(iz) * P.kh + u32(iy)) * P.kw + u32(ix);
-            for (var e = 0u; e < nc; e++) {
-                let ci = cbase + s * cin + e;
-                columns[ci] = columns[ci] + 1.0 * f[e];
-            }
+            col_add(cbase + s * cin, nc, 1.0, f);
             continue;
         }
 
@@ -195,10 +198,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
                 if (!inside) { w = 0.0; s = 0u; }
             }
             // Coincident clamped corners are accumulated separately, as in the op.
-            for (var e = 0u; e < nc; e++) {
-                let ci = cbase + s * cin + e;
-                columns[ci] = columns[ci] + w * f[e];
-            }
+            col_add(cbase + s * cin, nc, w, f);
         }
     }
 

@@ -29,7 +29,11 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
+//A_BEGIN scalar A loads (any stride); the vec4 variant replaces this block
 @group(0) @binding(1) var<storage, read> a: array<f32>;
+fn load_a4(i: u32) -> vec4<f32> { return vec4<f32>(a[i], a[i + 1u], a[i + 2u], a[i + 3u]); }
+fn load_a1(i: u32) -> f32 { return a[i]; }
+//A_END
 @group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
@@ -58,13 +62,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let k4 = P.k & ~3u;
     var t = 0u;
     for (; t < k4; t += 4u) {
+        var av: array<vec4<f32>, TM>;
+        for (var r = 0u; r < TM; r++) { av[r] = max(load_a4(abase[r] + t), vec4<f32>(lo)); }
         for (var u = 0u; u < 4u; u++) {
             let brow = (t + u) * P.nv4 + bcol;
             var bv: array<vec4<f32>, TNV>;
             for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
             for (var r = 0u; r < TM; r++) {
-                let av = max(a[abase[r] + t + u], lo);
-                for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
+                for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av[r][u] * bv[v]; }
             }
         }
     }
@@ -73,7 +78,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         var bv: array<vec4<f32>, TNV>;
         for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
         for (var r = 0u; r < TM; r++) {
-            let av = max(a[abase[r] + t], lo);
+            let av = max(load_a1(abase[r] + t), lo);
             for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
         }
     }

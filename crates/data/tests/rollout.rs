@@ -361,3 +361,26 @@ fn missing_topic_lists_the_topics_present() {
         "{msg}"
     );
 }
+
+#[test]
+fn every_truncation_is_an_error_not_a_partial_read() {
+    let dir = Scratch::new("cuts");
+    let path = dir.path("rollout.mcap");
+    write_rollout(&path, &mut Rng(8), 3, 50);
+    let bytes = fs::read(&path).unwrap();
+    let cut = dir.path("cut.mcap");
+    for len in (0..bytes.len())
+        .step_by(bytes.len() / 40)
+        .chain([bytes.len() - 1])
+    {
+        fs::write(&cut, &bytes[..len]).unwrap();
+        for err in [
+            read_point_clouds(&cut, FLUID_TOPIC)
+                .map(|_| ())
+                .unwrap_err(),
+            read_metadata(&cut).map(|_| ()).unwrap_err(),
+        ] {
+            assert!(err.to_string().contains("cut.mcap"), "cut at {len}: {err}");
+        }
+    }
+}

@@ -13,7 +13,10 @@ pub(crate) fn bind_at(
 ) -> wgpu::BindGroup {
     let entries: Vec<wgpu::BindGroupEntry<'_>> = entries
         .iter()
-        .map(|(binding, resource)| wgpu::BindGroupEntry { binding: *binding, resource: resource.clone() })
+        .map(|(binding, resource)| wgpu::BindGroupEntry {
+            binding: *binding,
+            resource: resource.clone(),
+        })
         .collect();
     gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: None,
@@ -31,7 +34,11 @@ pub(crate) struct BindCache {
 }
 
 impl BindCache {
-    pub(crate) fn get(&mut self, key: &[&wgpu::Buffer], make: impl FnOnce() -> Vec<wgpu::BindGroup>) -> &[wgpu::BindGroup] {
+    pub(crate) fn get(
+        &mut self,
+        key: &[&wgpu::Buffer],
+        make: impl FnOnce() -> Vec<wgpu::BindGroup>,
+    ) -> &[wgpu::BindGroup] {
         let same = self.key.len() == key.len() && self.key.iter().zip(key).all(|(a, b)| a == *b);
         if !same || self.groups.is_empty() {
             self.groups = make();
@@ -43,7 +50,12 @@ impl BindCache {
 
 /// Makes `buf` hold at least `needed` elements, growing by ×1.5 so a slowly rising size
 /// reallocates rarely. Returns true when it reallocated (contents are not kept).
-pub(crate) fn ensure_len<T: Pod>(gpu: &Gpu, buf: &mut GpuBuf<T>, needed: usize, label: &str) -> bool {
+pub(crate) fn ensure_len<T: Pod>(
+    gpu: &Gpu,
+    buf: &mut GpuBuf<T>,
+    needed: usize,
+    label: &str,
+) -> bool {
     if buf.len >= needed {
         return false;
     }

@@ -21,7 +21,9 @@ pub fn cell_of(p: [f32; 3], inv_cell: f32) -> [i32; 3] {
 /// keeps bits of all three coordinates.
 pub fn cell_hash(c: [i32; 3]) -> u32 {
     let u = c.map(|v| v as u32);
-    let mut h = u[0].wrapping_mul(73_856_093) ^ u[1].wrapping_mul(19_349_663) ^ u[2].wrapping_mul(83_492_791);
+    let mut h = u[0].wrapping_mul(73_856_093)
+        ^ u[1].wrapping_mul(19_349_663)
+        ^ u[2].wrapping_mul(83_492_791);
     h = (h ^ (h >> 16)).wrapping_mul(0x7feb_352d);
     h ^ (h >> 15)
 }

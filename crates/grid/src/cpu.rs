@@ -27,9 +27,17 @@ pub fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
 
 /// All `j` with `‖points[j] − queries[i]‖² ≤ fl(radius²)`, in ascending `j`. With
 /// `ignore_query_points`, points whose coordinates equal the query's exactly are dropped.
-pub fn neighbors_cpu(points: &[[f32; 3]], queries: &[[f32; 3]], radius: f32, ignore_query_points: bool) -> Csr {
+pub fn neighbors_cpu(
+    points: &[[f32; 3]],
+    queries: &[[f32; 3]],
+    radius: f32,
+    ignore_query_points: bool,
+) -> Csr {
     let r2 = radius * radius;
-    let mut csr = Csr { row_splits: vec![0], index: Vec::new() };
+    let mut csr = Csr {
+        row_splits: vec![0],
+        index: Vec::new(),
+    };
     for q in queries {
         for (j, p) in points.iter().enumerate() {
             if ignore_query_points && p == q {
@@ -85,5 +93,8 @@ pub fn counting_sort_cpu(points: &[[f32; 3]], radius: f32) -> SortedCells {
         sorted_index[fill[b] as usize] = j as u32;
         fill[b] += 1;
     }
-    SortedCells { cell_start, sorted_index }
+    SortedCells {
+        cell_start,
+        sorted_index,
+    }
 }

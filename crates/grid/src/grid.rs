@@ -82,7 +82,10 @@ impl Grid {
             return Err(GridError::InvalidRadius(radius));
         }
         if n > positions.len {
-            return Err(GridError::TooFewPositions { n, len: positions.len });
+            return Err(GridError::TooFewPositions {
+                n,
+                len: positions.len,
+            });
         }
         if n > u32::MAX as usize / 2 {
             return Err(GridError::TooManyPoints(n));
@@ -106,40 +109,90 @@ impl Grid {
         let histogram = gpu.pipeline(&SHADER, "histogram");
         let scatter = gpu.pipeline(&SHADER, "scatter");
         let sort_buckets = gpu.pipeline(&SHADER, "sort_buckets");
-        let key = [&positions.buffer, &self.cell_start.buffer, &self.rank.buffer, &self.sorted_index.buffer, &self.sorted_pos.buffer];
-        let (cell_start, rank, sorted_index, sorted_pos, uniform) =
-            (&self.cell_start, &self.rank, &self.sorted_index, &self.sorted_pos, &self.params);
+        let key = [
+            &positions.buffer,
+            &self.cell_start.buffer,
+            &self.rank.buffer,
+            &self.sorted_index.buffer,
+            &self.sorted_pos.buffer,
+        ];
+        let (cell_start, rank, sorted_index, sorted_pos, uniform) = (
+            &self.cell_start,
+            &self.rank,
+            &self.sorted_index,
+            &self.sorted_pos,
+            &self.params,
+        );
         let groups = self.binds.get(&key, || {
             let u = || uniform.as_entire_binding();
             vec![
-                bind_at(gpu, &histogram, &[(0, positions.binding()), (1, cell_start.binding()), (2, rank.binding()), (5, u())]),
+                bind_at(
+                    gpu,
+                    &histogram,
+                    &[
+                        (0, positions.binding()),
+                        (1, cell_start.binding()),
+                        (2, rank.binding()),
+                        (5, u()),
+                    ],
+                ),
                 bind_at(
                     gpu,
                     &scatter,
-                    &[(0, positions.binding()), (1, cell_start.binding()), (2, rank.binding()), (3, sorted_index.binding()), (5, u())],
+                    &[
+                        (0, positions.binding()),
+                        (1, cell_start.binding()),
+                        (2, rank.binding()),
+                        (3, sorted_index.binding()),
+                        (5, u()),
+                    ],
                 ),
                 bind_at(
                     gpu,
                     &sort_buckets,
-                    &[(0, positions.binding()), (1, cell_start.binding()), (3, sorted_index.binding()), (4, sorted_pos.binding()), (5, u())],
+                    &[
+                        (0, positions.binding()),
+                        (1, cell_start.binding()),
+                        (3, sorted_index.binding()),
+                        (4, sorted_pos.binding()),
+                        (5, u()),
+                    ],
                 ),
             ]
         });
 
         encoder.clear_buffer(&self.cell_start.buffer, 0, Some((table_size * 4) as u64));
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("grid histogram"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("grid histogram"),
+                timestamp_writes: None,
+            });
             dispatch(&mut pass, &histogram, &groups[0], n as u32);
         }
         self.scan.record(gpu, encoder, &self.cell_start, table_size);
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("grid sort"), timestamp_writes: None });
-        dispatch(&mut pass, &scatter, &groups[1], n as u32);
+        {
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("grid scatter"),
+                timestamp_writes: None,
+            });
+            dispatch(&mut pass, &scatter, &groups[1], n as u32);
+        }
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("grid sort"),
+            timestamp_writes: None,
+        });
         dispatch(&mut pass, &sort_buckets, &groups[2], table_size as u32);
         Ok(())
     }
 
     /// Builds and submits (no readback, no wait).
-    pub fn build(&mut self, gpu: &Gpu, positions: &GpuBuf<[f32; 4]>, n: usize, radius: f32) -> Result<(), GridError> {
+    pub fn build(
+        &mut self,
+        gpu: &Gpu,
+        positions: &GpuBuf<[f32; 4]>,
+        n: usize,
+        radius: f32,
+    ) -> Result<(), GridError> {
         let mut encoder = gpu.encoder();
         self.record_build(gpu, &mut encoder, positions, n, radius)?;
         gpu.submit(encoder);

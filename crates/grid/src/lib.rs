@@ -40,7 +40,10 @@ pub enum GridError {
     /// The radius (cell edge) must be finite and positive.
     InvalidRadius(f32),
     /// `n` points asked for but the positions buffer holds `len`.
-    TooFewPositions { n: usize, len: usize },
+    TooFewPositions {
+        n: usize,
+        len: usize,
+    },
     TooManyPoints(usize),
 }
 
@@ -48,8 +51,13 @@ impl fmt::Display for GridError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             GridError::InvalidRadius(r) => write!(f, "grid radius must be finite and > 0, got {r}"),
-            GridError::TooFewPositions { n, len } => write!(f, "grid build of {n} points from a positions buffer of {len}"),
-            GridError::TooManyPoints(n) => write!(f, "grid build of {n} points exceeds the u32 index range"),
+            GridError::TooFewPositions { n, len } => write!(
+                f,
+                "grid build of {n} points from a positions buffer of {len}"
+            ),
+            GridError::TooManyPoints(n) => {
+                write!(f, "grid build of {n} points exceeds the u32 index range")
+            }
         }
     }
 }
@@ -59,7 +67,10 @@ impl std::error::Error for GridError {}
 /// A neighbour search used out of order or with inputs it cannot support.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SearchError {
-    TooFewQueries { n: usize, len: usize },
+    TooFewQueries {
+        n: usize,
+        len: usize,
+    },
     TooManyQueries(usize),
     /// `read_total` before `record_count`.
     NotCounted,
@@ -74,11 +85,20 @@ pub enum SearchError {
 impl fmt::Display for SearchError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SearchError::TooFewQueries { n, len } => write!(f, "search of {n} queries from a buffer of {len}"),
-            SearchError::TooManyQueries(n) => write!(f, "search of {n} queries exceeds the u32 index range"),
+            SearchError::TooFewQueries { n, len } => {
+                write!(f, "search of {n} queries from a buffer of {len}")
+            }
+            SearchError::TooManyQueries(n) => {
+                write!(f, "search of {n} queries exceeds the u32 index range")
+            }
             SearchError::NotCounted => write!(f, "neighbour total read before record_count"),
-            SearchError::TotalNotRead => write!(f, "record_fill before the neighbour total was read (read_total)"),
-            SearchError::QueriesChanged => write!(f, "record_fill with another query buffer than record_count"),
+            SearchError::TotalNotRead => write!(
+                f,
+                "record_fill before the neighbour total was read (read_total)"
+            ),
+            SearchError::QueriesChanged => {
+                write!(f, "record_fill with another query buffer than record_count")
+            }
             SearchError::Readback(e) => write!(f, "reading the neighbour total back failed: {e}"),
         }
     }

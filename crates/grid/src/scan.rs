@@ -43,13 +43,27 @@ pub struct Scan {
 
 impl Scan {
     pub fn new(gpu: &Gpu) -> Self {
-        Self { levels: Vec::new(), dummy: gpu.zeros("scan dummy", 1), binds: BindCache::default() }
+        Self {
+            levels: Vec::new(),
+            dummy: gpu.zeros("scan dummy", 1),
+            binds: BindCache::default(),
+        }
     }
 
     /// Records the in-place exclusive scan of `data[0..n]` into `encoder`; afterwards
     /// `data[i] = Σ_{k<i} data_in[k]` for `i ≤ n`. `data` must hold at least n + 1 elements.
-    pub fn record(&mut self, gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, data: &GpuBuf<u32>, n: usize) {
-        assert!(data.len > n, "scan of {n} elements needs a buffer of n + 1, got {}", data.len);
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        data: &GpuBuf<u32>,
+        n: usize,
+    ) {
+        assert!(
+            data.len > n,
+            "scan of {n} elements needs a buffer of n + 1, got {}",
+            data.len
+        );
         // sizes[l] = elements scanned at level l; the last level fits one invocation.
         let mut sizes = vec![n];
         while *sizes.last().expect("sizes starts non-empty") > CHUNK {
@@ -59,7 +73,10 @@ impl Scan {
         let depth = sizes.len() - 1;
         while self.levels.len() < sizes.len() {
             let zero = ScanParams::zeroed();
-            self.levels.push(Level { params: gpu.uniform("scan params", &zero), sums: gpu.zeros("scan sums", 1) });
+            self.levels.push(Level {
+                params: gpu.uniform("scan params", &zero),
+                sums: gpu.zeros("scan sums", 1),
+            });
         }
         for (l, &size) in sizes.iter().enumerate() {
             let last = l == depth;
@@ -67,7 +84,12 @@ impl Scan {
             if !last {
                 ensure_len(gpu, &mut self.levels[l].sums, chunks + 1, "scan sums");
             }
-            let params = ScanParams { n: size as u32, chunks: chunks as u32, has_offsets: (!last) as u32, _pad: 0 };
+            let params = ScanParams {
+                n: size as u32,
+                chunks: chunks as u32,
+                has_offsets: (!last) as u32,
+                _pad: 0,
+            };
             write_uniform(gpu, &self.levels[l].params, &params);
         }
 
@@ -83,19 +105,35 @@ impl Scan {
             for l in 0..=depth {
                 let data_l = if l == 0 { data } else { &levels[l - 1].sums };
                 let sums_l = if l == depth { dummy } else { &levels[l].sums };
-                let res = [data_l.binding(), sums_l.binding(), levels[l].params.as_entire_binding()];
+                let res = [
+                    data_l.binding(),
+                    sums_l.binding(),
+                    levels[l].params.as_entire_binding(),
+                ];
                 groups.push(gpu.bind(&reduce, &res));
                 groups.push(gpu.bind(&downsweep, &res));
             }
             groups
         });
 
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("scan"), timestamp_writes: None });
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("scan"),
+            timestamp_writes: None,
+        });
         for l in 0..depth {
-            dispatch(&mut pass, &reduce, &groups[2 * l], sizes[l].div_ceil(CHUNK) as u32);
+            dispatch(
+                &mut pass,
+                &reduce,
+                &groups[2 * l],
+                sizes[l].div_ceil(CHUNK) as u32,
+            );
         }
         for l in (0..=depth).rev() {
-            let chunks = if l == depth { 1 } else { sizes[l].div_ceil(CHUNK) };
+            let chunks = if l == depth {
+                1
+            } else {
+                sizes[l].div_ceil(CHUNK)
+            };
             dispatch(&mut pass, &downsweep, &groups[2 * l + 1], chunks as u32);
         }
     }

@@ -42,9 +42,13 @@ struct QueryParams {
 enum Stage {
     Idle,
     /// `count` recorded; the total is in `staging` once the encoder is submitted.
-    Counted { queries: wgpu::Buffer },
+    Counted {
+        queries: wgpu::Buffer,
+    },
     /// Total read back and `index` sized; `fill` may be recorded.
-    Sized { queries: wgpu::Buffer },
+    Sized {
+        queries: wgpu::Buffer,
+    },
     Filled,
 }
 
@@ -96,14 +100,22 @@ impl NeighborSearch {
         ignore_query_points: bool,
     ) -> Result<(), SearchError> {
         if n_queries > queries.len {
-            return Err(SearchError::TooFewQueries { n: n_queries, len: queries.len });
+            return Err(SearchError::TooFewQueries {
+                n: n_queries,
+                len: queries.len,
+            });
         }
         if n_queries >= u32::MAX as usize / 2 {
             return Err(SearchError::TooManyQueries(n_queries));
         }
         let radius = grid.radius();
         self.n_queries = n_queries;
-        ensure_len(gpu, &mut self.row_splits, n_queries + 1, "neighbors row_splits");
+        ensure_len(
+            gpu,
+            &mut self.row_splits,
+            n_queries + 1,
+            "neighbors row_splits",
+        );
         let params = QueryParams {
             n_queries: n_queries as u32,
             table_mask: (grid.table_size() - 1) as u32,
@@ -118,12 +130,23 @@ impl NeighborSearch {
         let count = gpu.pipeline(&SHADER, "count");
         let groups = self.bind_groups(gpu, grid, queries);
         {
-            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("neighbors count"), timestamp_writes: None });
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("neighbors count"),
+                timestamp_writes: None,
+            });
             dispatch(&mut pass, &count, &groups[0], n_queries as u32);
         }
         self.scan.record(gpu, encoder, &self.row_splits, n_queries);
-        encoder.copy_buffer_to_buffer(&self.row_splits.buffer, (n_queries * 4) as u64, &self.staging, 0, 4);
-        self.stage = Stage::Counted { queries: queries.buffer.clone() };
+        encoder.copy_buffer_to_buffer(
+            &self.row_splits.buffer,
+            (n_queries * 4) as u64,
+            &self.staging,
+            0,
+            4,
+        );
+        self.stage = Stage::Counted {
+            queries: queries.buffer.clone(),
+        };
         Ok(())
     }
 
@@ -136,7 +159,13 @@ impl NeighborSearch {
 
     /// Pass 2: records the fill of `index`. Needs the total (`read_total`) and the same
     /// grid and query buffer as the count pass.
-    pub fn record_fill(&mut self, gpu: &Gpu, encoder: &mut wgpu::CommandEncoder, grid: &Grid, queries: &GpuBuf<[f32; 4]>) -> Result<(), SearchError> {
+    pub fn record_fill(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        grid: &Grid,
+        queries: &GpuBuf<[f32; 4]>,
+    ) -> Result<(), SearchError> {
         match &self.stage {
             Stage::Sized { queries: q } if *q == queries.buffer => {}
             Stage::Sized { .. } => return Err(SearchError::QueriesChanged),
@@ -145,7 +174,10 @@ impl NeighborSearch {
         let fill = gpu.pipeline(&SHADER, "fill");
         let n_queries = self.n_queries as u32;
         let groups = self.bind_groups(gpu, grid, queries);
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("neighbors fill"), timestamp_writes: None });
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("neighbors fill"),
+            timestamp_writes: None,
+        });
         dispatch(&mut pass, &fill, &groups[1], n_queries);
         self.stage = Stage::Filled;
         Ok(())
@@ -161,7 +193,14 @@ impl NeighborSearch {
         ignore_query_points: bool,
     ) -> Result<u32, SearchError> {
         let mut encoder = gpu.encoder();
-        self.record_count(gpu, &mut encoder, grid, queries, n_queries, ignore_query_points)?;
+        self.record_count(
+            gpu,
+            &mut encoder,
+            grid,
+            queries,
+            n_queries,
+            ignore_query_points,
+        )?;
         gpu.submit(encoder);
         self.read_total(gpu)?;
         let mut encoder = gpu.encoder();
@@ -170,7 +209,12 @@ impl NeighborSearch {
         Ok(self.total)
     }
 
-    fn bind_groups(&mut self, gpu: &Gpu, grid: &Grid, queries: &GpuBuf<[f32; 4]>) -> &[wgpu::BindGroup] {
+    fn bind_groups(
+        &mut self,
+        gpu: &Gpu,
+        grid: &Grid,
+        queries: &GpuBuf<[f32; 4]>,
+    ) -> &[wgpu::BindGroup] {
         let count = gpu.pipeline(&SHADER, "count");
         let fill = gpu.pipeline(&SHADER, "fill");
         let key = [
@@ -194,7 +238,10 @@ impl NeighborSearch {
                     (6, params.as_entire_binding()),
                 ]
             };
-            vec![bind_at(gpu, &count, &entries()), bind_at(gpu, &fill, &entries())]
+            vec![
+                bind_at(gpu, &count, &entries()),
+                bind_at(gpu, &fill, &entries()),
+            ]
         })
     }
 
@@ -246,7 +293,10 @@ fn live_binding(buf: &GpuBuf<u32>, len: usize) -> wgpu::BindingResource<'_> {
 /// Reads the totals of several counted searches with one wait (e.g. fluid→fluid and
 /// boundary→fluid counted in one encoder), growing each `index` as needed.
 pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<(), SearchError> {
-    if searches.iter().any(|s| !matches!(s.stage, Stage::Counted { .. })) {
+    if searches
+        .iter()
+        .any(|s| !matches!(s.stage, Stage::Counted { .. }))
+    {
         return Err(SearchError::NotCounted);
     }
     let results: Vec<Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>> = searches
@@ -254,15 +304,19 @@ pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<()
         .map(|s| {
             let slot = Arc::new(Mutex::new(None));
             let done = slot.clone();
-            s.staging.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-                *done.lock().expect("map callback lock") = Some(r);
-            });
+            s.staging
+                .slice(..)
+                .map_async(wgpu::MapMode::Read, move |r| {
+                    *done.lock().expect("map callback lock") = Some(r);
+                });
             slot
         })
         .collect();
     gpu.wait();
     for (s, result) in searches.iter_mut().zip(results) {
-        let Stage::Counted { queries } = &s.stage else { unreachable!("checked above") };
+        let Stage::Counted { queries } = &s.stage else {
+            unreachable!("checked above")
+        };
         let queries = queries.clone();
         match result.lock().expect("map callback lock").take() {
             Some(Ok(())) => {}
@@ -270,7 +324,11 @@ pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<()
             None => return Err(SearchError::Readback("map did not complete".into())),
         }
         let total = {
-            let view = s.staging.slice(..).get_mapped_range().map_err(|e| SearchError::Readback(e.to_string()))?;
+            let view = s
+                .staging
+                .slice(..)
+                .get_mapped_range()
+                .map_err(|e| SearchError::Readback(e.to_string()))?;
             u32::from_le_bytes([view[0], view[1], view[2], view[3]])
         };
         s.staging.unmap();

@@ -18,8 +18,46 @@ fn random_fluid_block() {
     let pts = fluid_block(&mut rng, [16, 16, 16], [0.1, -0.3, 0.7]);
     let csr = check(&pts, &pts, true);
     let mean = csr.index.len() as f32 / pts.len() as f32;
-    assert!((25.0..70.0).contains(&mean), "fluid-like density expected, mean neighbours {mean}");
+    assert!(
+        (25.0..70.0).contains(&mean),
+        "fluid-like density expected, mean neighbours {mean}"
+    );
     check(&pts, &pts, false);
+    assert_eq!(csr, documented_order(&pts, &pts, true), "row order");
+}
+
+/// The order the GPU promises within a row: cells of [cell_of(q − reach), cell_of(q + reach)]
+/// by (z, y, x) ascending, ascending point index within a cell.
+fn documented_order(points: &[[f32; 3]], queries: &[[f32; 3]], ignore: bool) -> lf_grid::Csr {
+    use lf_grid::cell::{cell_of, inv_cell_for, reach_for};
+    let inv = inv_cell_for(RADIUS);
+    let mut cells: std::collections::HashMap<[i32; 3], Vec<u32>> = Default::default();
+    for (j, p) in points.iter().enumerate() {
+        cells.entry(cell_of(*p, inv)).or_default().push(j as u32);
+    }
+    let reach = reach_for(RADIUS);
+    let full = neighbors_cpu(points, queries, RADIUS, ignore);
+    let mut out = lf_grid::Csr {
+        row_splits: vec![0],
+        index: Vec::new(),
+    };
+    for (i, q) in queries.iter().enumerate() {
+        let lo = cell_of(q.map(|x| x - reach), inv);
+        let hi = cell_of(q.map(|x| x + reach), inv);
+        for cz in lo[2]..=hi[2] {
+            for cy in lo[1]..=hi[1] {
+                for cx in lo[0]..=hi[0] {
+                    for &j in cells.get(&[cx, cy, cz]).map(Vec::as_slice).unwrap_or(&[]) {
+                        if full.neighbors(i).contains(&j) {
+                            out.index.push(j);
+                        }
+                    }
+                }
+            }
+        }
+        out.row_splits.push(out.index.len() as u32);
+    }
+    out
 }
 
 #[test]
@@ -73,7 +111,11 @@ fn points_exactly_at_radius_are_included() {
                         points.push(p);
                         // Its neighbour one ulp further out must not be found.
                         let mut out = p;
-                        out[axis] = if sign > 0.0 { v.next_up() } else { v.next_down() };
+                        out[axis] = if sign > 0.0 {
+                            v.next_up()
+                        } else {
+                            v.next_down()
+                        };
                         if cpu_d2(out, *q) > r2 {
                             points.push(out);
                         }
@@ -83,10 +125,17 @@ fn points_exactly_at_radius_are_included() {
             }
         }
     }
-    assert!(expected.len() >= 62 * 6, "only {} exact-radius points found", expected.len());
+    assert!(
+        expected.len() >= 62 * 6,
+        "only {} exact-radius points found",
+        expected.len()
+    );
     let csr = check(&points, &queries, true);
     for (qi, pj) in expected {
-        assert!(csr.neighbors(qi).contains(&(pj as u32)), "query {qi} misses point {pj} at exactly r");
+        assert!(
+            csr.neighbors(qi).contains(&(pj as u32)),
+            "query {qi} misses point {pj} at exactly r"
+        );
     }
 }
 
@@ -101,7 +150,15 @@ fn empty_cells_one_particle_and_nothing() {
     let mut rng = Rng::new(5);
     let mut pts = fluid_block(&mut rng, [5, 5, 5], [0.0; 3]);
     pts.extend(fluid_block(&mut rng, [5, 5, 5], [3.0, 0.0, -2.0]));
-    let queries: Vec<[f32; 3]> = (0..200).map(|_| [rng.unit() * 4.0 - 0.5, rng.unit() * 0.5, rng.unit() * 3.0 - 2.5]).collect();
+    let queries: Vec<[f32; 3]> = (0..200)
+        .map(|_| {
+            [
+                rng.unit() * 4.0 - 0.5,
+                rng.unit() * 0.5,
+                rng.unit() * 3.0 - 2.5,
+            ]
+        })
+        .collect();
     check(&pts, &queries, true);
     // One particle, as data and as query.
     let one = [[0.3f32, -0.2, 0.9]];
@@ -173,7 +230,9 @@ fn deterministic_bitwise() {
     let buf = gpu.upload("points", &to_vec4(&pts));
     let run = |grid: &mut Grid, search: &mut NeighborSearch| {
         grid.build(gpu, &buf, pts.len(), RADIUS).expect("build");
-        search.search(gpu, grid, &buf, pts.len(), true).expect("search");
+        search
+            .search(gpu, grid, &buf, pts.len(), true)
+            .expect("search");
         search.read_csr(gpu)
     };
     let (mut grid, mut search) = (Grid::new(gpu), NeighborSearch::new(gpu));
@@ -195,13 +254,21 @@ fn capacity_grows_and_is_reused() {
     let mut step = |pts: &[[f32; 3]]| {
         let buf = gpu.upload("points", &to_vec4(pts));
         grid.build(gpu, &buf, pts.len(), RADIUS).expect("build");
-        let total = search.search(gpu, &grid, &buf, pts.len(), true).expect("search");
-        assert_same_sets(&search.read_csr(gpu), &neighbors_cpu(pts, pts, RADIUS, true));
+        let total = search
+            .search(gpu, &grid, &buf, pts.len(), true)
+            .expect("search");
+        assert_same_sets(
+            &search.read_csr(gpu),
+            &neighbors_cpu(pts, pts, RADIUS, true),
+        );
         (total as usize, search.index_capacity())
     };
     let (t1, c1) = step(&small);
     let (t2, c2) = step(&large);
-    assert!(t2 > c1, "the second search must exceed the first capacity ({t2} vs {c1})");
+    assert!(
+        t2 > c1,
+        "the second search must exceed the first capacity ({t2} vs {c1})"
+    );
     assert!(c2 >= t2 && c1 >= t1);
     // Smaller again: the capacity stays, nothing is reallocated.
     let (_, c3) = step(&small);
@@ -215,7 +282,9 @@ fn static_grid_many_query_sets_and_batched_totals() {
     let boundary = box_walls(&mut rng, 0.6, 0.03);
     let bbuf = gpu.upload("boundary", &to_vec4(&boundary));
     let mut bgrid = Grid::new(gpu);
-    bgrid.build(gpu, &bbuf, boundary.len(), RADIUS).expect("build");
+    bgrid
+        .build(gpu, &bbuf, boundary.len(), RADIUS)
+        .expect("build");
     let mut fgrid = Grid::new(gpu);
     let (mut ff, mut bf) = (NeighborSearch::new(gpu), NeighborSearch::new(gpu));
     for origin in [[0.02f32; 3], [0.1, 0.0, 0.2], [-0.05, 0.3, 0.1]] {
@@ -223,17 +292,27 @@ fn static_grid_many_query_sets_and_batched_totals() {
         let fluid = fluid_block(&mut rng, [8, 9, 10], origin);
         let fbuf = gpu.upload("fluid", &to_vec4(&fluid));
         let mut enc = gpu.encoder();
-        fgrid.record_build(gpu, &mut enc, &fbuf, fluid.len(), RADIUS).expect("build");
-        ff.record_count(gpu, &mut enc, &fgrid, &fbuf, fluid.len(), true).expect("count");
-        bf.record_count(gpu, &mut enc, &bgrid, &fbuf, fluid.len(), true).expect("count");
+        fgrid
+            .record_build(gpu, &mut enc, &fbuf, fluid.len(), RADIUS)
+            .expect("build");
+        ff.record_count(gpu, &mut enc, &fgrid, &fbuf, fluid.len(), true)
+            .expect("count");
+        bf.record_count(gpu, &mut enc, &bgrid, &fbuf, fluid.len(), true)
+            .expect("count");
         gpu.submit(enc);
         read_totals(gpu, &mut [&mut ff, &mut bf]).expect("totals");
         let mut enc = gpu.encoder();
         ff.record_fill(gpu, &mut enc, &fgrid, &fbuf).expect("fill");
         bf.record_fill(gpu, &mut enc, &bgrid, &fbuf).expect("fill");
         gpu.submit(enc);
-        assert_same_sets(&ff.read_csr(gpu), &neighbors_cpu(&fluid, &fluid, RADIUS, true));
-        assert_same_sets(&bf.read_csr(gpu), &neighbors_cpu(&boundary, &fluid, RADIUS, true));
+        assert_same_sets(
+            &ff.read_csr(gpu),
+            &neighbors_cpu(&fluid, &fluid, RADIUS, true),
+        );
+        assert_same_sets(
+            &bf.read_csr(gpu),
+            &neighbors_cpu(&boundary, &fluid, RADIUS, true),
+        );
     }
 }
 
@@ -250,5 +329,9 @@ fn misuse_is_an_error_not_a_panic() {
     assert!(search.read_total(gpu).is_err());
     let mut enc = gpu.encoder();
     assert!(search.record_fill(gpu, &mut enc, &grid, &buf).is_err());
-    assert!(search.record_count(gpu, &mut enc, &grid, &buf, 9, true).is_err());
+    assert!(
+        search
+            .record_count(gpu, &mut enc, &grid, &buf, 9, true)
+            .is_err()
+    );
 }

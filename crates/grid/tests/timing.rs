@@ -43,12 +43,15 @@ fn print_search_timings() {
     let (mut fgrid, mut bgrid) = (Grid::new(gpu), Grid::new(gpu));
     let (mut ff, mut bf) = (NeighborSearch::new(gpu), NeighborSearch::new(gpu));
     let reps = 10;
-    for (name, data, dbuf, grid, search) in
-        [("fluid->fluid", &fluid, &fbuf, &mut fgrid, &mut ff), ("boundary->fluid", &boundary, &bbuf, &mut bgrid, &mut bf)]
-    {
+    for (name, data, dbuf, grid, search) in [
+        ("fluid->fluid", &fluid, &fbuf, &mut fgrid, &mut ff),
+        ("boundary->fluid", &boundary, &bbuf, &mut bgrid, &mut bf),
+    ] {
         // Warm-up: pipeline compilation and first allocations.
         grid.build(gpu, dbuf, data.len(), RADIUS).expect("build");
-        search.search(gpu, grid, &fbuf, fluid.len(), true).expect("search");
+        search
+            .search(gpu, grid, &fbuf, fluid.len(), true)
+            .expect("search");
         gpu.wait();
         let (mut build, mut count, mut fill) = (0.0, 0.0, 0.0);
         for _ in 0..reps {
@@ -58,13 +61,17 @@ fn print_search_timings() {
             build += ms(t);
             let t = Instant::now();
             let mut enc = gpu.encoder();
-            search.record_count(gpu, &mut enc, grid, &fbuf, fluid.len(), true).expect("count");
+            search
+                .record_count(gpu, &mut enc, grid, &fbuf, fluid.len(), true)
+                .expect("count");
             gpu.submit(enc);
             search.read_total(gpu).expect("total");
             count += ms(t);
             let t = Instant::now();
             let mut enc = gpu.encoder();
-            search.record_fill(gpu, &mut enc, grid, &fbuf).expect("fill");
+            search
+                .record_fill(gpu, &mut enc, grid, &fbuf)
+                .expect("fill");
             gpu.submit(enc);
             gpu.wait();
             fill += ms(t);

@@ -14,6 +14,13 @@ use crate::MatView;
 
 const GEMM_TEMPLATE: Shader = lf_gpu::shader!("gemm");
 
+/// A operand as vec4 rows: one 16-byte load per row and 4 reduction steps.
+const A_VEC4: &str = "
+@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
+fn load_a4(i: u32) -> vec4<f32> { return a[i >> 2u]; }
+fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
+";
+
 /// Register tile of one invocation: `tm` rows × `4·tnv` columns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct GemmVariant {
@@ -25,23 +32,26 @@ impl GemmVariant {
     /// The tile for an adapter. Software adapters want big barrier-free register tiles;
     /// a shared-memory tiled kernel for real GPUs would be chosen here too.
     pub fn for_gpu(gpu: &Gpu) -> Self {
-        if gpu.is_software() { Self { tm: 4, tnv: 2 } } else { Self { tm: 4, tnv: 2 } }
+        if gpu.is_software() { Self { tm: 4, tnv: 1 } } else { Self { tm: 4, tnv: 2 } }
     }
 
-    /// The WGSL of this variant: the template with its tile constants replaced.
-    pub fn shader(self) -> Shader {
-        static CACHE: OnceLock<Mutex<HashMap<GemmVariant, Shader>>> = OnceLock::new();
+    /// The WGSL of this variant: the template with its tile constants replaced, and with
+    /// `vec4_a` the A operand read as `array<vec4<f32>>` (needs 4-aligned rows).
+    pub fn shader(self, vec4_a: bool) -> Shader {
+        static CACHE: OnceLock<Mutex<HashMap<(GemmVariant, bool), Shader>>> = OnceLock::new();
         let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry(self).or_insert_with(|| {
-            let src = GEMM_TEMPLATE
+        *cache.entry((self, vec4_a)).or_insert_with(|| {
+            let mut src = GEMM_TEMPLATE
                 .source
                 .replace("const TM: u32 = 4u;", &format!("const TM: u32 = {}u;", self.tm))
                 .replace("const TNV: u32 = 2u;", &format!("const TNV: u32 = {}u;", self.tnv));
-            // Leaked once per variant: the pipeline cache keys on `'static` names.
-            Shader {
-                name: Box::leak(format!("gemm_tm{}_tnv{}", self.tm, self.tnv).into_boxed_str()),
-                source: Box::leak(src.into_boxed_str()),
+            if vec4_a {
+                let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
+                src.replace_range(b..e, A_VEC4);
             }
+            // Leaked once per variant: the pipeline cache keys on `'static` names.
+            let name = format!("gemm_tm{}_tnv{}{}", self.tm, self.tnv, if vec4_a { "_a4" } else { "" });
+            Shader { name: Box::leak(name.into_boxed_str()), source: Box::leak(src.into_boxed_str()) }
         })
     }
 }
@@ -82,7 +92,7 @@ struct Params {
 struct Slot {
     uniform: wgpu::Buffer,
     params: Params,
-    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
+    bind: Option<(Vec<wgpu::Buffer>, bool, wgpu::BindGroup)>,
 }
 
 /// A GEMM with a fixed `B [k, n]` and `bias [n]`, uploaded once.
@@ -94,7 +104,9 @@ pub struct Gemm {
     b: GpuBuf<f32>,
     bias: GpuBuf<f32>,
     dummy: GpuBuf<f32>,
+    /// Scalar-A and vec4-A pipelines; the latter when A's rows are 4-aligned.
     pipeline: wgpu::ComputePipeline,
+    pipeline_a4: wgpu::ComputePipeline,
     slots: Vec<Slot>,
 }
 
@@ -127,7 +139,8 @@ impl Gemm {
         }
         let mut biasp = vec![0.0f32; np];
         biasp[..n].copy_from_slice(bias);
-        let pipeline = gpu.pipeline(&variant.shader(), "main");
+        let pipeline = gpu.pipeline(&variant.shader(false), "main");
+        let pipeline_a4 = gpu.pipeline(&variant.shader(true), "main");
         Self {
             k,
             n,
@@ -137,6 +150,7 @@ impl Gemm {
             bias: gpu.upload("gemm.bias", &biasp),
             dummy: gpu.zeros("gemm.dummy", 4),
             pipeline,
+            pipeline_a4,
             slots: Vec::new(),
         }
     }
@@ -228,9 +242,11 @@ impl Gemm {
             res.buf.buffer.clone(),
             psi.buffer.clone(),
         ];
-        if s.bind.as_ref().is_none_or(|(k, _)| *k != key) {
+        let a4 = r.a.stride % 4 == 0 && r.a.offset % 4 == 0 && r.a.buf.len % 4 == 0;
+        let pipeline = if a4 { &self.pipeline_a4 } else { &self.pipeline };
+        if s.bind.as_ref().is_none_or(|(k, f, _)| *k != key || *f != a4) {
             let bind = gpu.bind(
-                &self.pipeline,
+                pipeline,
                 &[
                     s.uniform.as_entire_binding(),
                     r.a.buf.binding(),
@@ -241,13 +257,13 @@ impl Gemm {
                     psi.binding(),
                 ],
             );
-            s.bind = Some((key, bind));
+            s.bind = Some((key, a4, bind));
         }
         let rows_per_wg = 64 * self.variant.tm as usize;
         let groups = col_tiles * r.rows.div_ceil(rows_per_wg) as u32;
         let (x, y) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
-        pass.set_pipeline(&self.pipeline);
-        pass.set_bind_group(0, &s.bind.as_ref().unwrap().1, &[]);
+        pass.set_pipeline(pipeline);
+        pass.set_bind_group(0, &s.bind.as_ref().unwrap().2, &[]);
         pass.dispatch_workgroups(x, y, 1);
     }
 }

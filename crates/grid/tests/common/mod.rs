@@ -43,8 +43,14 @@ pub fn fluid_block(rng: &mut Rng, dims: [usize; 3], origin: [f32; 3]) -> Vec<[f3
     for z in 0..dims[2] {
         for y in 0..dims[1] {
             for x in 0..dims[0] {
-                let j = |i: usize, o: f32, r: &mut Rng| o + (i as f32 + 0.4 * (r.unit() - 0.5)) * SPACING;
-                pts.push([j(x, origin[0], rng), j(y, origin[1], rng), j(z, origin[2], rng)]);
+                let j = |i: usize, o: f32, r: &mut Rng| {
+                    o + (i as f32 + 0.4 * (r.unit() - 0.5)) * SPACING
+                };
+                pts.push([
+                    j(x, origin[0], rng),
+                    j(y, origin[1], rng),
+                    j(z, origin[2], rng),
+                ]);
             }
         }
     }
@@ -65,9 +71,12 @@ pub fn gpu_search(points: &[[f32; 3]], queries: &[[f32; 3]], radius: f32, ignore
     let pbuf = gpu.upload("points", &to_vec4(points));
     let qbuf = gpu.upload("queries", &to_vec4(queries));
     let mut grid = Grid::new(gpu);
-    grid.build(gpu, &pbuf, points.len(), radius).expect("grid build");
+    grid.build(gpu, &pbuf, points.len(), radius)
+        .expect("grid build");
     let mut search = NeighborSearch::new(gpu);
-    search.search(gpu, &grid, &qbuf, queries.len(), ignore).expect("search");
+    search
+        .search(gpu, &grid, &qbuf, queries.len(), ignore)
+        .expect("search");
     search.read_csr(gpu)
 }
 

@@ -19,6 +19,28 @@ pub const COLUMNS_CAP_BYTES: u64 = 64 << 20;
 /// Channels per column-fill invocation (the shader's group size).
 const GROUP: usize = 4;
 
+/// Column access as one vec4 read-modify-write per cell when C_in % 4 == 0: the same
+/// per-channel arithmetic, a quarter of the scattered memory operations.
+const COL_VEC4: &str = "
+@group(0) @binding(6) var<storage, read_write> columns: array<vec4<f32>>;
+fn col_zero(ci: u32, nc: u32) { columns[ci >> 2u] = vec4<f32>(0.0); }
+fn col_add(ci: u32, nc: u32, w: f32, f: vec4<f32>) { columns[ci >> 2u] = columns[ci >> 2u] + w * f; }
+";
+
+fn columns_shader(vec4: bool) -> Shader {
+    use std::sync::OnceLock;
+    static VEC4: OnceLock<Shader> = OnceLock::new();
+    if !vec4 {
+        return COLUMNS;
+    }
+    *VEC4.get_or_init(|| {
+        let mut src = COLUMNS.source.to_string();
+        let (b, e) = (src.find("//COL_BEGIN").unwrap(), src.find("//COL_END").unwrap());
+        src.replace_range(b..e, COL_VEC4);
+        Shader { name: "cconv_columns_vec4", source: Box::leak(src.into_boxed_str()) }
+    })
+}
+
 /// The GPU buffers one CConv call reads. Positions are `[x, y, z, unused]` rows; the
 /// neighbour lists are CSR: `row_splits [n_out + 1]` (exclusive prefix, last = total) and
 /// `index [total]` into the input points, for output point i in `row_splits[i]..row_splits[i+1]`.
@@ -86,7 +108,8 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        Self { opts, gemm, fill: gpu.pipeline(&COLUMNS, "main"), chunk_rows, columns: None, psi: None, slots: Vec::new() }
+        let fill = gpu.pipeline(&columns_shader(opts.in_channels % 4 == 0), "main");
+        Self { opts, gemm, fill, chunk_rows, columns: None, psi: None, slots: Vec::new() }
     }
 
     /// Output points per chunk (tests force small chunks; numerics do not change).

@@ -1,0 +1,116 @@
+//! GPU CConv layer against its CPU twin on random data: every option combination,
+//! non-cubic kernels, C_in not a multiple of 4, chunking, determinism.
+mod common;
+
+use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_layer};
+use lf_nn::{CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu};
+
+/// Random points in a box a few radii wide, half of the outputs on input points.
+fn case(rng: &mut Rng, opts: CConvOptions, n_in: usize, n_out: usize) -> ConvCase {
+    let inp_pos = rng.points(n_in, 0.0, 0.4);
+    let mut out_pos = rng.points(n_out, 0.0, 0.4);
+    for (i, p) in out_pos.iter_mut().enumerate().take(n_out / 2) {
+        *p = inp_pos[i % n_in];
+    }
+    let csr = lf_grid::neighbors_cpu(&inp_pos, &out_pos, opts.radius(), opts.ignore_query_points);
+    let inp_feat = rng.vec(n_in * opts.in_channels, -1.0, 1.0);
+    let kernel = rng.vec(opts.column_len() * opts.out_channels, -0.05, 0.05);
+    let bias = rng.vec(opts.out_channels, -0.1, 0.1);
+    ConvCase { opts, inp_pos, inp_feat, out_pos, kernel, bias, csr }
+}
+
+fn cpu(c: &ConvCase) -> Vec<f32> {
+    cconv_forward_cpu(&c.opts, &c.inp_pos, &c.inp_feat, &c.out_pos, &c.csr, &c.kernel, &c.bias)
+}
+
+fn base(cin: usize, cout: usize, kernel_size: [usize; 3]) -> CConvOptions {
+    CConvOptions { kernel_size, ..CConvOptions::dlf(cin, cout) }
+}
+
+#[test]
+fn every_option_combination() {
+    let gpu = gpu();
+    let mut rng = Rng(1);
+    let mut worst = 0.0f32;
+    for mapping in [CoordinateMapping::BallToCubeVolumePreserving, CoordinateMapping::BallToCubeRadial, CoordinateMapping::Identity] {
+        for interpolation in [Interpolation::Linear, Interpolation::LinearBorder, Interpolation::NearestNeighbor] {
+            for window in [None, Some(Window::Poly6)] {
+                for normalize in [false, true] {
+                    for align_corners in [true, false] {
+                        let opts = CConvOptions {
+                            coordinate_mapping: mapping,
+                            interpolation,
+                            window,
+                            normalize,
+                            align_corners,
+                            offset: [0.1, -0.2, 0.05],
+                            ignore_query_points: normalize,
+                            ..base(5, 7, [4, 4, 4])
+                        };
+                        let c = case(&mut rng, opts, 60, 40);
+                        let (want, got) = (cpu(&c), run_gpu(&gpu, &c, None));
+                        let e = rel_err(&got, &want);
+                        worst = worst.max(e);
+                        assert!(e <= 1e-5, "{:?}: rel err {e}", c.opts);
+                    }
+                }
+            }
+        }
+    }
+    eprintln!("72 combinations: worst GPU vs CPU rel err {worst:.3e}");
+}
+
+#[test]
+fn non_cubic_kernels_and_odd_channels() {
+    let gpu = gpu();
+    let mut rng = Rng(2);
+    for (ks, cin, cout) in [([3, 2, 5], 3, 5), ([2, 5, 3], 6, 9), ([5, 3, 4], 1, 3), ([1, 4, 2], 7, 4)] {
+        for interpolation in [Interpolation::Linear, Interpolation::LinearBorder, Interpolation::NearestNeighbor] {
+            for align_corners in [true, false] {
+                let opts = CConvOptions { interpolation, align_corners, offset: [0.3, 0.1, -0.4], ..base(cin, cout, ks) };
+                let c = case(&mut rng, opts, 50, 33);
+                let e = rel_err(&run_gpu(&gpu, &c, None), &cpu(&c));
+                assert!(e <= 1e-5, "{ks:?} C_in {cin} C_out {cout} {interpolation:?} align {align_corners}: {e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn chunked_equals_unchunked_and_runs_are_deterministic() {
+    let gpu = gpu();
+    let mut rng = Rng(3);
+    let c = case(&mut rng, base(10, 13, [4, 4, 4]), 300, 257);
+    let whole = run_gpu(&gpu, &c, None);
+    let again = run_gpu(&gpu, &c, None);
+    assert!(whole.iter().zip(&again).all(|(a, b)| a.to_bits() == b.to_bits()), "two runs differ");
+    for rows in [1, 7, 64, 100] {
+        let chunked = run_gpu(&gpu, &c, Some(rows));
+        assert!(whole.iter().zip(&chunked).all(|(a, b)| a.to_bits() == b.to_bits()), "chunk {rows} differs");
+    }
+    // The same layer object reused across calls (cached uniforms and bind groups).
+    let mut layer = CConvLayer::new(&gpu, c.opts.clone(), &c.kernel, &c.bias);
+    layer.set_chunk_rows(50);
+    let r1 = run_layer(&gpu, &mut layer, &c);
+    let r2 = run_layer(&gpu, &mut layer, &c);
+    assert_eq!(r1, whole);
+    assert_eq!(r2, whole);
+    assert!(rel_err(&whole, &cpu(&c)) <= 1e-5);
+}
+
+#[test]
+fn empty_neighbourhoods() {
+    let gpu = gpu();
+    let mut rng = Rng(4);
+    let mut opts = base(4, 6, [4, 4, 4]);
+    opts.normalize = true;
+    let mut c = case(&mut rng, opts, 20, 30);
+    // Outputs far away: no neighbours, output = bias (ψ = 0 is not divided by).
+    for p in c.out_pos.iter_mut().skip(20) {
+        *p = [5.0, 5.0, 5.0];
+    }
+    c.csr = lf_grid::neighbors_cpu(&c.inp_pos, &c.out_pos, c.opts.radius(), true);
+    let (want, got) = (cpu(&c), run_gpu(&gpu, &c, None));
+    assert!(rel_err(&got, &want) <= 1e-5);
+    assert_eq!(&got[20 * 6..21 * 6], &c.bias[..]);
+}

@@ -1,0 +1,111 @@
+//! The shared GEMM (strides, offsets, accumulate, ReLU, residual, every tile variant)
+//! and the Dense layer against their CPU twins.
+mod common;
+
+use common::{Rng, gpu, rel_err};
+use lf_nn::{CpuView, Dense, Gemm, GemmEpilogue, GemmVariant, MatView, dense_cpu, gemm_cpu};
+
+#[test]
+fn gemm_views_and_epilogue() {
+    let gpu = gpu();
+    let mut rng = Rng(11);
+    let variants = [
+        GemmVariant::for_gpu(&gpu),
+        GemmVariant { tm: 4, tnv: 2 },
+        GemmVariant { tm: 2, tnv: 2 },
+        GemmVariant { tm: 1, tnv: 1 },
+    ];
+    // (rows, k, n, a_stride, a_offset, out_stride, out_offset): aligned and unaligned A.
+    for (rows, k, n, a_stride, a_off, o_stride, o_off) in
+        [(300, 96, 64, 96, 0, 96, 32), (77, 13, 7, 20, 5, 11, 3), (129, 64, 3, 70, 4, 3, 0), (5, 1, 1, 1, 0, 2, 1)]
+    {
+        let a = rng.vec(rows * a_stride, -1.0, 1.0);
+        let b = rng.vec(k * n, -0.5, 0.5);
+        let bias = rng.vec(n, -0.1, 0.1);
+        let init = rng.vec(rows * o_stride, -1.0, 1.0);
+        let res_stride = n + 2;
+        let res = rng.vec(rows * res_stride, -1.0, 1.0);
+        for variant in variants {
+            for (relu_a, accumulate, residual) in
+                [(false, false, false), (true, false, false), (false, true, false), (true, true, true), (false, false, true)]
+            {
+                let mut want = init.clone();
+                gemm_cpu(
+                    CpuView { data: &a, stride: a_stride, offset: a_off },
+                    rows,
+                    &b,
+                    &bias,
+                    k,
+                    n,
+                    &mut want,
+                    o_stride,
+                    o_off,
+                    relu_a,
+                    accumulate,
+                    residual.then_some(CpuView { data: &res, stride: res_stride, offset: 1 }),
+                );
+                let ab = gpu.upload("a", &a);
+                let ob = gpu.upload("out", &init);
+                let rb = gpu.upload("res", &res);
+                let mut gemm = Gemm::with_variant(&gpu, &b, &bias, k, n, variant);
+                let mut enc = gpu.encoder();
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    let epi = GemmEpilogue {
+                        relu_a,
+                        accumulate,
+                        residual: residual.then_some(MatView::slice(&rb, res_stride, 1)),
+                    };
+                    gemm.record(&gpu, &mut pass, MatView::slice(&ab, a_stride, a_off), rows, MatView::slice(&ob, o_stride, o_off), &epi);
+                }
+                gpu.submit(enc);
+                let got = gpu.read(&ob);
+                let e = rel_err(&got, &want);
+                assert!(e <= 1e-6, "{variant:?} rows {rows} k {k} n {n} relu {relu_a} acc {accumulate} res {residual}: {e}");
+                // Columns outside the written slice are untouched.
+                for r in 0..rows {
+                    for c in (0..o_stride).filter(|c| *c < o_off || *c >= o_off + n) {
+                        assert_eq!(got[r * o_stride + c], init[r * o_stride + c]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn dense_matches_torch_linear() {
+    let gpu = gpu();
+    let mut rng = Rng(12);
+    for (rows, in_f, out_f, relu) in [(1000, 4, 32, false), (257, 96, 64, true), (33, 64, 3, true), (10, 5, 7, false)] {
+        let x = rng.vec(rows * in_f, -1.0, 1.0);
+        let w = rng.vec(out_f * in_f, -0.3, 0.3);
+        let bias = rng.vec(out_f, -0.1, 0.1);
+        // Direct y = x·Wᵀ + b, independent of the GEMM twin.
+        let mut direct = vec![0.0f32; rows * out_f];
+        for r in 0..rows {
+            for o in 0..out_f {
+                let mut acc = 0.0f32;
+                for i in 0..in_f {
+                    let v = x[r * in_f + i];
+                    acc += if relu { v.max(0.0) } else { v } * w[o * in_f + i];
+                }
+                direct[r * out_f + o] = acc + bias[o];
+            }
+        }
+        let want = dense_cpu(&x, rows, &w, &bias, in_f, out_f, relu);
+        assert_eq!(want, direct);
+        let xb = gpu.upload("x", &x);
+        let yb = gpu.zeros::<f32>("y", rows * out_f);
+        let mut dense = Dense::new(&gpu, &w, &bias, in_f, out_f);
+        let mut enc = gpu.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            let epi = GemmEpilogue { relu_a: relu, ..Default::default() };
+            dense.record(&gpu, &mut pass, MatView::full(&xb, in_f), rows, MatView::full(&yb, out_f), &epi);
+        }
+        gpu.submit(enc);
+        let e = rel_err(&gpu.read(&yb), &want);
+        assert!(e <= 1e-6, "dense {in_f}→{out_f}: {e}");
+    }
+}
