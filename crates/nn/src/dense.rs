@@ -3,8 +3,8 @@
 
 use lf_gpu::{Gpu, wgpu};
 
-use crate::gemm::{CpuView, Gemm, GemmEpilogue, gemm_cpu};
 use crate::MatView;
+use crate::gemm::{CpuView, Gemm, GemmEpilogue, gemm_cpu};
 
 pub struct Dense {
     pub in_features: usize,
@@ -26,9 +26,19 @@ fn transpose(weight: &[f32], out_f: usize, in_f: usize) -> Vec<f32> {
 
 impl Dense {
     /// `weight [out_features, in_features]` (torch layout), `bias [out_features]`.
-    pub fn new(gpu: &Gpu, weight: &[f32], bias: &[f32], in_features: usize, out_features: usize) -> Self {
+    pub fn new(
+        gpu: &Gpu,
+        weight: &[f32],
+        bias: &[f32],
+        in_features: usize,
+        out_features: usize,
+    ) -> Self {
         let wt = transpose(weight, out_features, in_features);
-        Self { in_features, out_features, gemm: Gemm::new(gpu, &wt, bias, in_features, out_features) }
+        Self {
+            in_features,
+            out_features,
+            gemm: Gemm::new(gpu, &wt, bias, in_features, out_features),
+        }
     }
 
     /// Records `y[0..rows] (=|+=) relu?(x)·Wᵀ + b (+ residual)` into `pass`.
@@ -46,10 +56,24 @@ impl Dense {
 }
 
 /// CPU twin: `[rows, out]` = `relu?(x [rows, in])·Wᵀ + b`.
-pub fn dense_cpu(x: &[f32], rows: usize, weight: &[f32], bias: &[f32], in_f: usize, out_f: usize, relu: bool) -> Vec<f32> {
+pub fn dense_cpu(
+    x: &[f32],
+    rows: usize,
+    weight: &[f32],
+    bias: &[f32],
+    in_f: usize,
+    out_f: usize,
+    relu: bool,
+) -> Vec<f32> {
     let wt = transpose(weight, out_f, in_f);
     let mut y = vec![0.0f32; rows * out_f];
-    let xv = CpuView { data: x, stride: in_f, offset: 0 };
-    gemm_cpu(xv, rows, &wt, bias, in_f, out_f, &mut y, out_f, 0, relu, false, None);
+    let xv = CpuView {
+        data: x,
+        stride: in_f,
+        offset: 0,
+    };
+    gemm_cpu(
+        xv, rows, &wt, bias, in_f, out_f, &mut y, out_f, 0, relu, false, None,
+    );
     y
 }

@@ -29,10 +29,26 @@ pub struct GemmVariant {
 }
 
 impl GemmVariant {
-    /// The tile for an adapter. Software adapters want big barrier-free register tiles;
-    /// a shared-memory tiled kernel for real GPUs would be chosen here too.
+    /// The tile for an adapter and output width `n`. On lavapipe (measured on the conv1
+    /// shape, 8000×6144×64) one row × 16 columns per invocation is fastest: the B loads are
+    /// uniform broadcasts, so a wide column tile amortises each gathered A load; narrow
+    /// outputs (the last conv has 3) take 4 rows instead. A shared-memory tiled kernel
+    /// for real GPUs would be chosen here.
+    pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
+        let _real_gpu = !gpu.is_software();
+        if n <= 8 {
+            Self {
+                tm: 4,
+                tnv: n.div_ceil(4).max(1) as u32,
+            }
+        } else {
+            Self { tm: 1, tnv: 4 }
+        }
+    }
+
+    /// The tile for a wide output on this adapter.
     pub fn for_gpu(gpu: &Gpu) -> Self {
-        if gpu.is_software() { Self { tm: 4, tnv: 1 } } else { Self { tm: 4, tnv: 2 } }
+        Self::for_gpu_and_width(gpu, 64)
     }
 
     /// The WGSL of this variant: the template with its tile constants replaced, and with
@@ -43,15 +59,29 @@ impl GemmVariant {
         *cache.entry((self, vec4_a)).or_insert_with(|| {
             let mut src = GEMM_TEMPLATE
                 .source
-                .replace("const TM: u32 = 4u;", &format!("const TM: u32 = {}u;", self.tm))
-                .replace("const TNV: u32 = 2u;", &format!("const TNV: u32 = {}u;", self.tnv));
+                .replace(
+                    "const TM: u32 = 4u;",
+                    &format!("const TM: u32 = {}u;", self.tm),
+                )
+                .replace(
+                    "const TNV: u32 = 2u;",
+                    &format!("const TNV: u32 = {}u;", self.tnv),
+                );
             if vec4_a {
                 let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
                 src.replace_range(b..e, A_VEC4);
             }
             // Leaked once per variant: the pipeline cache keys on `'static` names.
-            let name = format!("gemm_tm{}_tnv{}{}", self.tm, self.tnv, if vec4_a { "_a4" } else { "" });
-            Shader { name: Box::leak(name.into_boxed_str()), source: Box::leak(src.into_boxed_str()) }
+            let name = format!(
+                "gemm_tm{}_tnv{}{}",
+                self.tm,
+                self.tnv,
+                if vec4_a { "_a4" } else { "" }
+            );
+            Shader {
+                name: Box::leak(name.into_boxed_str()),
+                source: Box::leak(src.into_boxed_str()),
+            }
         })
     }
 }
@@ -124,10 +154,17 @@ pub(crate) struct Rows<'a> {
 impl Gemm {
     /// `b` is `[k, n]` row-major, `bias` is `[n]`.
     pub fn new(gpu: &Gpu, b: &[f32], bias: &[f32], k: usize, n: usize) -> Self {
-        Self::with_variant(gpu, b, bias, k, n, GemmVariant::for_gpu(gpu))
+        Self::with_variant(gpu, b, bias, k, n, GemmVariant::for_gpu_and_width(gpu, n))
     }
 
-    pub fn with_variant(gpu: &Gpu, b: &[f32], bias: &[f32], k: usize, n: usize, variant: GemmVariant) -> Self {
+    pub fn with_variant(
+        gpu: &Gpu,
+        b: &[f32],
+        bias: &[f32],
+        k: usize,
+        n: usize,
+        variant: GemmVariant,
+    ) -> Self {
         assert_eq!(b.len(), k * n, "B must be [k, n]");
         assert_eq!(bias.len(), n, "bias must be [n]");
         // Pad B's rows to whole column tiles so the kernel needs no bounds checks on B.
@@ -169,7 +206,14 @@ impl Gemm {
         out: MatView<'_>,
         epi: &GemmEpilogue<'_>,
     ) {
-        let r = Rows { a, a_row0: 0, out, out_row0: 0, rows, psi: None };
+        let r = Rows {
+            a,
+            a_row0: 0,
+            out,
+            out_row0: 0,
+            rows,
+            psi: None,
+        };
         self.record_rows(gpu, pass, 0, &r, epi);
     }
 
@@ -190,10 +234,19 @@ impl Gemm {
         let last = |v: &MatView<'_>, row0: usize, cols: usize| {
             (row0 + r.rows - 1) * v.stride as usize + v.offset as usize + cols
         };
-        assert!(last(&r.a, r.a_row0, self.k) <= r.a.buf.len, "A view exceeds its buffer");
-        assert!(last(&r.out, r.out_row0, self.n) <= r.out.buf.len, "out view exceeds its buffer");
+        assert!(
+            last(&r.a, r.a_row0, self.k) <= r.a.buf.len,
+            "A view exceeds its buffer"
+        );
+        assert!(
+            last(&r.out, r.out_row0, self.n) <= r.out.buf.len,
+            "out view exceeds its buffer"
+        );
         if let Some(res) = &epi.residual {
-            assert!(last(res, r.out_row0, self.n) <= res.buf.len, "residual view exceeds its buffer");
+            assert!(
+                last(res, r.out_row0, self.n) <= res.buf.len,
+                "residual view exceeds its buffer"
+            );
         }
         if let Some(psi) = r.psi {
             assert!(r.rows <= psi.len);
@@ -204,7 +257,11 @@ impl Gemm {
             | (epi.accumulate as u32) << 1
             | (epi.residual.is_some() as u32) << 2
             | (r.psi.is_some() as u32) << 3;
-        let res = epi.residual.unwrap_or(MatView { buf: &self.dummy, stride: 0, offset: 0 });
+        let res = epi.residual.unwrap_or(MatView {
+            buf: &self.dummy,
+            stride: 0,
+            offset: 0,
+        });
         let params = Params {
             m: r.rows as u32,
             k: self.k as u32,
@@ -232,7 +289,8 @@ impl Gemm {
         }
         let s = &mut self.slots[slot];
         if s.params != params {
-            gpu.queue.write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
+            gpu.queue
+                .write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
             s.params = params;
         }
         let psi = r.psi.unwrap_or(&self.dummy);
@@ -242,9 +300,18 @@ impl Gemm {
             res.buf.buffer.clone(),
             psi.buffer.clone(),
         ];
-        let a4 = r.a.stride % 4 == 0 && r.a.offset % 4 == 0 && r.a.buf.len % 4 == 0;
-        let pipeline = if a4 { &self.pipeline_a4 } else { &self.pipeline };
-        if s.bind.as_ref().is_none_or(|(k, f, _)| *k != key || *f != a4) {
+        let a4 = r.a.stride.is_multiple_of(4)
+            && r.a.offset.is_multiple_of(4)
+            && r.a.buf.len.is_multiple_of(4);
+        let pipeline = if a4 {
+            &self.pipeline_a4
+        } else {
+            &self.pipeline
+        };
+        if s.bind
+            .as_ref()
+            .is_none_or(|(k, f, _)| *k != key || *f != a4)
+        {
             let bind = gpu.bind(
                 pipeline,
                 &[
@@ -261,7 +328,11 @@ impl Gemm {
         }
         let rows_per_wg = 64 * self.variant.tm as usize;
         let groups = col_tiles * r.rows.div_ceil(rows_per_wg) as u32;
-        let (x, y) = if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) };
+        let (x, y) = if groups <= 65535 {
+            (groups, 1)
+        } else {
+            (65535, groups.div_ceil(65535))
+        };
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, &s.bind.as_ref().unwrap().2, &[]);
         pass.dispatch_workgroups(x, y, 1);

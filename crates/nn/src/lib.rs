@@ -8,7 +8,8 @@ pub mod gemm;
 mod view;
 
 pub use cconv::{
-    CConvInputs, CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
+    CConvInputs, CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window,
+    cconv_forward_cpu,
 };
 pub use dense::{Dense, dense_cpu};
 pub use gemm::{CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};

@@ -15,11 +15,19 @@ pub struct MatView<'a> {
 impl<'a> MatView<'a> {
     /// A contiguous `[rows, cols]` matrix occupying the whole buffer.
     pub fn full(buf: &'a GpuBuf<f32>, cols: usize) -> Self {
-        Self { buf, stride: cols as u32, offset: 0 }
+        Self {
+            buf,
+            stride: cols as u32,
+            offset: 0,
+        }
     }
     /// Columns `offset..` of a buffer whose rows are `stride` wide.
     pub fn slice(buf: &'a GpuBuf<f32>, stride: usize, offset: usize) -> Self {
-        Self { buf, stride: stride as u32, offset: offset as u32 }
+        Self {
+            buf,
+            stride: stride as u32,
+            offset: offset as u32,
+        }
     }
 }
 

@@ -27,7 +27,12 @@ fn conv1_timing() {
     let opts = CConvOptions::dlf(96, 64);
     let t0 = Instant::now();
     let csr = lf_grid::neighbors_cpu(&pos, &pos, opts.radius(), true);
-    eprintln!("neighbours: {} total, {:.1} per point (CPU search {:?})", csr.index.len(), csr.index.len() as f64 / n as f64, t0.elapsed());
+    eprintln!(
+        "neighbours: {} total, {:.1} per point (CPU search {:?})",
+        csr.index.len(),
+        csr.index.len() as f64 / n as f64,
+        t0.elapsed()
+    );
     let kernel = rng.vec(opts.column_len() * 64, -0.05, 0.05);
     let bias = rng.vec(64, -0.1, 0.1);
     let feat = rng.vec(n * 96, -1.0, 1.0);
@@ -35,7 +40,10 @@ fn conv1_timing() {
         .ok()
         .map(|s| {
             let v: Vec<u32> = s.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            GemmVariant { tm: v[0], tnv: v[1] }
+            GemmVariant {
+                tm: v[0],
+                tnv: v[1],
+            }
         })
         .unwrap_or(GemmVariant::for_gpu(&gpu));
     eprintln!("gemm tile {variant:?}");
@@ -58,7 +66,16 @@ fn conv1_timing() {
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            layer.record(&gpu, &mut pass, &inputs, MatView::full(&out, 64), &GemmEpilogue { relu_a: true, ..Default::default() });
+            layer.record(
+                &gpu,
+                &mut pass,
+                &inputs,
+                MatView::full(&out, 64),
+                &GemmEpilogue {
+                    relu_a: true,
+                    ..Default::default()
+                },
+            );
         }
         gpu.submit(enc);
         gpu.wait();
@@ -66,7 +83,11 @@ fn conv1_timing() {
     };
     run(&mut layer);
     let times: Vec<f64> = (0..3).map(|_| run(&mut layer)).collect();
-    eprintln!("conv1 layer (fill + GEMM, {} chunks of {}): {times:.1?} ms", n.div_ceil(layer.chunk_rows()), layer.chunk_rows());
+    eprintln!(
+        "conv1 layer (fill + GEMM, {} chunks of {}): {times:.1?} ms",
+        n.div_ceil(layer.chunk_rows()),
+        layer.chunk_rows()
+    );
 
     // The GEMM alone on one chunk-sized A, to split the time.
     let rows = layer.chunk_rows().min(n);
@@ -78,7 +99,14 @@ fn conv1_timing() {
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            gemm.record(&gpu, &mut pass, MatView::full(&a, opts.column_len()), rows, MatView::full(&o2, 64), &GemmEpilogue::default());
+            gemm.record(
+                &gpu,
+                &mut pass,
+                MatView::full(&a, opts.column_len()),
+                rows,
+                MatView::full(&o2, 64),
+                &GemmEpilogue::default(),
+            );
         }
         gpu.submit(enc);
         gpu.wait();
@@ -86,6 +114,11 @@ fn conv1_timing() {
     };
     run_gemm();
     let g: Vec<f64> = (0..3).map(|_| run_gemm()).collect();
-    let gflops = 2.0 * rows as f64 * opts.column_len() as f64 * 64.0 / (g.iter().cloned().fold(f64::MAX, f64::min) * 1e6);
-    eprintln!("GEMM {rows}×{}×64: {g:.1?} ms ({gflops:.2} GFLOP/s); scaled to {n} rows ≈ {:.0} ms", opts.column_len(), g[0] * n as f64 / rows as f64);
+    let gflops = 2.0 * rows as f64 * opts.column_len() as f64 * 64.0
+        / (g.iter().cloned().fold(f64::MAX, f64::min) * 1e6);
+    eprintln!(
+        "GEMM {rows}×{}×64: {g:.1?} ms ({gflops:.2} GFLOP/s); scaled to {n} rows ≈ {:.0} ms",
+        opts.column_len(),
+        g[0] * n as f64 / rows as f64
+    );
 }

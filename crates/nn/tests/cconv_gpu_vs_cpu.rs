@@ -3,7 +3,9 @@
 mod common;
 
 use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_layer};
-use lf_nn::{CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu};
+use lf_nn::{
+    CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
+};
 
 /// Random points in a box a few radii wide, half of the outputs on input points.
 fn case(rng: &mut Rng, opts: CConvOptions, n_in: usize, n_out: usize) -> ConvCase {
@@ -16,15 +18,34 @@ fn case(rng: &mut Rng, opts: CConvOptions, n_in: usize, n_out: usize) -> ConvCas
     let inp_feat = rng.vec(n_in * opts.in_channels, -1.0, 1.0);
     let kernel = rng.vec(opts.column_len() * opts.out_channels, -0.05, 0.05);
     let bias = rng.vec(opts.out_channels, -0.1, 0.1);
-    ConvCase { opts, inp_pos, inp_feat, out_pos, kernel, bias, csr }
+    ConvCase {
+        opts,
+        inp_pos,
+        inp_feat,
+        out_pos,
+        kernel,
+        bias,
+        csr,
+    }
 }
 
 fn cpu(c: &ConvCase) -> Vec<f32> {
-    cconv_forward_cpu(&c.opts, &c.inp_pos, &c.inp_feat, &c.out_pos, &c.csr, &c.kernel, &c.bias)
+    cconv_forward_cpu(
+        &c.opts,
+        &c.inp_pos,
+        &c.inp_feat,
+        &c.out_pos,
+        &c.csr,
+        &c.kernel,
+        &c.bias,
+    )
 }
 
 fn base(cin: usize, cout: usize, kernel_size: [usize; 3]) -> CConvOptions {
-    CConvOptions { kernel_size, ..CConvOptions::dlf(cin, cout) }
+    CConvOptions {
+        kernel_size,
+        ..CConvOptions::dlf(cin, cout)
+    }
 }
 
 #[test]
@@ -32,8 +53,16 @@ fn every_option_combination() {
     let gpu = gpu();
     let mut rng = Rng(1);
     let mut worst = 0.0f32;
-    for mapping in [CoordinateMapping::BallToCubeVolumePreserving, CoordinateMapping::BallToCubeRadial, CoordinateMapping::Identity] {
-        for interpolation in [Interpolation::Linear, Interpolation::LinearBorder, Interpolation::NearestNeighbor] {
+    for mapping in [
+        CoordinateMapping::BallToCubeVolumePreserving,
+        CoordinateMapping::BallToCubeRadial,
+        CoordinateMapping::Identity,
+    ] {
+        for interpolation in [
+            Interpolation::Linear,
+            Interpolation::LinearBorder,
+            Interpolation::NearestNeighbor,
+        ] {
             for window in [None, Some(Window::Poly6)] {
                 for normalize in [false, true] {
                     for align_corners in [true, false] {
@@ -64,13 +93,31 @@ fn every_option_combination() {
 fn non_cubic_kernels_and_odd_channels() {
     let gpu = gpu();
     let mut rng = Rng(2);
-    for (ks, cin, cout) in [([3, 2, 5], 3, 5), ([2, 5, 3], 6, 9), ([5, 3, 4], 1, 3), ([1, 4, 2], 7, 4)] {
-        for interpolation in [Interpolation::Linear, Interpolation::LinearBorder, Interpolation::NearestNeighbor] {
+    for (ks, cin, cout) in [
+        ([3, 2, 5], 3, 5),
+        ([2, 5, 3], 6, 9),
+        ([5, 3, 4], 1, 3),
+        ([1, 4, 2], 7, 4),
+        ([3, 4, 2], 8, 17),
+    ] {
+        for interpolation in [
+            Interpolation::Linear,
+            Interpolation::LinearBorder,
+            Interpolation::NearestNeighbor,
+        ] {
             for align_corners in [true, false] {
-                let opts = CConvOptions { interpolation, align_corners, offset: [0.3, 0.1, -0.4], ..base(cin, cout, ks) };
+                let opts = CConvOptions {
+                    interpolation,
+                    align_corners,
+                    offset: [0.3, 0.1, -0.4],
+                    ..base(cin, cout, ks)
+                };
                 let c = case(&mut rng, opts, 50, 33);
                 let e = rel_err(&run_gpu(&gpu, &c, None), &cpu(&c));
-                assert!(e <= 1e-5, "{ks:?} C_in {cin} C_out {cout} {interpolation:?} align {align_corners}: {e}");
+                assert!(
+                    e <= 1e-5,
+                    "{ks:?} C_in {cin} C_out {cout} {interpolation:?} align {align_corners}: {e}"
+                );
             }
         }
     }
@@ -80,13 +127,26 @@ fn non_cubic_kernels_and_odd_channels() {
 fn chunked_equals_unchunked_and_runs_are_deterministic() {
     let gpu = gpu();
     let mut rng = Rng(3);
-    let c = case(&mut rng, base(10, 13, [4, 4, 4]), 300, 257);
+    // C_in 12 takes the vec4 column path, C_out 70 several GEMM column tiles.
+    let c = case(&mut rng, base(12, 70, [4, 4, 4]), 300, 257);
     let whole = run_gpu(&gpu, &c, None);
     let again = run_gpu(&gpu, &c, None);
-    assert!(whole.iter().zip(&again).all(|(a, b)| a.to_bits() == b.to_bits()), "two runs differ");
+    assert!(
+        whole
+            .iter()
+            .zip(&again)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "two runs differ"
+    );
     for rows in [1, 7, 64, 100] {
         let chunked = run_gpu(&gpu, &c, Some(rows));
-        assert!(whole.iter().zip(&chunked).all(|(a, b)| a.to_bits() == b.to_bits()), "chunk {rows} differs");
+        assert!(
+            whole
+                .iter()
+                .zip(&chunked)
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "chunk {rows} differs"
+        );
     }
     // The same layer object reused across calls (cached uniforms and bind groups).
     let mut layer = CConvLayer::new(&gpu, c.opts.clone(), &c.kernel, &c.bias);

@@ -6,10 +6,15 @@ use common::{ConvCase, gpu, rel_err, run_gpu};
 use lf_nn::{CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu};
 use safetensors::SafeTensors;
 
-const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/fixtures/dlf/cconv_layer_cases.safetensors");
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/fixtures/dlf/cconv_layer_cases.safetensors"
+);
 
 fn f32s(st: &SafeTensors<'_>, name: &str) -> (Vec<f32>, Vec<usize>) {
-    let t = st.tensor(name).unwrap_or_else(|e| panic!("{FIXTURE}: tensor {name}: {e}"));
+    let t = st
+        .tensor(name)
+        .unwrap_or_else(|e| panic!("{FIXTURE}: tensor {name}: {e}"));
     (bytemuck::pod_collect_to_vec(t.data()), t.shape().to_vec())
 }
 
@@ -19,7 +24,12 @@ fn points(v: &[f32]) -> Vec<[f32; 3]> {
 
 /// Options of one case from the header's `cases` metadata.
 fn options(meta: &serde_json::Value, offset: [f32; 3], kernel_shape: &[usize]) -> CConvOptions {
-    let s = |k: &str| meta[k].as_str().unwrap_or_else(|| panic!("case field {k}")).to_string();
+    let s = |k: &str| {
+        meta[k]
+            .as_str()
+            .unwrap_or_else(|| panic!("case field {k}"))
+            .to_string()
+    };
     let b = |k: &str| s(k) == "True";
     CConvOptions {
         coordinate_mapping: match s("mapping").as_str() {
@@ -61,16 +71,37 @@ fn check_case(name: &str) {
     let csr = lf_grid::neighbors_cpu(&inp_pos, &out_pos, opts.radius(), opts.ignore_query_points);
     let counts = st.tensor(&format!("{name}.neighbor_counts")).unwrap();
     let counts: Vec<i32> = bytemuck::pod_collect_to_vec(counts.data());
-    let ours: Vec<i32> = (0..csr.rows()).map(|i| csr.neighbors(i).len() as i32).collect();
+    let ours: Vec<i32> = (0..csr.rows())
+        .map(|i| csr.neighbors(i).len() as i32)
+        .collect();
     assert_eq!(ours, counts, "{name}: neighbour counts");
-    let case = ConvCase { opts, inp_pos, inp_feat: t("inp_features").0, out_pos, kernel, bias: t("bias").0, csr };
+    let case = ConvCase {
+        opts,
+        inp_pos,
+        inp_feat: t("inp_features").0,
+        out_pos,
+        kernel,
+        bias: t("bias").0,
+        csr,
+    };
     let (want, _) = t("output");
 
-    let cpu = cconv_forward_cpu(&case.opts, &case.inp_pos, &case.inp_feat, &case.out_pos, &case.csr, &case.kernel, &case.bias);
+    let cpu = cconv_forward_cpu(
+        &case.opts,
+        &case.inp_pos,
+        &case.inp_feat,
+        &case.out_pos,
+        &case.csr,
+        &case.kernel,
+        &case.bias,
+    );
     let gpu = gpu();
     let dev = run_gpu(&gpu, &case, None);
     let (ec, eg) = (rel_err(&cpu, &want), rel_err(&dev, &want));
-    eprintln!("{name}: rel err CPU twin {ec:.3e}, GPU {eg:.3e}, GPU vs CPU {:.3e}", rel_err(&dev, &cpu));
+    eprintln!(
+        "{name}: rel err CPU twin {ec:.3e}, GPU {eg:.3e}, GPU vs CPU {:.3e}",
+        rel_err(&dev, &cpu)
+    );
     assert!(ec <= 1e-5, "{name}: CPU twin rel err {ec}");
     assert!(eg <= 1e-5, "{name}: GPU rel err {eg}");
 }

@@ -14,11 +14,15 @@ fn gemm_views_and_epilogue() {
         GemmVariant { tm: 4, tnv: 2 },
         GemmVariant { tm: 2, tnv: 2 },
         GemmVariant { tm: 1, tnv: 1 },
+        GemmVariant { tm: 1, tnv: 4 },
     ];
     // (rows, k, n, a_stride, a_offset, out_stride, out_offset): aligned and unaligned A.
-    for (rows, k, n, a_stride, a_off, o_stride, o_off) in
-        [(300, 96, 64, 96, 0, 96, 32), (77, 13, 7, 20, 5, 11, 3), (129, 64, 3, 70, 4, 3, 0), (5, 1, 1, 1, 0, 2, 1)]
-    {
+    for (rows, k, n, a_stride, a_off, o_stride, o_off) in [
+        (300, 96, 64, 96, 0, 96, 32),
+        (77, 13, 7, 20, 5, 11, 3),
+        (129, 64, 3, 70, 4, 3, 0),
+        (5, 1, 1, 1, 0, 2, 1),
+    ] {
         let a = rng.vec(rows * a_stride, -1.0, 1.0);
         let b = rng.vec(k * n, -0.5, 0.5);
         let bias = rng.vec(n, -0.1, 0.1);
@@ -26,12 +30,20 @@ fn gemm_views_and_epilogue() {
         let res_stride = n + 2;
         let res = rng.vec(rows * res_stride, -1.0, 1.0);
         for variant in variants {
-            for (relu_a, accumulate, residual) in
-                [(false, false, false), (true, false, false), (false, true, false), (true, true, true), (false, false, true)]
-            {
+            for (relu_a, accumulate, residual) in [
+                (false, false, false),
+                (true, false, false),
+                (false, true, false),
+                (true, true, true),
+                (false, false, true),
+            ] {
                 let mut want = init.clone();
                 gemm_cpu(
-                    CpuView { data: &a, stride: a_stride, offset: a_off },
+                    CpuView {
+                        data: &a,
+                        stride: a_stride,
+                        offset: a_off,
+                    },
                     rows,
                     &b,
                     &bias,
@@ -42,7 +54,11 @@ fn gemm_views_and_epilogue() {
                     o_off,
                     relu_a,
                     accumulate,
-                    residual.then_some(CpuView { data: &res, stride: res_stride, offset: 1 }),
+                    residual.then_some(CpuView {
+                        data: &res,
+                        stride: res_stride,
+                        offset: 1,
+                    }),
                 );
                 let ab = gpu.upload("a", &a);
                 let ob = gpu.upload("out", &init);
@@ -56,12 +72,22 @@ fn gemm_views_and_epilogue() {
                         accumulate,
                         residual: residual.then_some(MatView::slice(&rb, res_stride, 1)),
                     };
-                    gemm.record(&gpu, &mut pass, MatView::slice(&ab, a_stride, a_off), rows, MatView::slice(&ob, o_stride, o_off), &epi);
+                    gemm.record(
+                        &gpu,
+                        &mut pass,
+                        MatView::slice(&ab, a_stride, a_off),
+                        rows,
+                        MatView::slice(&ob, o_stride, o_off),
+                        &epi,
+                    );
                 }
                 gpu.submit(enc);
                 let got = gpu.read(&ob);
                 let e = rel_err(&got, &want);
-                assert!(e <= 1e-6, "{variant:?} rows {rows} k {k} n {n} relu {relu_a} acc {accumulate} res {residual}: {e}");
+                assert!(
+                    e <= 1e-6,
+                    "{variant:?} rows {rows} k {k} n {n} relu {relu_a} acc {accumulate} res {residual}: {e}"
+                );
                 // Columns outside the written slice are untouched.
                 for r in 0..rows {
                     for c in (0..o_stride).filter(|c| *c < o_off || *c >= o_off + n) {
@@ -77,7 +103,12 @@ fn gemm_views_and_epilogue() {
 fn dense_matches_torch_linear() {
     let gpu = gpu();
     let mut rng = Rng(12);
-    for (rows, in_f, out_f, relu) in [(1000, 4, 32, false), (257, 96, 64, true), (33, 64, 3, true), (10, 5, 7, false)] {
+    for (rows, in_f, out_f, relu) in [
+        (1000, 4, 32, false),
+        (257, 96, 64, true),
+        (33, 64, 3, true),
+        (10, 5, 7, false),
+    ] {
         let x = rng.vec(rows * in_f, -1.0, 1.0);
         let w = rng.vec(out_f * in_f, -0.3, 0.3);
         let bias = rng.vec(out_f, -0.1, 0.1);
@@ -101,8 +132,18 @@ fn dense_matches_torch_linear() {
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            let epi = GemmEpilogue { relu_a: relu, ..Default::default() };
-            dense.record(&gpu, &mut pass, MatView::full(&xb, in_f), rows, MatView::full(&yb, out_f), &epi);
+            let epi = GemmEpilogue {
+                relu_a: relu,
+                ..Default::default()
+            };
+            dense.record(
+                &gpu,
+                &mut pass,
+                MatView::full(&xb, in_f),
+                rows,
+                MatView::full(&yb, out_f),
+                &epi,
+            );
         }
         gpu.submit(enc);
         let e = rel_err(&gpu.read(&yb), &want);

@@ -20,7 +20,11 @@ pub fn cconv_forward_cpu(
 ) -> Vec<f32> {
     let (cin, cout) = (opts.in_channels, opts.out_channels);
     let l = opts.column_len();
-    assert_eq!(kernel.len(), l * cout, "kernel must be [K_d,K_h,K_w,C_in,C_out]");
+    assert_eq!(
+        kernel.len(),
+        l * cout,
+        "kernel must be [K_d,K_h,K_w,C_in,C_out]"
+    );
     assert_eq!(bias.len(), cout);
     assert_eq!(inp_feat.len(), inp_pos.len() * cin);
     assert_eq!(csr.rows(), out_pos.len());
@@ -60,7 +64,11 @@ pub fn cconv_forward_cpu(
         }
         // ψ: window importances if a window is set, else the neighbour count (§5.3).
         if opts.normalize {
-            let psi = if opts.window.is_some() { psi } else { csr.neighbors(i).len() as f32 };
+            let psi = if opts.window.is_some() {
+                psi
+            } else {
+                csr.neighbors(i).len() as f32
+            };
             if psi != 0.0 {
                 row.iter_mut().for_each(|r| *r /= psi);
             }

@@ -35,9 +35,15 @@ fn columns_shader(vec4: bool) -> Shader {
     }
     *VEC4.get_or_init(|| {
         let mut src = COLUMNS.source.to_string();
-        let (b, e) = (src.find("//COL_BEGIN").unwrap(), src.find("//COL_END").unwrap());
+        let (b, e) = (
+            src.find("//COL_BEGIN").unwrap(),
+            src.find("//COL_END").unwrap(),
+        );
         src.replace_range(b..e, COL_VEC4);
-        Shader { name: "cconv_columns_vec4", source: Box::leak(src.into_boxed_str()) }
+        Shader {
+            name: "cconv_columns_vec4",
+            source: Box::leak(src.into_boxed_str()),
+        }
     })
 }
 
@@ -98,18 +104,37 @@ pub struct CConvLayer {
 impl CConvLayer {
     /// `kernel [K_d, K_h, K_w, C_in, C_out]` row-major (read as `[L, C_out]`), `bias [C_out]`.
     pub fn new(gpu: &Gpu, opts: CConvOptions, kernel: &[f32], bias: &[f32]) -> Self {
-        Self::with_gemm_variant(gpu, opts, kernel, bias, GemmVariant::for_gpu(gpu))
+        let v = GemmVariant::for_gpu_and_width(gpu, opts.out_channels);
+        Self::with_gemm_variant(gpu, opts, kernel, bias, v)
     }
 
     /// As [`CConvLayer::new`] with an explicit GEMM tile (tests and benchmarks).
-    pub fn with_gemm_variant(gpu: &Gpu, opts: CConvOptions, kernel: &[f32], bias: &[f32], variant: GemmVariant) -> Self {
+    pub fn with_gemm_variant(
+        gpu: &Gpu,
+        opts: CConvOptions,
+        kernel: &[f32],
+        bias: &[f32],
+        variant: GemmVariant,
+    ) -> Self {
         let l = opts.column_len();
-        assert_eq!(kernel.len(), l * opts.out_channels, "kernel must be [K_d,K_h,K_w,C_in,C_out]");
+        assert_eq!(
+            kernel.len(),
+            l * opts.out_channels,
+            "kernel must be [K_d,K_h,K_w,C_in,C_out]"
+        );
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        let fill = gpu.pipeline(&columns_shader(opts.in_channels % 4 == 0), "main");
-        Self { opts, gemm, fill, chunk_rows, columns: None, psi: None, slots: Vec::new() }
+        let fill = gpu.pipeline(&columns_shader(opts.in_channels.is_multiple_of(4)), "main");
+        Self {
+            opts,
+            gemm,
+            fill,
+            chunk_rows,
+            columns: None,
+            psi: None,
+            slots: Vec::new(),
+        }
     }
 
     /// Output points per chunk (tests force small chunks; numerics do not change).
@@ -143,7 +168,11 @@ impl CConvLayer {
         assert!(inp.out_positions.len >= n_out && inp.row_splits.len > n_out);
         let fv = inp.inp_features;
         assert!(fv.offset as usize + cin <= fv.stride as usize || inp.inp_positions.len <= 1);
-        assert!(inp.inp_positions.len == 0 || (inp.inp_positions.len - 1) * fv.stride as usize + fv.offset as usize + cin <= fv.buf.len);
+        assert!(
+            inp.inp_positions.len == 0
+                || (inp.inp_positions.len - 1) * fv.stride as usize + fv.offset as usize + cin
+                    <= fv.buf.len
+        );
         let rows_cap = self.chunk_rows.min(n_out);
         if self.columns.as_ref().is_none_or(|c| c.len < rows_cap * l) {
             self.columns = Some(gpu.zeros("cconv.columns", rows_cap * l));
@@ -158,7 +187,10 @@ impl CConvLayer {
             | (o.normalize as u32) << 2
             | (epi.relu_a as u32) << 3;
         let n_groups = cin.div_ceil(GROUP);
-        let gemm_epi = GemmEpilogue { relu_a: false, ..*epi };
+        let gemm_epi = GemmEpilogue {
+            relu_a: false,
+            ..*epi
+        };
         for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let params = FillParams {
@@ -190,11 +222,16 @@ impl CConvLayer {
                 _pad: 0,
             };
             while self.slots.len() <= c {
-                self.slots.push(FillSlot { uniform: gpu.uniform("cconv.params", &params), params, bind: None });
+                self.slots.push(FillSlot {
+                    uniform: gpu.uniform("cconv.params", &params),
+                    params,
+                    bind: None,
+                });
             }
             let s = &mut self.slots[c];
             if s.params != params {
-                gpu.queue.write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
+                gpu.queue
+                    .write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
                 s.params = params;
             }
             let key = vec![
@@ -221,9 +258,18 @@ impl CConvLayer {
                 );
                 s.bind = Some((key, bind));
             }
-            dispatch(pass, &self.fill, &s.bind.as_ref().unwrap().1, (rows * n_groups) as u32);
+            dispatch(
+                pass,
+                &self.fill,
+                &s.bind.as_ref().unwrap().1,
+                (rows * n_groups) as u32,
+            );
             let r = Rows {
-                a: MatView { buf: columns, stride: l as u32, offset: 0 },
+                a: MatView {
+                    buf: columns,
+                    stride: l as u32,
+                    offset: 0,
+                },
                 a_row0: 0,
                 out,
                 out_row0: row0,

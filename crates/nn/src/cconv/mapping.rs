@@ -28,7 +28,12 @@ impl ExtentScalars {
     pub fn new(extent: f32) -> Self {
         let inv_e = 1.0 / extent;
         let radius = 0.5 * extent;
-        Self { inv_e, scale2: 2.0 * inv_e, radius, rr: radius * radius }
+        Self {
+            inv_e,
+            scale2: 2.0 * inv_e,
+            radius,
+            rr: radius * radius,
+        }
     }
 }
 
@@ -111,7 +116,7 @@ pub fn filter_coordinates(p: [f32; 3], opts: &CConvOptions) -> [f32; 3] {
             (p[a] + 0.5) * (ka - 1.0)
         } else {
             let mut v = p[a] * ka + opts.offset[a] + (k[a] / 2) as f32;
-            if k[a] % 2 == 0 {
+            if k[a].is_multiple_of(2) {
                 v -= 0.5;
             }
             v
@@ -135,8 +140,14 @@ pub fn round_half_away(v: f32) -> f32 {
 
 pub fn interpolate(u: [f32; 3], opts: &CConvOptions) -> Pairs {
     let k = opts.filter_size_xyz();
-    let flat = |ix: i32, iy: i32, iz: i32| ((iz as u32 * k[1] as u32) + iy as u32) * k[0] as u32 + ix as u32;
-    let mut out = Pairs { s: [0; 8], w: [0.0; 8], n: 8 };
+    let flat = |ix: i32, iy: i32, iz: i32| {
+        ((iz as u32 * k[1] as u32) + iy as u32) * k[0] as u32 + ix as u32
+    };
+    let mut out = Pairs {
+        s: [0; 8],
+        w: [0.0; 8],
+        n: 8,
+    };
     match opts.interpolation {
         Interpolation::NearestNeighbor => {
             let i: [i32; 3] =
@@ -182,7 +193,8 @@ pub fn interpolate(u: [f32; 3], opts: &CConvOptions) -> Pairs {
                 let idx: [i32; 3] = std::array::from_fn(|a| i0[a] + b[a] as i32);
                 let inside = (0..3).all(|a| idx[a] >= 0 && idx[a] < k[a] as i32);
                 if inside {
-                    let wa: [f32; 3] = std::array::from_fn(|a| if b[a] { f[a] } else { 1.0 - f[a] });
+                    let wa: [f32; 3] =
+                        std::array::from_fn(|a| if b[a] { f[a] } else { 1.0 - f[a] });
                     out.w[c] = (wa[0] * wa[1]) * wa[2];
                     out.s[c] = flat(idx[0], idx[1], idx[2]);
                 }

@@ -73,7 +73,11 @@ impl CConvOptions {
 
     /// `(K_w, K_h, K_d)`: the filter size per coordinate axis x, y, z.
     pub fn filter_size_xyz(&self) -> [usize; 3] {
-        [self.kernel_size[2], self.kernel_size[1], self.kernel_size[0]]
+        [
+            self.kernel_size[2],
+            self.kernel_size[1],
+            self.kernel_size[0],
+        ]
     }
 
     /// Number of spatial cells `K_d·K_h·K_w`.

@@ -28,7 +28,15 @@ impl Rng {
         (0..n).map(|_| self.uniform(lo, hi)).collect()
     }
     pub fn points(&mut self, n: usize, lo: f32, hi: f32) -> Vec<[f32; 3]> {
-        (0..n).map(|_| [self.uniform(lo, hi), self.uniform(lo, hi), self.uniform(lo, hi)]).collect()
+        (0..n)
+            .map(|_| {
+                [
+                    self.uniform(lo, hi),
+                    self.uniform(lo, hi),
+                    self.uniform(lo, hi),
+                ]
+            })
+            .collect()
     }
 }
 
@@ -39,7 +47,11 @@ pub fn vec4(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
 /// max |a − b| / max |b|.
 pub fn rel_err(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    let num = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    let num = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
     let den = b.iter().map(|y| y.abs()).fold(0.0f32, f32::max);
     num / den.max(f32::MIN_POSITIVE)
 }
@@ -83,7 +95,13 @@ pub fn run_layer(gpu: &Gpu, layer: &mut CConvLayer, c: &ConvCase) -> Vec<f32> {
     let mut enc = gpu.encoder();
     {
         let mut pass = enc.begin_compute_pass(&Default::default());
-        layer.record(gpu, &mut pass, &inputs, MatView::full(&out, cout), &GemmEpilogue::default());
+        layer.record(
+            gpu,
+            &mut pass,
+            &inputs,
+            MatView::full(&out, cout),
+            &GemmEpilogue::default(),
+        );
     }
     gpu.submit(enc);
     gpu.read(&out)
