@@ -49,6 +49,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let row_base = rb * 64u * TM + lane;
     if (row_base >= P.m + 64u * TM) { return; }
 
+    //ACC_BEGIN reference loop form; the host replaces it with the same sums unrolled
     var abase: array<u32, TM>;
     for (var r = 0u; r < TM; r++) {
         let row = min(row_base + r * 64u, P.m - 1u);
@@ -82,6 +83,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
         }
     }
+    //ACC_END
 
     for (var r = 0u; r < TM; r++) {
         let row = row_base + r * 64u;

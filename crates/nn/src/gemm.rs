@@ -21,6 +21,53 @@ fn load_a4(i: u32) -> vec4<f32> { return a[i >> 2u]; }
 fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
 ";
 
+/// The template's accumulation loops with every tile index unrolled into named
+/// variables. Same products, same ascending-t sums, so the same bits; lavapipe keeps
+/// named vectors in registers but spills indexed arrays, which measured 2× slower.
+fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
+    use std::fmt::Write;
+    let (rows, cols) = (0..tm, 0..tnv);
+    let mut s = String::new();
+    for r in rows.clone() {
+        let _ = writeln!(s, "    let ab{r} = (P.a_row0 + min(row_base + {r}u * 64u, P.m - 1u)) * P.a_stride + P.a_offset;");
+        for v in cols.clone() {
+            let _ = writeln!(s, "    var acc{r}_{v} = vec4<f32>(0.0);");
+        }
+    }
+    s.push_str("    let bcol = ct * TNV;\n    let lo = P.relu_floor;\n    let k4 = P.k & ~3u;\n    var t = 0u;\n");
+    s.push_str("    for (; t < k4; t += 4u) {\n");
+    for r in rows.clone() {
+        let _ = writeln!(s, "        let a{r} = max(load_a4(ab{r} + t), vec4<f32>(lo));");
+    }
+    for (u, c) in ["x", "y", "z", "w"].iter().enumerate() {
+        for v in cols.clone() {
+            let _ = writeln!(s, "        let b{u}_{v} = b[(t + {u}u) * P.nv4 + bcol + {v}u];");
+        }
+        for r in rows.clone() {
+            for v in cols.clone() {
+                let _ = writeln!(s, "        acc{r}_{v} = acc{r}_{v} + a{r}.{c} * b{u}_{v};");
+            }
+        }
+    }
+    s.push_str("    }\n    for (; t < P.k; t++) {\n");
+    for v in cols.clone() {
+        let _ = writeln!(s, "        let b{v} = b[t * P.nv4 + bcol + {v}u];");
+    }
+    for r in rows.clone() {
+        let _ = writeln!(s, "        let a{r} = max(load_a1(ab{r} + t), lo);");
+        for v in cols.clone() {
+            let _ = writeln!(s, "        acc{r}_{v} = acc{r}_{v} + a{r} * b{v};");
+        }
+    }
+    s.push_str("    }\n    var acc: array<vec4<f32>, TM * TNV>;\n");
+    for r in rows {
+        for v in cols.clone() {
+            let _ = writeln!(s, "    acc[{}] = acc{r}_{v};", r * tnv + v);
+        }
+    }
+    s
+}
+
 /// Register tile of one invocation: `tm` rows × `4·tnv` columns.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct GemmVariant {
@@ -36,14 +83,7 @@ impl GemmVariant {
     /// for real GPUs would be chosen here.
     pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
         let _real_gpu = !gpu.is_software();
-        if n <= 8 {
-            Self {
-                tm: 4,
-                tnv: n.div_ceil(4).max(1) as u32,
-            }
-        } else {
-            Self { tm: 1, tnv: 4 }
-        }
+        Self { tm: 8, tnv: n.div_ceil(4).clamp(1, 4) as u32 }
     }
 
     /// The tile for a wide output on this adapter.
@@ -71,6 +111,8 @@ impl GemmVariant {
                 let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
                 src.replace_range(b..e, A_VEC4);
             }
+            let (b, e) = (src.find("//ACC_BEGIN").unwrap(), src.find("//ACC_END").unwrap());
+            src.replace_range(b..e, &unrolled_accumulation(self.tm, self.tnv));
             // Leaked once per variant: the pipeline cache keys on `'static` names.
             let name = format!(
                 "gemm_tm{}_tnv{}{}",

@@ -8,7 +8,7 @@ pub mod gemm;
 mod view;
 
 pub use cconv::{
-    CConvInputs, CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window,
+    CConvGeometry, CConvInputs, CConvLayer, GeometryInputs, CConvOptions, CoordinateMapping, Interpolation, Window,
     cconv_forward_cpu,
 };
 pub use dense::{Dense, dense_cpu};

@@ -54,6 +54,7 @@ fn conv1_timing() {
     let ix = gpu.upload("ix", &csr.index);
     let out = gpu.zeros::<f32>("out", n * 64);
     let inputs = CConvInputs {
+        geometry: None,
         inp_positions: &p4,
         inp_features: MatView::full(&fb, 96),
         out_positions: &p4,

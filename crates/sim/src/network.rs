@@ -3,7 +3,7 @@
 
 use lf_gpu::{Gpu, GpuBuf};
 use lf_grid::{Grid, NeighborSearch, read_totals};
-use lf_nn::{CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, MatView};
+use lf_nn::{CConvGeometry, CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, GeometryInputs, MatView};
 
 use crate::integrate::{Integrator, IntegratorBuffers};
 use crate::{NetworkConfig, SimError, Weights};
@@ -57,6 +57,8 @@ pub struct Simulator<'g> {
     fluid_grid: Grid,
     ff: NeighborSearch,
     bf: NeighborSearch,
+    /// Geometry of the fluid→fluid lists, shared by every fluid conv of a step.
+    ff_geometry: CConvGeometry,
     steps: u64,
 }
 
@@ -120,6 +122,7 @@ impl<'g> Simulator<'g> {
             fluid_grid: Grid::new(gpu),
             ff: NeighborSearch::new(gpu),
             bf: NeighborSearch::new(gpu),
+            ff_geometry: CConvGeometry::new(gpu),
             steps: 0,
             config,
         })
@@ -190,6 +193,15 @@ impl<'g> Simulator<'g> {
             let c0 = self.config.layer_channels[0];
             let w0 = 3 * c0;
             let plain = GemmEpilogue::default();
+            let ff_geometry = GeometryInputs {
+                inp_positions: &f.x_star,
+                out_positions: &f.x_star,
+                n_out: n,
+                row_splits: self.ff.row_splits(),
+                index: self.ff.index(),
+            };
+            // Every fluid conv has the same geometric options as conv0_fluid.
+            self.ff_geometry.record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
             let fluid_lists = |inp_features| CConvInputs {
                 inp_positions: &f.x_star,
                 inp_features,
@@ -197,6 +209,7 @@ impl<'g> Simulator<'g> {
                 n_out: n,
                 row_splits: self.ff.row_splits(),
                 index: self.ff.index(),
+                geometry: Some(&self.ff_geometry),
             };
             // h0 = concat(obstacle conv, fluid conv, dense): the paper's channel order.
             let obstacle = CConvInputs {
@@ -206,6 +219,7 @@ impl<'g> Simulator<'g> {
                 n_out: n,
                 row_splits: self.bf.row_splits(),
                 index: self.bf.index(),
+                geometry: None,
             };
             self.conv0_obstacle.record(gpu, &mut pass, &obstacle, MatView::slice(&f.h0, w0, 0), &plain);
             let f0 = MatView::full(&f.feat0, 4);

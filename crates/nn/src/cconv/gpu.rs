@@ -6,8 +6,8 @@
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
 
-use super::mapping::ExtentScalars;
-use super::{CConvOptions, CoordinateMapping, Interpolation};
+use super::geometry::{CConvGeometry, GeometryInputs};
+use super::{CConvOptions, Interpolation};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, GemmVariant, Rows};
 
@@ -19,12 +19,20 @@ pub const COLUMNS_CAP_BYTES: u64 = 64 << 20;
 /// Channels per column-fill invocation (the shader's group size).
 const GROUP: usize = 4;
 
-/// Column access as one vec4 read-modify-write per cell when C_in % 4 == 0: the same
-/// per-channel arithmetic, a quarter of the scattered memory operations.
+/// Column access when C_in % 4 == 0 and the kernel has ≤ 64 cells: the invocation sums its
+/// 4-channel slice of the column in private memory (one vec4 per cell, same per-channel
+/// arithmetic and order) and writes it out once; lavapipe's scattered storage-buffer
+/// read-modify-writes measured about 2× slower.
 const COL_VEC4: &str = "
-@group(0) @binding(6) var<storage, read_write> columns: array<vec4<f32>>;
-fn col_zero(ci: u32, nc: u32) { columns[ci >> 2u] = vec4<f32>(0.0); }
-fn col_add(ci: u32, nc: u32, w: f32, f: vec4<f32>) { columns[ci >> 2u] = columns[ci >> 2u] + w * f; }
+@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;
+var<private> col: array<vec4<f32>, 64>;
+fn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {
+    for (var s = 0u; s < kk; s++) { col[s] = vec4<f32>(0.0); }
+}
+fn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32, f: vec4<f32>) { col[s] = col[s] + w * f; }
+fn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {
+    for (var s = 0u; s < kk; s++) { columns[(cbase + s * cin) >> 2u] = col[s]; }
+}
 ";
 
 fn columns_shader(vec4: bool) -> Shader {
@@ -58,6 +66,9 @@ pub struct CConvInputs<'a> {
     pub n_out: usize,
     pub row_splits: &'a GpuBuf<u32>,
     pub index: &'a GpuBuf<u32>,
+    /// The lists' geometry under this layer's options, already recorded in this
+    /// submission (shared by layers over the same lists); `None`: the layer computes it.
+    pub geometry: Option<&'a CConvGeometry>,
 }
 
 #[repr(C)]
@@ -73,14 +84,9 @@ struct FillParams {
     kw: u32,
     kh: u32,
     kd: u32,
-    mapping: u32,
     interp: u32,
     flags: u32,
-    inv_e: f32,
-    scale2: f32,
-    rr: f32,
-    offset: [f32; 3],
-    _pad: u32,
+    _pad: [u32; 2],
 }
 
 struct FillSlot {
@@ -99,6 +105,8 @@ pub struct CConvLayer {
     columns: Option<GpuBuf<f32>>,
     psi: Option<GpuBuf<f32>>,
     slots: Vec<FillSlot>,
+    /// Own geometry for calls that bring none.
+    geometry: Option<CConvGeometry>,
 }
 
 impl CConvLayer {
@@ -125,7 +133,8 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        let fill = gpu.pipeline(&columns_shader(opts.in_channels.is_multiple_of(4)), "main");
+        // The private-column variant holds one column slice (≤ 64 cells) per invocation.
+        let fill = gpu.pipeline(&columns_shader(opts.in_channels.is_multiple_of(4) && opts.cells() <= 64), "main");
         Self {
             opts,
             gemm,
@@ -134,6 +143,7 @@ impl CConvLayer {
             columns: None,
             psi: None,
             slots: Vec::new(),
+            geometry: None,
         }
     }
 
@@ -180,7 +190,21 @@ impl CConvLayer {
         }
         let columns = self.columns.as_ref().unwrap();
         let psi = self.psi.as_ref().unwrap();
-        let ex = ExtentScalars::new(o.extent);
+        let geometry = match inp.geometry {
+            Some(g) => g,
+            None => {
+                let g = self.geometry.get_or_insert_with(|| CConvGeometry::new(gpu));
+                let gi = GeometryInputs {
+                    inp_positions: inp.inp_positions,
+                    out_positions: inp.out_positions,
+                    n_out,
+                    row_splits: inp.row_splits,
+                    index: inp.index,
+                };
+                g.record(gpu, pass, o, &gi);
+                &*g
+            }
+        };
         let [kd, kh, kw] = o.kernel_size.map(|k| k as u32);
         let flags = (o.window.is_some() as u32)
             | (o.align_corners as u32) << 1
@@ -204,22 +228,13 @@ impl CConvLayer {
                 kw,
                 kh,
                 kd,
-                mapping: match o.coordinate_mapping {
-                    CoordinateMapping::BallToCubeVolumePreserving => 0,
-                    CoordinateMapping::BallToCubeRadial => 1,
-                    CoordinateMapping::Identity => 2,
-                },
                 interp: match o.interpolation {
                     Interpolation::Linear => 0,
                     Interpolation::LinearBorder => 1,
                     Interpolation::NearestNeighbor => 2,
                 },
                 flags,
-                inv_e: ex.inv_e,
-                scale2: ex.scale2,
-                rr: ex.rr,
-                offset: o.offset,
-                _pad: 0,
+                _pad: [0; 2],
             };
             while self.slots.len() <= c {
                 self.slots.push(FillSlot {
@@ -235,9 +250,8 @@ impl CConvLayer {
                 s.params = params;
             }
             let key = vec![
-                inp.inp_positions.buffer.clone(),
+                geometry.geom.buffer.clone(),
                 fv.buf.buffer.clone(),
-                inp.out_positions.buffer.clone(),
                 inp.row_splits.buffer.clone(),
                 inp.index.buffer.clone(),
                 columns.buffer.clone(),
@@ -247,9 +261,8 @@ impl CConvLayer {
                     &self.fill,
                     &[
                         s.uniform.as_entire_binding(),
-                        inp.inp_positions.binding(),
+                        geometry.geom.binding(),
                         fv.buf.binding(),
-                        inp.out_positions.binding(),
                         inp.row_splits.binding(),
                         inp.index.binding(),
                         columns.binding(),

@@ -3,10 +3,12 @@
 //! its neighbours, then one GEMM with the flattened kernel.
 
 mod cpu;
+mod geometry;
 mod gpu;
 pub mod mapping;
 
 pub use cpu::cconv_forward_cpu;
+pub use geometry::{CConvGeometry, GeometryInputs};
 pub use gpu::{CConvInputs, CConvLayer};
 
 /// How a relative position in the filter ball is mapped into the filter's cube (§3).

@@ -85,6 +85,7 @@ pub fn run_layer(gpu: &Gpu, layer: &mut CConvLayer, c: &ConvCase) -> Vec<f32> {
     let cout = c.opts.out_channels;
     let out = gpu.zeros::<f32>("out", c.out_pos.len() * cout);
     let inputs = CConvInputs {
+        geometry: None,
         inp_positions: &inp_pos,
         inp_features: MatView::full(&feat, c.opts.in_channels),
         out_positions: &out_pos,

@@ -1,0 +1,119 @@
+//! Host side of `shaders/cconv_geometry.wgsl`: per CSR entry, the filter coordinates u
+//! and the window importance a_ij (spec §2–3, §5.1), stored as `vec4(u, a)`.
+//!
+//! The geometry depends only on the positions, the neighbour lists and the options'
+//! mapping, window, kernel size, extent and alignment, so the convolutions of one step
+//! that share those (the paper's fluid convs 0–3) compute it once.
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+
+use super::mapping::ExtentScalars;
+use super::{CConvOptions, CoordinateMapping};
+
+const GEOMETRY: Shader = lf_gpu::shader!("cconv_geometry");
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct Params {
+    n_out: u32,
+    kw: u32,
+    kh: u32,
+    kd: u32,
+    mapping: u32,
+    flags: u32,
+    inv_e: f32,
+    scale2: f32,
+    rr: f32,
+    _pad: [u32; 3],
+    offset: [f32; 3],
+    _pad3: u32,
+}
+
+/// The positions and lists a geometry is computed from.
+pub struct GeometryInputs<'a> {
+    pub inp_positions: &'a GpuBuf<[f32; 4]>,
+    pub out_positions: &'a GpuBuf<[f32; 4]>,
+    pub n_out: usize,
+    pub row_splits: &'a GpuBuf<u32>,
+    pub index: &'a GpuBuf<u32>,
+}
+
+/// Per-neighbour geometry, reusable by every layer with the same geometric options.
+pub struct CConvGeometry {
+    /// `vec4(u, a)` per CSR entry, as long as the index buffer.
+    pub geom: GpuBuf<[f32; 4]>,
+    pipeline: wgpu::ComputePipeline,
+    uniform: wgpu::Buffer,
+    params: Params,
+    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
+}
+
+impl CConvGeometry {
+    pub fn new(gpu: &Gpu) -> Self {
+        Self {
+            geom: gpu.zeros("cconv.geometry", 1),
+            pipeline: gpu.pipeline(&GEOMETRY, "main"),
+            uniform: gpu.uniform("cconv.geometry.params", &Params::zeroed()),
+            params: Params::zeroed(),
+            bind: None,
+        }
+    }
+
+    /// Records the geometry of `inp` under `opts`. Its uniform is written at record time:
+    /// record it once per submission.
+    pub fn record(&mut self, gpu: &Gpu, pass: &mut wgpu::ComputePass<'_>, opts: &CConvOptions, inp: &GeometryInputs<'_>) {
+        if inp.n_out == 0 {
+            return;
+        }
+        if self.geom.len < inp.index.len {
+            self.geom = gpu.zeros("cconv.geometry", inp.index.len);
+        }
+        let ex = ExtentScalars::new(opts.extent);
+        let [kd, kh, kw] = opts.kernel_size.map(|k| k as u32);
+        let params = Params {
+            n_out: inp.n_out as u32,
+            kw,
+            kh,
+            kd,
+            mapping: match opts.coordinate_mapping {
+                CoordinateMapping::BallToCubeVolumePreserving => 0,
+                CoordinateMapping::BallToCubeRadial => 1,
+                CoordinateMapping::Identity => 2,
+            },
+            flags: (opts.window.is_some() as u32) | (opts.align_corners as u32) << 1,
+            inv_e: ex.inv_e,
+            scale2: ex.scale2,
+            rr: ex.rr,
+            _pad: [0; 3],
+            offset: opts.offset,
+            _pad3: 0,
+        };
+        if params != self.params {
+            gpu.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
+            self.params = params;
+        }
+        let key = vec![
+            inp.inp_positions.buffer.clone(),
+            inp.out_positions.buffer.clone(),
+            inp.row_splits.buffer.clone(),
+            inp.index.buffer.clone(),
+            self.geom.buffer.clone(),
+        ];
+        if self.bind.as_ref().is_none_or(|(k, _)| *k != key) {
+            let bind = gpu.bind(
+                &self.pipeline,
+                &[
+                    self.uniform.as_entire_binding(),
+                    inp.inp_positions.binding(),
+                    inp.out_positions.binding(),
+                    inp.row_splits.binding(),
+                    inp.index.binding(),
+                    self.geom.binding(),
+                ],
+            );
+            self.bind = Some((key, bind));
+        }
+        dispatch(pass, &self.pipeline, &self.bind.as_ref().unwrap().1, inp.n_out as u32);
+    }
+}
