@@ -6,7 +6,11 @@ use lfluids::sim::reference::{RolloutFixture, max_position_error};
 use lfluids::sim::{NetworkConfig, Simulator, Weights, cpu::step_cpu};
 
 fn weights() -> Weights {
-    Weights::load(&common::fixture("dlf_pretrained.safetensors"), &NetworkConfig::default()).expect("pretrained weights")
+    Weights::load(
+        &common::fixture("dlf_pretrained.safetensors"),
+        &NetworkConfig::default(),
+    )
+    .expect("pretrained weights")
 }
 
 /// Steps the GPU simulator through the fixture, checking every kept step up to `last`
@@ -15,21 +19,42 @@ fn check_rollout(name: &str, last: i32, tolerance: impl Fn(i32) -> f32) -> Vec<(
     let fx = RolloutFixture::load(&common::fixture(name)).expect("fixture");
     let gpu = common::gpu();
     let w = weights();
-    let mut sim =
-        Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, &fx.fluid_positions0, &fx.fluid_velocities0)
-            .expect("simulator");
+    let mut sim = Simulator::new(
+        &gpu,
+        &w,
+        &fx.box_positions,
+        &fx.box_normals,
+        &fx.fluid_positions0,
+        &fx.fluid_velocities0,
+    )
+    .expect("simulator");
     let mut errors = Vec::new();
     for step in 1..=last {
         sim.step().expect("step");
         if step == 1 {
             // The importance weight's n: fluid neighbours at x*, self excluded, exactly.
-            let counts: Vec<f32> = sim.fluid_neighbor_counts().iter().map(|&c| c as f32).collect();
-            assert_eq!(counts, fx.n_fluid_neighbors_step1, "{name}: neighbour counts at step 1");
+            let counts: Vec<f32> = sim
+                .fluid_neighbor_counts()
+                .iter()
+                .map(|&c| c as f32)
+                .collect();
+            assert_eq!(
+                counts, fx.n_fluid_neighbors_step1,
+                "{name}: neighbour counts at step 1"
+            );
         }
-        let k = fx.trajectory_steps.iter().position(|&s| s == step).expect("kept step");
+        let k = fx
+            .trajectory_steps
+            .iter()
+            .position(|&s| s == step)
+            .expect("kept step");
         let err = max_position_error(&sim.positions(), &fx.trajectory[k]);
         eprintln!("{name}: step {step}: max position error {err:.3e} m");
-        assert!(err <= tolerance(step), "{name}: step {step}: max position error {err:e} m > {:e}", tolerance(step));
+        assert!(
+            err <= tolerance(step),
+            "{name}: step {step}: max position error {err:e} m > {:e}",
+            tolerance(step)
+        );
         errors.push((step, err));
     }
     errors
@@ -39,7 +64,13 @@ fn check_rollout(name: &str, last: i32, tolerance: impl Fn(i32) -> f32) -> Vec<(
 fn small_rollout_matches_open3d_for_20_steps() {
     // 1e-5 m at step 1, 1e-4 m at step 20 (Open3D itself differs by 3.4e-6 m at step 20
     // between one and two threads); in between the bound grows linearly.
-    check_rollout("dlf_rollout_small.safetensors", 20, |s| if s == 1 { 1e-5 } else { 1e-5 + (s - 1) as f32 * (9e-5 / 19.0) });
+    check_rollout("dlf_rollout_small.safetensors", 20, |s| {
+        if s == 1 {
+            1e-5
+        } else {
+            1e-5 + (s - 1) as f32 * (9e-5 / 19.0)
+        }
+    });
 }
 
 #[test]
@@ -49,14 +80,27 @@ fn full_rollout_matches_open3d_over_steps_1_to_5() {
 
 #[test]
 fn gpu_step_matches_cpu_twin() {
-    let fx = RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
+    let fx =
+        RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
     let gpu = common::gpu();
     let w = weights();
-    let mut sim =
-        Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, &fx.fluid_positions0, &fx.fluid_velocities0)
-            .expect("simulator");
+    let mut sim = Simulator::new(
+        &gpu,
+        &w,
+        &fx.box_positions,
+        &fx.box_normals,
+        &fx.fluid_positions0,
+        &fx.fluid_velocities0,
+    )
+    .expect("simulator");
     sim.step().expect("step");
-    let cpu = step_cpu(&w, &fx.box_positions, &fx.box_normals, &fx.fluid_positions0, &fx.fluid_velocities0);
+    let cpu = step_cpu(
+        &w,
+        &fx.box_positions,
+        &fx.box_normals,
+        &fx.fluid_positions0,
+        &fx.fluid_velocities0,
+    );
     assert_eq!(sim.fluid_neighbor_counts(), cpu.n_fluid_neighbors);
     let ex = max_position_error(&sim.positions(), &cpu.x);
     let ev = max_position_error(&sim.velocities(), &cpu.v);
@@ -71,19 +115,36 @@ fn gpu_step_matches_cpu_twin() {
 
 #[test]
 fn same_inputs_same_bits() {
-    let fx = RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
+    let fx =
+        RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
     let gpu = common::gpu();
     let w = weights();
     let run = || {
-        let mut sim =
-            Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, &fx.fluid_positions0, &fx.fluid_velocities0)
-                .expect("simulator");
+        let mut sim = Simulator::new(
+            &gpu,
+            &w,
+            &fx.box_positions,
+            &fx.box_normals,
+            &fx.fluid_positions0,
+            &fx.fluid_velocities0,
+        )
+        .expect("simulator");
         for _ in 0..3 {
             sim.step().expect("step");
         }
         (sim.positions(), sim.velocities())
     };
     let (a, b) = (run(), run());
-    assert!(a.0.iter().flatten().zip(b.0.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()));
-    assert!(a.1.iter().flatten().zip(b.1.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(
+        a.0.iter()
+            .flatten()
+            .zip(b.0.iter().flatten())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
+    assert!(
+        a.1.iter()
+            .flatten()
+            .zip(b.1.iter().flatten())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    );
 }

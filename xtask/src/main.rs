@@ -11,21 +11,38 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
 }
 
 fn run(cmd: &mut Command) -> Result<(), String> {
     eprintln!("xtask: {cmd:?}");
-    let status = cmd.status().map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
-    if status.success() { Ok(()) } else { Err(format!("{cmd:?} failed with {status}")) }
+    let status = cmd
+        .status()
+        .map_err(|e| format!("cannot start {cmd:?}: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("{cmd:?} failed with {status}"))
+    }
 }
 
 /// True when some Vulkan ICD is installed (lavapipe or a GPU driver).
 fn vulkan_present() -> bool {
-    let dirs = ["/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d"];
+    let dirs = [
+        "/usr/share/vulkan/icd.d",
+        "/etc/vulkan/icd.d",
+        "/usr/local/share/vulkan/icd.d",
+    ];
     std::env::var_os("VK_ICD_FILENAMES").is_some()
         || std::env::var_os("VK_DRIVER_FILES").is_some()
-        || dirs.iter().any(|d| std::fs::read_dir(d).map(|mut r| r.next().is_some()).unwrap_or(false))
+        || dirs.iter().any(|d| {
+            std::fs::read_dir(d)
+                .map(|mut r| r.next().is_some())
+                .unwrap_or(false)
+        })
 }
 
 /// Installs the software Vulkan adapter where a machine has no Vulkan driver at all.
@@ -36,12 +53,20 @@ fn ensure_adapter() -> Result<(), String> {
     if !Path::new("/usr/bin/apt-get").exists() {
         return Err("no Vulkan driver found; install one (e.g. Mesa's lavapipe)".into());
     }
-    let root_user = Command::new("id").arg("-u").output().map(|o| o.stdout == b"0\n").unwrap_or(false);
+    let root_user = Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| o.stdout == b"0\n")
+        .unwrap_or(false);
     if !root_user {
-        return Err("no Vulkan driver found; run as root or `apt-get install mesa-vulkan-drivers`".into());
+        return Err(
+            "no Vulkan driver found; run as root or `apt-get install mesa-vulkan-drivers`".into(),
+        );
     }
     run(Command::new("apt-get").args(["update", "-q"]))?;
-    run(Command::new("apt-get").args(["install", "-y", "-q", "mesa-vulkan-drivers"]).env("DEBIAN_FRONTEND", "noninteractive"))
+    run(Command::new("apt-get")
+        .args(["install", "-y", "-q", "mesa-vulkan-drivers"])
+        .env("DEBIAN_FRONTEND", "noninteractive"))
 }
 
 fn cargo() -> Command {
@@ -54,8 +79,12 @@ fn cargo() -> Command {
     c
 }
 
-/// The peers' Python venv (Open3D, torch, SPlisHSPlasH), made once under target/.
+/// The peers' Python venv (Open3D, torch, SPlisHSPlasH), made once under target/
+/// (about 3 GB), or an existing one's python named by `LF_PEERS_PYTHON`.
 fn peers_python() -> Result<PathBuf, String> {
+    if let Some(p) = std::env::var_os("LF_PEERS_PYTHON") {
+        return Ok(PathBuf::from(p));
+    }
     let venv = root().join("target/peers-venv");
     let python = venv.join("bin/python");
     if !python.exists() {
@@ -72,15 +101,30 @@ fn main() -> ExitCode {
         None => ("help", Vec::new()),
     };
     let result = match job {
-        "test" => ensure_adapter().and_then(|_| run(cargo().args(["test", "--workspace"]).args(&rest))),
-        "rollout" => ensure_adapter()
-            .and_then(|_| run(cargo().args(["run", "--release", "-p", "lf-cli", "--", "rollout"]).args(&rest))),
-        "bench" => ensure_adapter().and_then(|_| peers_python()).and_then(|py| {
+        "test" => {
+            ensure_adapter().and_then(|_| run(cargo().args(["test", "--workspace"]).args(&rest)))
+        }
+        "rollout" => ensure_adapter().and_then(|_| {
             run(cargo()
-                .args(["run", "--release", "-p", "lf-cli", "--", "bench", "--peer-python"])
-                .arg(py)
+                .args(["run", "--release", "-p", "lf-cli", "--", "rollout"])
                 .args(&rest))
         }),
+        "bench" => ensure_adapter()
+            .and_then(|_| peers_python())
+            .and_then(|py| {
+                run(cargo()
+                    .args([
+                        "run",
+                        "--release",
+                        "-p",
+                        "lf-cli",
+                        "--",
+                        "bench",
+                        "--peer-python",
+                    ])
+                    .arg(py)
+                    .args(&rest))
+            }),
         _ => {
             eprintln!("usage: cargo xtask test|rollout|bench [ARGS]");
             return ExitCode::from(2);

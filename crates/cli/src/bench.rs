@@ -38,7 +38,15 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Median ms per step of `steps` steps after two warm-up steps.
-fn time_steps(gpu: &Gpu, w: &Weights, bp: &[[f32; 3]], bn: &[[f32; 3]], x: &[[f32; 3]], v: &[[f32; 3]], steps: usize) -> Result<f64, String> {
+fn time_steps(
+    gpu: &Gpu,
+    w: &Weights,
+    bp: &[[f32; 3]],
+    bn: &[[f32; 3]],
+    x: &[[f32; 3]],
+    v: &[[f32; 3]],
+    steps: usize,
+) -> Result<f64, String> {
     let mut sim = Simulator::new(gpu, w, bp, bn, x, v).map_err(|e| e.to_string())?;
     let mut times = Vec::new();
     for i in 0..steps + 2 {
@@ -54,7 +62,11 @@ fn time_steps(gpu: &Gpu, w: &Weights, bp: &[[f32; 3]], bn: &[[f32; 3]], x: &[[f3
 
 /// Inward-facing boundary samples of a closed box `[-hx, hx] × [0, h] × [-hz, hz]`.
 fn container(hx: f64, h: f64, hz: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
-    let mesh = Mesh::cuboid(DVec3::new(-hx, 0.0, -hz), DVec3::new(hx, h, hz), BoxFaces::ALL);
+    let mesh = Mesh::cuboid(
+        DVec3::new(-hx, 0.0, -hz),
+        DVec3::new(hx, h, hz),
+        BoxFaces::ALL,
+    );
     let b = sample_surface(&mesh, 0.025, 0);
     (b.positions, b.normals)
 }
@@ -72,7 +84,12 @@ fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
     let _ = std::fs::remove_file(&out);
     let text = String::from_utf8_lossy(&o.stdout);
     if !o.status.success() {
-        return Err(format!("{} failed: {}{}", script.display(), text, String::from_utf8_lossy(&o.stderr)));
+        return Err(format!(
+            "{} failed: {}{}",
+            script.display(),
+            text,
+            String::from_utf8_lossy(&o.stderr)
+        ));
     }
     eprintln!("peer: {}", text.trim());
     text.split_whitespace()
@@ -83,7 +100,8 @@ fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let fx = RolloutFixture::load(&fixture::rollout_full()).map_err(|e| e.to_string())?;
-    let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default()).map_err(|e| e.to_string())?;
+    let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default())
+        .map_err(|e| e.to_string())?;
     let gpu = open_gpu(adapter)?;
     let (x, v) = (&fx.fluid_positions0, &fx.fluid_velocities0);
     let ms = time_steps(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v, a.steps)?;
@@ -103,7 +121,13 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         for (hx, h, hz) in [(1.0, 4.0, 1.0), (2.0, 4.0, 2.0), (4.0, 8.0, 4.0)] {
             let (bp, bn) = container(hx, h, hz);
             let ms = time_steps(&gpu, &w, &bp, &bn, x, v, a.steps.min(5))?;
-            println!("  {}×{}×{} m, {} boundary: {ms:.1} ms/step", 2.0 * hx, h, 2.0 * hz, bp.len());
+            println!(
+                "  {}×{}×{} m, {} boundary: {ms:.1} ms/step",
+                2.0 * hx,
+                h,
+                2.0 * hz,
+                bp.len()
+            );
         }
     }
     if let Some(n) = a.large {
@@ -113,14 +137,22 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         let x: Vec<[f32; 3]> = (0..k * k * k)
             .map(|i| {
                 let (a, b, c) = (i % k, (i / k) % k, i / (k * k));
-                [(a as f64 * 0.05 - edge / 2.0) as f32, (0.2 + b as f64 * 0.05) as f32, (c as f64 * 0.05 - edge / 2.0) as f32]
+                [
+                    (a as f64 * 0.05 - edge / 2.0) as f32,
+                    (0.2 + b as f64 * 0.05) as f32,
+                    (c as f64 * 0.05 - edge / 2.0) as f32,
+                ]
             })
             .collect();
         let v = vec![[0.0f32; 3]; x.len()];
         let half = edge / 2.0 + 0.3;
         let (bp, bn) = container(half, edge + 1.0, half);
         let ms = time_steps(&gpu, &w, &bp, &bn, &x, &v, a.steps.min(5))?;
-        println!("large: {} fluid, {} boundary: {ms:.1} ms/step", x.len(), bp.len());
+        println!(
+            "large: {} fluid, {} boundary: {ms:.1} ms/step",
+            x.len(),
+            bp.len()
+        );
     }
     Ok(())
 }

@@ -23,9 +23,15 @@ pub struct Args {
 
 /// Axis-aligned bounds of a point set.
 pub fn bounds(p: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
-    p.iter().fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), q| {
-        (std::array::from_fn(|a| lo[a].min(q[a])), std::array::from_fn(|a| hi[a].max(q[a])))
-    })
+    p.iter().fold(
+        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+        |(lo, hi), q| {
+            (
+                std::array::from_fn(|a| lo[a].min(q[a])),
+                std::array::from_fn(|a| hi[a].max(q[a])),
+            )
+        },
+    )
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
@@ -47,14 +53,21 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let mut failed = None;
     for step in 1..=last {
         sim.step().map_err(|e| e.to_string())?;
-        let Some(k) = fx.trajectory_steps.iter().position(|&s| s == step) else { continue };
+        let Some(k) = fx.trajectory_steps.iter().position(|&s| s == step) else {
+            continue;
+        };
         let x = sim.positions();
         if x.iter().flatten().any(|c| !c.is_finite()) {
             failed.get_or_insert(format!("non-finite positions at step {step}"));
         }
-        let outside = x.iter().filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a])).count();
+        let outside = x
+            .iter()
+            .filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]))
+            .count();
         if outside > 0 {
-            failed.get_or_insert(format!("{outside} particles outside the container at step {step}"));
+            failed.get_or_insert(format!(
+                "{outside} particles outside the container at step {step}"
+            ));
         }
         let reference = &fx.trajectory[k];
         println!(

@@ -13,11 +13,17 @@ use lf_gpu::{AdapterChoice, Gpu};
 
 /// Where the workspace keeps its files, for defaults that work from a clean clone.
 pub fn workspace_path(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel)
 }
 
 #[derive(Parser)]
-#[command(name = "lf", version, about = "Learned Lagrangian fluids on any wgpu adapter")]
+#[command(
+    name = "lf",
+    version,
+    about = "Learned Lagrangian fluids on any wgpu adapter"
+)]
 struct Cli {
     /// Adapter: auto (a GPU if present, else software), gpu, software, or a name substring.
     #[arg(long, global = true, env = "LF_ADAPTER")]
@@ -68,7 +74,9 @@ fn main() -> ExitCode {
 fn list_adapters() -> CliResult {
     let adapters = lf_gpu::list_adapters();
     if adapters.is_empty() {
-        return Err("wgpu sees no adapter; install a Vulkan driver (Debian: mesa-vulkan-drivers)".into());
+        return Err(
+            "wgpu sees no adapter; install a Vulkan driver (Debian: mesa-vulkan-drivers)".into(),
+        );
     }
     adapters.iter().for_each(|a| println!("{a}"));
     Ok(())

@@ -33,14 +33,23 @@ fn default_model() -> PathBuf {
 }
 
 fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
-    v.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).collect()
+    v.iter()
+        .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+        .collect()
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let scene = Scene::load(&a.scene).map_err(|e| e.to_string())?;
     let weights = Weights::load(&a.model, &NetworkConfig::default()).map_err(|e| e.to_string())?;
     let gpu = open_gpu(adapter)?;
-    let dt = weights.config.dt as f64;
+    // The decimal the f32 dt stands for (0.02, not 0.019999999552965164): frame k is at
+    // k·0.02 s exactly, where k·(0.02f32 as f64) would put frame 2 at 39 999 999 ns.
+    let dt: f64 = weights
+        .config
+        .dt
+        .to_string()
+        .parse()
+        .expect("a float prints as a float");
     let boundary = scene.boundary();
     let removal = scene.removal_bounds();
     let mut fluid: Fluid = scene.initial_fluid();
@@ -49,11 +58,20 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         ("model".to_string(), a.model.display().to_string()),
         ("frames".to_string(), a.frames.to_string()),
         ("dt".to_string(), dt.to_string()),
-        ("particle_radius".to_string(), weights.config.particle_radius.to_string()),
+        (
+            "particle_radius".to_string(),
+            weights.config.particle_radius.to_string(),
+        ),
         ("boundary_particles".to_string(), boundary.len().to_string()),
-        ("initial_fluid_particles".to_string(), fluid.len().to_string()),
+        (
+            "initial_fluid_particles".to_string(),
+            fluid.len().to_string(),
+        ),
         ("adapter".to_string(), gpu.describe()),
-        ("engine".to_string(), format!("lfluids {}", env!("CARGO_PKG_VERSION"))),
+        (
+            "engine".to_string(),
+            format!("lfluids {}", env!("CARGO_PKG_VERSION")),
+        ),
     ]);
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -64,14 +82,30 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         0.0,
         &boundary.positions,
         &[
-            ("nx", &boundary.normals.iter().map(|n| n[0]).collect::<Vec<_>>()),
-            ("ny", &boundary.normals.iter().map(|n| n[1]).collect::<Vec<_>>()),
-            ("nz", &boundary.normals.iter().map(|n| n[2]).collect::<Vec<_>>()),
+            (
+                "nx",
+                &boundary.normals.iter().map(|n| n[0]).collect::<Vec<_>>(),
+            ),
+            (
+                "ny",
+                &boundary.normals.iter().map(|n| n[1]).collect::<Vec<_>>(),
+            ),
+            (
+                "nz",
+                &boundary.normals.iter().map(|n| n[2]).collect::<Vec<_>>(),
+            ),
         ],
     )
     .map_err(|e| e.to_string())?;
-    let mut sim = Simulator::new(&gpu, &weights, &boundary.positions, &boundary.normals, &fluid.positions, &fluid.velocities)
-        .map_err(|e| e.to_string())?;
+    let mut sim = Simulator::new(
+        &gpu,
+        &weights,
+        &boundary.positions,
+        &boundary.normals,
+        &fluid.positions,
+        &fluid.velocities,
+    )
+    .map_err(|e| e.to_string())?;
     eprintln!(
         "scene {}: {} fluid, {} boundary particles; {} frames",
         a.scene.display(),
@@ -80,11 +114,18 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         a.frames
     );
     let bar = ProgressBar::new(a.frames as u64).with_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} frames {msg} [{elapsed_precise} < {eta_precise}]")
-            .expect("valid template"),
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} frames {msg} [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("valid template"),
     );
-    out.write_frame(FLUID_TOPIC, 0.0, &fluid.positions, &[("speed", &speeds(&fluid.velocities))])
-        .map_err(|e| e.to_string())?;
+    out.write_frame(
+        FLUID_TOPIC,
+        0.0,
+        &fluid.positions,
+        &[("speed", &speeds(&fluid.velocities))],
+    )
+    .map_err(|e| e.to_string())?;
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -94,7 +135,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             changed = true;
         }
         if let (Some(bounds), true) = (removal, step % REMOVAL_INTERVAL == 0) {
-            changed |= remove_out_of_scene(&mut fluid.positions, &mut fluid.velocities, &bounds) > 0;
+            changed |=
+                remove_out_of_scene(&mut fluid.positions, &mut fluid.velocities, &bounds) > 0;
         }
         if changed {
             sim.set_fluid(&fluid.positions, &fluid.velocities);
@@ -103,12 +145,25 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         fluid.positions = sim.positions();
         fluid.velocities = sim.velocities();
         let frame = step + 1;
-        if let Some(i) = fluid.positions.iter().flatten().position(|c| !c.is_finite()) {
+        if let Some(i) = fluid
+            .positions
+            .iter()
+            .flatten()
+            .position(|c| !c.is_finite())
+        {
             // Dropping the writer removes the partial file: no half-written output.
-            return Err(format!("rollout diverged at frame {frame}: particle {} is not finite", i / 3));
+            return Err(format!(
+                "rollout diverged at frame {frame}: particle {} is not finite",
+                i / 3
+            ));
         }
-        out.write_frame(FLUID_TOPIC, frame as f64 * dt, &fluid.positions, &[("speed", &speeds(&fluid.velocities))])
-            .map_err(|e| e.to_string())?;
+        out.write_frame(
+            FLUID_TOPIC,
+            frame as f64 * dt,
+            &fluid.positions,
+            &[("speed", &speeds(&fluid.velocities))],
+        )
+        .map_err(|e| e.to_string())?;
         bar.set_message(format!("{} particles", fluid.len()));
         bar.inc(1);
     }

@@ -14,7 +14,11 @@ pub struct GpuBuf<T: Pod> {
 
 impl<T: Pod> GpuBuf<T> {
     pub(crate) fn wrap(buffer: wgpu::Buffer, len: usize) -> Self {
-        Self { buffer, len, _t: PhantomData }
+        Self {
+            buffer,
+            len,
+            _t: PhantomData,
+        }
     }
 
     /// Size in bytes of the live elements.

@@ -40,22 +40,44 @@ impl AdapterChoice {
     pub fn resolve(explicit: Option<&str>) -> Self {
         match explicit {
             Some(s) => Self::parse(s),
-            None => std::env::var(ADAPTER_ENV).map(|s| Self::parse(&s)).unwrap_or(Self::Auto),
+            None => std::env::var(ADAPTER_ENV)
+                .map(|s| Self::parse(&s))
+                .unwrap_or(Self::Auto),
+        }
+    }
+}
+
+impl fmt::Display for AdapterChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            AdapterChoice::Auto => write!(f, "auto"),
+            AdapterChoice::Gpu => write!(f, "gpu"),
+            AdapterChoice::Software => write!(f, "software"),
+            AdapterChoice::Named(n) => write!(f, "`{n}`"),
         }
     }
 }
 
 #[derive(Debug)]
 pub enum GpuError {
-    NoAdapter { wanted: AdapterChoice, available: Vec<String> },
-    Device { adapter: String, message: String },
+    NoAdapter {
+        wanted: AdapterChoice,
+        available: Vec<String>,
+    },
+    Device {
+        adapter: String,
+        message: String,
+    },
 }
 
 impl fmt::Display for GpuError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             GpuError::NoAdapter { wanted, available } => {
-                write!(f, "no adapter matches {wanted:?} (set --adapter or {ADAPTER_ENV}); ")?;
+                write!(
+                    f,
+                    "no adapter matches {wanted} (set --adapter or {ADAPTER_ENV}); "
+                )?;
                 if available.is_empty() {
                     write!(
                         f,
@@ -67,7 +89,10 @@ impl fmt::Display for GpuError {
                 }
             }
             GpuError::Device { adapter, message } => {
-                write!(f, "could not create a device on adapter {adapter}: {message}")
+                write!(
+                    f,
+                    "could not create a device on adapter {adapter}: {message}"
+                )
             }
         }
     }
@@ -84,13 +109,18 @@ pub struct Gpu {
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
-    format!("{} ({:?}, {:?}, {})", info.name, info.device_type, info.backend, info.driver_info)
+    format!(
+        "{} ({:?}, {:?}, {})",
+        info.name, info.device_type, info.backend, info.driver_info
+    )
 }
 
 fn is_gpu(t: wgpu::DeviceType) -> bool {
     matches!(
         t,
-        wgpu::DeviceType::DiscreteGpu | wgpu::DeviceType::IntegratedGpu | wgpu::DeviceType::VirtualGpu
+        wgpu::DeviceType::DiscreteGpu
+            | wgpu::DeviceType::IntegratedGpu
+            | wgpu::DeviceType::VirtualGpu
     )
 }
 
@@ -104,7 +134,10 @@ fn instance() -> (wgpu::Instance, wgpu::Backends) {
 /// Every adapter wgpu can see, described in words.
 pub fn list_adapters() -> Vec<String> {
     let (instance, backends) = instance();
-    pollster::block_on(instance.enumerate_adapters(backends)).iter().map(|a| describe(&a.get_info())).collect()
+    pollster::block_on(instance.enumerate_adapters(backends))
+        .iter()
+        .map(|a| describe(&a.get_info()))
+        .collect()
 }
 
 impl Gpu {
@@ -124,7 +157,9 @@ impl Gpu {
         let pick = sorted.iter().copied().find(|a| {
             let info = a.get_info();
             match choice {
-                AdapterChoice::Auto => is_gpu(info.device_type) || info.device_type == wgpu::DeviceType::Cpu,
+                AdapterChoice::Auto => {
+                    is_gpu(info.device_type) || info.device_type == wgpu::DeviceType::Cpu
+                }
                 AdapterChoice::Gpu => is_gpu(info.device_type),
                 AdapterChoice::Software => info.device_type == wgpu::DeviceType::Cpu,
                 AdapterChoice::Named(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
@@ -152,13 +187,21 @@ impl Gpu {
             required_limits: limits,
             ..Default::default()
         }))
-        .map_err(|e| GpuError::Device { adapter: describe(&info), message: e.to_string() })?;
+        .map_err(|e| GpuError::Device {
+            adapter: describe(&info),
+            message: e.to_string(),
+        })?;
         Ok(Self::from_device(device, queue, info))
     }
 
     /// Wraps a device that another wgpu application already owns.
     pub fn from_device(device: wgpu::Device, queue: wgpu::Queue, info: wgpu::AdapterInfo) -> Self {
-        Self { device, queue, info, pipelines: Mutex::new(HashMap::new()) }
+        Self {
+            device,
+            queue,
+            info,
+            pipelines: Mutex::new(HashMap::new()),
+        }
     }
 
     /// The adapter in words, for the line every command prints.
@@ -182,18 +225,21 @@ impl Gpu {
         cache
             .entry((shader.name, entry))
             .or_insert_with(|| {
-                let module = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(shader.name),
-                    source: wgpu::ShaderSource::Wgsl(preprocess(shader.source).into()),
-                });
-                self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(entry),
-                    layout: None,
-                    module: &module,
-                    entry_point: Some(entry),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
+                let module = self
+                    .device
+                    .create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(shader.name),
+                        source: wgpu::ShaderSource::Wgsl(preprocess(shader.source).into()),
+                    });
+                self.device
+                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                        label: Some(entry),
+                        layout: None,
+                        module: &module,
+                        entry_point: Some(entry),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
             })
             .clone()
     }
@@ -204,11 +250,12 @@ impl Gpu {
         let buffer = if bytes.is_empty() {
             self.raw_storage(label, std::mem::size_of::<T>().max(4) as u64)
         } else {
-            self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytes,
-                usage: storage_usage(),
-            })
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents: bytes,
+                    usage: storage_usage(),
+                })
         };
         GpuBuf::wrap(buffer, data.len())
     }
@@ -230,27 +277,41 @@ impl Gpu {
 
     /// Overwrites the start of `buf` with `data`.
     pub fn write<T: Pod>(&self, buf: &GpuBuf<T>, data: &[T]) {
-        assert!(data.len() <= buf.len, "write of {} into buffer of {}", data.len(), buf.len);
+        assert!(
+            data.len() <= buf.len,
+            "write of {} into buffer of {}",
+            data.len(),
+            buf.len
+        );
         if !data.is_empty() {
-            self.queue.write_buffer(&buf.buffer, 0, bytemuck::cast_slice(data));
+            self.queue
+                .write_buffer(&buf.buffer, 0, bytemuck::cast_slice(data));
         }
     }
 
     /// A uniform buffer holding `value` (kernel parameters).
     pub fn uniform<T: Pod>(&self, label: &str, value: &T) -> wgpu::Buffer {
-        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(label),
-            contents: bytemuck::bytes_of(value),
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        })
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(value),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            })
     }
 
     /// Binds `resources` to group 0 of `pipeline`, at bindings 0, 1, 2, ...
-    pub fn bind(&self, pipeline: &wgpu::ComputePipeline, resources: &[wgpu::BindingResource<'_>]) -> wgpu::BindGroup {
+    pub fn bind(
+        &self,
+        pipeline: &wgpu::ComputePipeline,
+        resources: &[wgpu::BindingResource<'_>],
+    ) -> wgpu::BindGroup {
         let entries: Vec<wgpu::BindGroupEntry<'_>> = resources
             .iter()
             .enumerate()
-            .map(|(i, r)| wgpu::BindGroupEntry { binding: i as u32, resource: r.clone() })
+            .map(|(i, r)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: r.clone(),
+            })
             .collect();
         self.device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: None,
@@ -263,11 +324,16 @@ impl Gpu {
     /// 2-D so it never exceeds 65535 groups per dimension (shaders use `flat_index`).
     pub fn groups(threads: u32) -> (u32, u32) {
         let groups = threads.div_ceil(WG).max(1);
-        if groups <= 65535 { (groups, 1) } else { (65535, groups.div_ceil(65535)) }
+        if groups <= 65535 {
+            (groups, 1)
+        } else {
+            (65535, groups.div_ceil(65535))
+        }
     }
 
     pub fn encoder(&self) -> wgpu::CommandEncoder {
-        self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
+        self.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None })
     }
 
     pub fn submit(&self, encoder: wgpu::CommandEncoder) {
@@ -276,7 +342,9 @@ impl Gpu {
 
     /// Blocks until all submitted work is done.
     pub fn wait(&self) {
-        self.device.poll(wgpu::PollType::wait_indefinitely()).expect("device lost while waiting");
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .expect("device lost while waiting");
     }
 
     /// Copies `buf` back to the host (blocking).
@@ -313,7 +381,12 @@ impl Gpu {
 }
 
 /// A compute dispatch of `threads` invocations with one bind group.
-pub fn dispatch(pass: &mut wgpu::ComputePass<'_>, pipeline: &wgpu::ComputePipeline, bind: &wgpu::BindGroup, threads: u32) {
+pub fn dispatch(
+    pass: &mut wgpu::ComputePass<'_>,
+    pipeline: &wgpu::ComputePipeline,
+    bind: &wgpu::BindGroup,
+    threads: u32,
+) {
     let (x, y) = Gpu::groups(threads);
     pass.set_pipeline(pipeline);
     pass.set_bind_group(0, bind, &[]);

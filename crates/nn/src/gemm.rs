@@ -29,7 +29,10 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
     let (rows, cols) = (0..tm, 0..tnv);
     let mut s = String::new();
     for r in rows.clone() {
-        let _ = writeln!(s, "    let ab{r} = (P.a_row0 + min(row_base + {r}u * 64u, P.m - 1u)) * P.a_stride + P.a_offset;");
+        let _ = writeln!(
+            s,
+            "    let ab{r} = (P.a_row0 + min(row_base + {r}u * 64u, P.m - 1u)) * P.a_stride + P.a_offset;"
+        );
         for v in cols.clone() {
             let _ = writeln!(s, "    var acc{r}_{v} = vec4<f32>(0.0);");
         }
@@ -37,11 +40,17 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
     s.push_str("    let bcol = ct * TNV;\n    let lo = P.relu_floor;\n    let k4 = P.k & ~3u;\n    var t = 0u;\n");
     s.push_str("    for (; t < k4; t += 4u) {\n");
     for r in rows.clone() {
-        let _ = writeln!(s, "        let a{r} = max(load_a4(ab{r} + t), vec4<f32>(lo));");
+        let _ = writeln!(
+            s,
+            "        let a{r} = max(load_a4(ab{r} + t), vec4<f32>(lo));"
+        );
     }
     for (u, c) in ["x", "y", "z", "w"].iter().enumerate() {
         for v in cols.clone() {
-            let _ = writeln!(s, "        let b{u}_{v} = b[(t + {u}u) * P.nv4 + bcol + {v}u];");
+            let _ = writeln!(
+                s,
+                "        let b{u}_{v} = b[(t + {u}u) * P.nv4 + bcol + {v}u];"
+            );
         }
         for r in rows.clone() {
             for v in cols.clone() {
@@ -83,7 +92,10 @@ impl GemmVariant {
     /// for real GPUs would be chosen here.
     pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
         let _real_gpu = !gpu.is_software();
-        Self { tm: 8, tnv: n.div_ceil(4).clamp(1, 4) as u32 }
+        Self {
+            tm: 8,
+            tnv: n.div_ceil(4).clamp(1, 4) as u32,
+        }
     }
 
     /// The tile for a wide output on this adapter.
@@ -111,7 +123,10 @@ impl GemmVariant {
                 let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
                 src.replace_range(b..e, A_VEC4);
             }
-            let (b, e) = (src.find("//ACC_BEGIN").unwrap(), src.find("//ACC_END").unwrap());
+            let (b, e) = (
+                src.find("//ACC_BEGIN").unwrap(),
+                src.find("//ACC_END").unwrap(),
+            );
             src.replace_range(b..e, &unrolled_accumulation(self.tm, self.tnv));
             // Leaked once per variant: the pipeline cache keys on `'static` names.
             let name = format!(

@@ -129,7 +129,11 @@ impl fmt::Display for ErrorKind {
                 2.0 * radius
             ),
             ErrorKind::NonFinite { value } => {
-                write!(f, "expected a finite number in the f32 range, got {value}")
+                // `:e`: the value is huge or not finite; 1e300 in full is 301 digits.
+                write!(
+                    f,
+                    "expected a finite number in the f32 range, got {value:e}"
+                )
             }
             ErrorKind::Invalid { expected } => write!(f, "expected {expected}"),
         }

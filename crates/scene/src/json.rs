@@ -68,8 +68,14 @@ pub struct FluidJson {
 /// Parses scene JSON. `file` is used in messages only. Errors carry serde's line and
 /// column and, where the problem is inside a wall or fluid entry, that entry's index.
 pub fn parse_scene_json(text: &str, file: &Path) -> Result<SceneJson, SceneError> {
-    let value: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| json_error(file, None, &e))?;
+    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| {
+        // serde_json rejects e.g. 1e999 while parsing, before there is a value to locate;
+        // name the field from the text up to the error instead.
+        let field = (e.to_string().starts_with("number out of range"))
+            .then(|| path_at(text, e.line(), e.column()))
+            .flatten();
+        json_error(file, field, &e)
+    })?;
     serde_json::from_str::<SceneJson>(text).map_err(|e| json_error(file, locate(&value), &e))
 }
 
@@ -82,6 +88,67 @@ fn locate(value: &serde_json::Value) -> Option<String> {
             .map(|i| format!("{key}[{i}]"))
     }
     first_bad::<WallJson>(value, "walls").or_else(|| first_bad::<FluidJson>(value, "fluids"))
+}
+
+/// The JSON path (`fluids[0].velocity[0]`) of the value being read at 1-based
+/// `line`/`column`, from a scan of the (well-formed so far) text before it.
+fn path_at(text: &str, line: usize, column: usize) -> Option<String> {
+    enum Frame {
+        Object(Option<String>),
+        Array(usize),
+    }
+    let start: usize = (text.split_inclusive('\n'))
+        .take(line.saturating_sub(1))
+        .map(str::len)
+        .sum();
+    let prefix = text.get(..(start + column).min(text.len()))?;
+    let mut stack = Vec::new();
+    let mut key_next = false;
+    let mut chars = prefix.chars();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' => {
+                let mut s = String::new();
+                while let Some(c) = chars.next() {
+                    match c {
+                        '\\' => {
+                            chars.next();
+                        }
+                        '"' => break,
+                        c => s.push(c),
+                    }
+                }
+                if let (true, Some(Frame::Object(key))) = (key_next, stack.last_mut()) {
+                    *key = Some(s);
+                    key_next = false;
+                }
+            }
+            '{' => {
+                stack.push(Frame::Object(None));
+                key_next = true;
+            }
+            '[' => stack.push(Frame::Array(0)),
+            '}' | ']' => {
+                stack.pop();
+            }
+            ',' => match stack.last_mut() {
+                Some(Frame::Array(i)) => *i += 1,
+                Some(Frame::Object(_)) => key_next = true,
+                None => {}
+            },
+            _ => {}
+        }
+    }
+    let mut path = String::new();
+    for frame in &stack {
+        match frame {
+            Frame::Object(Some(key)) if path.is_empty() => path.push_str(key),
+            Frame::Object(Some(key)) => path.push_str(&format!(".{key}")),
+            Frame::Object(None) => break,
+            Frame::Array(i) => path.push_str(&format!("[{i}]")),
+        }
+    }
+    (!path.is_empty()).then_some(path)
 }
 
 fn json_error(file: &Path, field: Option<String>, e: &serde_json::Error) -> SceneError {
@@ -181,6 +248,9 @@ mod tests {
         let msg = parse_scene_json(t, Path::new("s.json"))
             .unwrap_err()
             .to_string();
-        assert!(msg.contains("out of range"), "{msg}");
+        assert!(
+            msg.contains("out of range") && msg.contains(": fluids[0].translation[2]: "),
+            "{msg}"
+        );
     }
 }

@@ -4,9 +4,9 @@
 use lf_grid::neighbors_cpu;
 use lf_nn::{cconv_forward_cpu, dense_cpu};
 
+use crate::Weights;
 use crate::integrate::{correct_cpu, integrate_cpu};
 use crate::network::conv_options;
-use crate::Weights;
 
 /// The result of one step: new positions and velocities, and the fluid neighbour count
 /// of each particle at x* (self excluded).
@@ -20,7 +20,13 @@ fn relu(h: &[f32]) -> Vec<f32> {
     h.iter().map(|&x| x.max(0.0)).collect()
 }
 
-pub fn step_cpu(w: &Weights, box_pos: &[[f32; 3]], box_normals: &[[f32; 3]], x: &[[f32; 3]], v: &[[f32; 3]]) -> StepCpu {
+pub fn step_cpu(
+    w: &Weights,
+    box_pos: &[[f32; 3]],
+    box_normals: &[[f32; 3]],
+    x: &[[f32; 3]],
+    v: &[[f32; 3]],
+) -> StepCpu {
     let cfg = &w.config;
     let ch = &cfg.layer_channels;
     let n = x.len();
@@ -28,21 +34,44 @@ pub fn step_cpu(w: &Weights, box_pos: &[[f32; 3]], box_normals: &[[f32; 3]], x: 
     let radius = cfg.radius();
     let ff = neighbors_cpu(&x_star, &x_star, radius, true);
     let bf = neighbors_cpu(box_pos, &x_star, radius, true);
-    let feat0: Vec<f32> = v_star.iter().flat_map(|v| [1.0, v[0], v[1], v[2]]).collect();
+    let feat0: Vec<f32> = v_star
+        .iter()
+        .flat_map(|v| [1.0, v[0], v[1], v[2]])
+        .collect();
     let normals: Vec<f32> = box_normals.iter().flatten().copied().collect();
     let conv = |name: &str, cin, cout, inp_pos: &[[f32; 3]], feat: &[f32], csr| {
         let k = w.get(&format!("{name}.kernel"));
-        cconv_forward_cpu(&conv_options(cfg, cin, cout), inp_pos, feat, &x_star, csr, k, w.get(&format!("{name}.bias")))
+        cconv_forward_cpu(
+            &conv_options(cfg, cin, cout),
+            inp_pos,
+            feat,
+            &x_star,
+            csr,
+            k,
+            w.get(&format!("{name}.bias")),
+        )
     };
     let dense = |name: &str, cin, cout, feat: &[f32]| {
-        dense_cpu(feat, n, w.get(&format!("{name}.weight")), w.get(&format!("{name}.bias")), cin, cout, false)
+        dense_cpu(
+            feat,
+            n,
+            w.get(&format!("{name}.weight")),
+            w.get(&format!("{name}.bias")),
+            cin,
+            cout,
+            false,
+        )
     };
     let c0 = ch[0];
     let obstacle = conv("conv0_obstacle", 3, c0, box_pos, &normals, &bf);
     let fluid = conv("conv0_fluid", 4, c0, &x_star, &feat0, &ff);
     let d0 = dense("dense0_fluid", 4, c0, &feat0);
     let mut h: Vec<f32> = (0..n)
-        .flat_map(|i| [&obstacle, &fluid, &d0].into_iter().flat_map(move |b| b[i * c0..(i + 1) * c0].iter().copied()))
+        .flat_map(|i| {
+            [&obstacle, &fluid, &d0]
+                .into_iter()
+                .flat_map(move |b| b[i * c0..(i + 1) * c0].iter().copied())
+        })
         .collect();
     let mut cin = 3 * c0;
     for (i, &cout) in ch.iter().enumerate().skip(1) {
@@ -58,5 +87,9 @@ pub fn step_cpu(w: &Weights, box_pos: &[[f32; 3]], box_normals: &[[f32; 3]], x: 
     }
     let (x_new, v_new) = correct_cpu(x, &x_star, &h, cfg.dt);
     let counts = ff.row_splits.windows(2).map(|s| s[1] - s[0]).collect();
-    StepCpu { x: x_new, v: v_new, n_fluid_neighbors: counts }
+    StepCpu {
+        x: x_new,
+        v: v_new,
+        n_fluid_neighbors: counts,
+    }
 }

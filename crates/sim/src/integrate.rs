@@ -7,7 +7,12 @@ const INTEGRATE: lf_gpu::Shader = shader!("integrate");
 const CORRECT: lf_gpu::Shader = shader!("correct");
 
 /// CPU twin of `integrate.wgsl`: returns `(x*, v*)`.
-pub fn integrate_cpu(x: &[[f32; 3]], v: &[[f32; 3]], dt: f32, g: [f32; 3]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+pub fn integrate_cpu(
+    x: &[[f32; 3]],
+    v: &[[f32; 3]],
+    dt: f32,
+    g: [f32; 3],
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     x.iter()
         .zip(v)
         .map(|(x, v)| {
@@ -19,7 +24,12 @@ pub fn integrate_cpu(x: &[[f32; 3]], v: &[[f32; 3]], dt: f32, g: [f32; 3]) -> (V
 }
 
 /// CPU twin of `correct.wgsl`: `x_new = x* + h/128`, `v_new = (x_new − x)/dt`.
-pub fn correct_cpu(x: &[[f32; 3]], x_star: &[[f32; 3]], h: &[f32], dt: f32) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+pub fn correct_cpu(
+    x: &[[f32; 3]],
+    x_star: &[[f32; 3]],
+    h: &[f32],
+    dt: f32,
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     x.iter()
         .zip(x_star)
         .enumerate()
@@ -55,7 +65,6 @@ pub struct Integrator {
     n: u32,
 }
 
-
 /// Particle state buffers the integrator reads and writes (positions/velocities as vec4).
 pub struct IntegratorBuffers<'a> {
     /// The state, overwritten by `correct`.
@@ -71,9 +80,23 @@ pub struct IntegratorBuffers<'a> {
 impl Integrator {
     pub fn new(gpu: &Gpu, b: &IntegratorBuffers<'_>, n: usize, dt: f32, gravity: [f32; 3]) -> Self {
         let n = n as u32;
-        let integrate_params =
-            gpu.uniform("integrate params", &IntegrateParams { gravity, dt, n, _pad: [0; 3] });
-        let correct_params = gpu.uniform("correct params", &CorrectParams { dt, n, _pad: [0; 2] });
+        let integrate_params = gpu.uniform(
+            "integrate params",
+            &IntegrateParams {
+                gravity,
+                dt,
+                n,
+                _pad: [0; 3],
+            },
+        );
+        let correct_params = gpu.uniform(
+            "correct params",
+            &CorrectParams {
+                dt,
+                n,
+                _pad: [0; 2],
+            },
+        );
         let ip = gpu.pipeline(&INTEGRATE, "main");
         let ib = gpu.bind(
             &ip,
@@ -88,10 +111,20 @@ impl Integrator {
         let cp = gpu.pipeline(&CORRECT, "main");
         let cb = gpu.bind(
             &cp,
-            &[b.x.binding(), b.v.binding(), b.x_star.binding(), b.h.binding(), correct_params.as_entire_binding()],
+            &[
+                b.x.binding(),
+                b.v.binding(),
+                b.x_star.binding(),
+                b.h.binding(),
+                correct_params.as_entire_binding(),
+            ],
         );
         // Bind groups keep their uniform buffers alive.
-        Self { integrate: (ip, ib), correct: (cp, cb), n }
+        Self {
+            integrate: (ip, ib),
+            correct: (cp, cb),
+            n,
+        }
     }
 
     pub fn record_integrate(&self, pass: &mut wgpu::ComputePass<'_>) {
@@ -101,5 +134,4 @@ impl Integrator {
     pub fn record_correct(&self, pass: &mut wgpu::ComputePass<'_>) {
         dispatch(pass, &self.correct.0, &self.correct.1, self.n);
     }
-
 }

@@ -3,14 +3,21 @@
 
 use lf_gpu::{Gpu, GpuBuf};
 use lf_grid::{Grid, NeighborSearch, read_totals};
-use lf_nn::{CConvGeometry, CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, GeometryInputs, MatView};
+use lf_nn::{
+    CConvGeometry, CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, GeometryInputs,
+    MatView,
+};
 
 use crate::integrate::{Integrator, IntegratorBuffers};
 use crate::{NetworkConfig, SimError, Weights};
 
 /// The CConv options of every layer of the paper's network, for `cin → cout`.
 pub fn conv_options(config: &NetworkConfig, cin: usize, cout: usize) -> CConvOptions {
-    CConvOptions { extent: config.filter_extent(), kernel_size: config.kernel_size, ..CConvOptions::dlf(cin, cout) }
+    CConvOptions {
+        extent: config.filter_extent(),
+        kernel_size: config.kernel_size,
+        ..CConvOptions::dlf(cin, cout)
+    }
 }
 
 /// One hidden layer after the first: `conv(relu(h)) + dense(relu(h)) [+ h]`.
@@ -87,7 +94,13 @@ impl<'g> Simulator<'g> {
             )
         };
         let dense = |name: &str, cin: usize, cout: usize| {
-            Dense::new(gpu, weights.get(&format!("{name}.weight")), weights.get(&format!("{name}.bias")), cin, cout)
+            Dense::new(
+                gpu,
+                weights.get(&format!("{name}.weight")),
+                weights.get(&format!("{name}.bias")),
+                cin,
+                cout,
+            )
         };
         let conv0_fluid = conv("conv0_fluid", 4, ch[0]);
         let conv0_obstacle = conv("conv0_obstacle", 3, ch[0]);
@@ -109,7 +122,9 @@ impl<'g> Simulator<'g> {
             grid: Grid::new(gpu),
             n: boundary_positions.len(),
         };
-        boundary.grid.build(gpu, &boundary.positions, boundary.n, config.radius())?;
+        boundary
+            .grid
+            .build(gpu, &boundary.positions, boundary.n, config.radius())?;
         let fluid = Self::fluid_buffers(gpu, &config, x, v);
         Ok(Self {
             gpu,
@@ -136,7 +151,10 @@ impl<'g> Simulator<'g> {
         let x_star = gpu.zeros("x*", n);
         let feat0 = gpu.zeros("F0", 4 * n);
         let h0 = gpu.zeros("h0", 3 * c0 * n);
-        let h: Vec<GpuBuf<f32>> = config.layer_channels[1..].iter().map(|&c| gpu.zeros("h", c * n)).collect();
+        let h: Vec<GpuBuf<f32>> = config.layer_channels[1..]
+            .iter()
+            .map(|&c| gpu.zeros("h", c * n))
+            .collect();
         let buffers = IntegratorBuffers {
             x: &x,
             v: &v,
@@ -145,7 +163,16 @@ impl<'g> Simulator<'g> {
             h: h.last().expect("at least two layers"),
         };
         let integrator = Integrator::new(gpu, &buffers, n, config.dt, config.gravity);
-        Fluid { n, x, v, x_star, feat0, h0, h, integrator }
+        Fluid {
+            n,
+            x,
+            v,
+            x_star,
+            feat0,
+            h0,
+            h,
+            integrator,
+        }
     }
 
     /// Replaces the fluid state (particles added by an emitter or removed).
@@ -177,17 +204,22 @@ impl<'g> Simulator<'g> {
             let mut pass = enc.begin_compute_pass(&Default::default());
             f.integrator.record_integrate(&mut pass);
         }
-        self.fluid_grid.record_build(gpu, &mut enc, &f.x_star, n, radius)?;
-        self.ff.record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
-        self.bf.record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
+        self.fluid_grid
+            .record_build(gpu, &mut enc, &f.x_star, n, radius)?;
+        self.ff
+            .record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
+        self.bf
+            .record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
         gpu.submit(enc);
         // The one readback of the step: list lengths, to size the index buffers.
         read_totals(gpu, &mut [&mut self.ff, &mut self.bf])?;
 
         // Pass 2: fill the lists, run the layers, correct the positions.
         let mut enc = gpu.encoder();
-        self.ff.record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
-        self.bf.record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
+        self.ff
+            .record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
+        self.bf
+            .record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             let c0 = self.config.layer_channels[0];
@@ -201,7 +233,8 @@ impl<'g> Simulator<'g> {
                 index: self.ff.index(),
             };
             // Every fluid conv has the same geometric options as conv0_fluid.
-            self.ff_geometry.record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
+            self.ff_geometry
+                .record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
             let fluid_lists = |inp_features| CConvInputs {
                 inp_positions: &f.x_star,
                 inp_features,
@@ -221,20 +254,46 @@ impl<'g> Simulator<'g> {
                 index: self.bf.index(),
                 geometry: None,
             };
-            self.conv0_obstacle.record(gpu, &mut pass, &obstacle, MatView::slice(&f.h0, w0, 0), &plain);
+            self.conv0_obstacle.record(
+                gpu,
+                &mut pass,
+                &obstacle,
+                MatView::slice(&f.h0, w0, 0),
+                &plain,
+            );
             let f0 = MatView::full(&f.feat0, 4);
-            self.conv0_fluid.record(gpu, &mut pass, &fluid_lists(f0), MatView::slice(&f.h0, w0, c0), &plain);
-            self.dense0_fluid.record(gpu, &mut pass, f0, n, MatView::slice(&f.h0, w0, 2 * c0), &plain);
+            self.conv0_fluid.record(
+                gpu,
+                &mut pass,
+                &fluid_lists(f0),
+                MatView::slice(&f.h0, w0, c0),
+                &plain,
+            );
+            self.dense0_fluid.record(
+                gpu,
+                &mut pass,
+                f0,
+                n,
+                MatView::slice(&f.h0, w0, 2 * c0),
+                &plain,
+            );
 
             // Then h_{i} = conv(relu(h_{i-1})) + dense(relu(h_{i-1})) [+ h_{i-1}].
             let (mut prev, mut prev_w): (&GpuBuf<f32>, usize) = (&f.h0, w0);
             for (l, h) in self.layers.iter_mut().zip(&f.h) {
                 let inp = MatView::full(prev, prev_w);
                 let out = MatView::full(h, l.channels);
-                let relu = GemmEpilogue { relu_a: true, ..Default::default() };
+                let relu = GemmEpilogue {
+                    relu_a: true,
+                    ..Default::default()
+                };
                 l.conv.record(gpu, &mut pass, &fluid_lists(inp), out, &relu);
                 let residual = (prev_w == l.channels).then_some(inp);
-                let sum = GemmEpilogue { relu_a: true, accumulate: true, residual };
+                let sum = GemmEpilogue {
+                    relu_a: true,
+                    accumulate: true,
+                    residual,
+                };
                 l.dense.record(gpu, &mut pass, inp, n, out, &sum);
                 prev = h;
                 prev_w = l.channels;
@@ -247,17 +306,27 @@ impl<'g> Simulator<'g> {
     }
 
     pub fn positions(&self) -> Vec<[f32; 3]> {
-        self.gpu.read(&self.fluid.x).iter().map(|p| [p[0], p[1], p[2]]).collect()
+        self.gpu
+            .read(&self.fluid.x)
+            .iter()
+            .map(|p| [p[0], p[1], p[2]])
+            .collect()
     }
 
     pub fn velocities(&self) -> Vec<[f32; 3]> {
-        self.gpu.read(&self.fluid.v).iter().map(|p| [p[0], p[1], p[2]]).collect()
+        self.gpu
+            .read(&self.fluid.v)
+            .iter()
+            .map(|p| [p[0], p[1], p[2]])
+            .collect()
     }
 
     /// Fluid neighbours of each particle at x* of the last step (self excluded): the `n`
     /// of the paper's importance weight.
     pub fn fluid_neighbor_counts(&self) -> Vec<u32> {
-        let rs = self.gpu.read_range(self.ff.row_splits(), 0, self.fluid.n + 1);
+        let rs = self
+            .gpu
+            .read_range(self.ff.row_splits(), 0, self.fluid.n + 1);
         rs.windows(2).map(|w| w[1] - w[0]).collect()
     }
 

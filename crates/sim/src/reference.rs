@@ -18,7 +18,11 @@ pub struct RolloutFixture {
 }
 
 fn err(path: &Path, name: &str, message: impl Into<String>) -> WeightsError {
-    WeightsError::Tensor { path: path.to_owned(), name: name.into(), message: message.into() }
+    WeightsError::Tensor {
+        path: path.to_owned(),
+        name: name.into(),
+        message: message.into(),
+    }
 }
 
 /// Reads one tensor as rows of `D` values.
@@ -30,17 +34,29 @@ pub fn rows<T: bytemuck::Pod, const D: usize>(
     let view = st.tensor(name).map_err(|_| err(path, name, "missing"))?;
     let flat: Vec<T> = bytemuck::pod_collect_to_vec(view.data());
     if flat.len() % D != 0 {
-        return Err(err(path, name, format!("expected rows of {D}, found shape {:?}", view.shape())));
+        return Err(err(
+            path,
+            name,
+            format!("expected rows of {D}, found shape {:?}", view.shape()),
+        ));
     }
-    Ok(flat.chunks_exact(D).map(|c| std::array::from_fn(|i| c[i])).collect())
+    Ok(flat
+        .chunks_exact(D)
+        .map(|c| std::array::from_fn(|i| c[i]))
+        .collect())
 }
 
 impl RolloutFixture {
     pub fn load(path: &Path) -> Result<Self, WeightsError> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| WeightsError::Io { path: path.to_owned(), message: e.to_string() })?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| WeightsError::Format { path: path.to_owned(), message: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| WeightsError::Io {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        let st =
+            safetensors::SafeTensors::deserialize(&bytes).map_err(|e| WeightsError::Format {
+                path: path.to_owned(),
+                message: e.to_string(),
+            })?;
         let traj: Vec<[f32; 3]> = rows(&st, path, "trajectory")?;
         let steps: Vec<[i32; 1]> = rows(&st, path, "trajectory_steps")?;
         let n = traj.len() / steps.len().max(1);
@@ -63,7 +79,9 @@ impl RolloutFixture {
 pub fn max_position_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f32 {
     a.iter()
         .zip(b)
-        .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+        .map(|(p, q)| {
+            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+        })
         .fold(0.0, f32::max)
 }
 
@@ -98,7 +116,9 @@ pub fn mean_nearest_distance(reference: &[[f32; 3]], predicted: &[[f32; 3]]) -> 
                         if let Some(js) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
                             for &j in js {
                                 let q = predicted[j];
-                                let d2 = (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum::<f64>();
+                                let d2 = (0..3)
+                                    .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
+                                    .sum::<f64>();
                                 best = best.min(d2);
                             }
                         }
@@ -110,7 +130,11 @@ pub fn mean_nearest_distance(reference: &[[f32; 3]], predicted: &[[f32; 3]]) -> 
             // Farther than 200 cells: fall back to brute force.
             best = predicted
                 .iter()
-                .map(|q| (0..3).map(|a| (p[a] as f64 - q[a] as f64).powi(2)).sum::<f64>())
+                .map(|q| {
+                    (0..3)
+                        .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
+                        .sum::<f64>()
+                })
                 .fold(f64::INFINITY, f64::min);
         }
         total += best.sqrt();

@@ -10,9 +10,19 @@ use crate::NetworkConfig;
 
 #[derive(Debug)]
 pub enum WeightsError {
-    Io { path: PathBuf, message: String },
-    Format { path: PathBuf, message: String },
-    Tensor { path: PathBuf, name: String, message: String },
+    Io {
+        path: PathBuf,
+        message: String,
+    },
+    Format {
+        path: PathBuf,
+        message: String,
+    },
+    Tensor {
+        path: PathBuf,
+        name: String,
+        message: String,
+    },
 }
 
 impl fmt::Display for WeightsError {
@@ -22,7 +32,11 @@ impl fmt::Display for WeightsError {
             WeightsError::Format { path, message } => {
                 write!(f, "{}: not a safetensors file: {message}", path.display())
             }
-            WeightsError::Tensor { path, name, message } => {
+            WeightsError::Tensor {
+                path,
+                name,
+                message,
+            } => {
                 write!(f, "{}: tensor `{name}`: {message}", path.display())
             }
         }
@@ -43,24 +57,40 @@ impl Weights {
     /// (`*.offset`, `gravity`) are allowed; offsets must be zero-sized-or-3 and are unused
     /// because every layer aligns corners.
     pub fn load(path: &Path, config: &NetworkConfig) -> Result<Self, WeightsError> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| WeightsError::Io { path: path.to_owned(), message: e.to_string() })?;
+        let bytes = std::fs::read(path).map_err(|e| WeightsError::Io {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
         Self::from_bytes(&bytes, path, config)
     }
 
     /// As [`Weights::load`] from bytes already in memory (`path` names them in errors).
-    pub fn from_bytes(bytes: &[u8], path: &Path, config: &NetworkConfig) -> Result<Self, WeightsError> {
-        let st = safetensors::SafeTensors::deserialize(bytes)
-            .map_err(|e| WeightsError::Format { path: path.to_owned(), message: e.to_string() })?;
+    pub fn from_bytes(
+        bytes: &[u8],
+        path: &Path,
+        config: &NetworkConfig,
+    ) -> Result<Self, WeightsError> {
+        let st =
+            safetensors::SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format {
+                path: path.to_owned(),
+                message: e.to_string(),
+            })?;
         let mut tensors = BTreeMap::new();
         for (name, shape) in config.parameter_shapes() {
-            let err = |message: String| WeightsError::Tensor { path: path.to_owned(), name: name.clone(), message };
+            let err = |message: String| WeightsError::Tensor {
+                path: path.to_owned(),
+                name: name.clone(),
+                message,
+            };
             let view = st.tensor(&name).map_err(|_| err("missing".into()))?;
             if view.dtype() != safetensors::Dtype::F32 {
                 return Err(err(format!("expected dtype F32, found {:?}", view.dtype())));
             }
             if view.shape() != shape.as_slice() {
-                return Err(err(format!("expected shape {shape:?}, found {:?}", view.shape())));
+                return Err(err(format!(
+                    "expected shape {shape:?}, found {:?}",
+                    view.shape()
+                )));
             }
             let data: Vec<f32> = bytemuck::pod_collect_to_vec(view.data());
             if let Some(i) = data.iter().position(|x| !x.is_finite()) {
@@ -68,11 +98,16 @@ impl Weights {
             }
             tensors.insert(name, data);
         }
-        Ok(Self { config: config.clone(), tensors })
+        Ok(Self {
+            config: config.clone(),
+            tensors,
+        })
     }
 
     pub fn get(&self, name: &str) -> &[f32] {
-        self.tensors.get(name).unwrap_or_else(|| panic!("weights have no tensor `{name}`"))
+        self.tensors
+            .get(name)
+            .unwrap_or_else(|| panic!("weights have no tensor `{name}`"))
     }
 
     /// Writes all tensors as safetensors (names and shapes as [`NetworkConfig::parameter_shapes`]).
@@ -82,8 +117,12 @@ impl Weights {
             .iter()
             .map(|(name, shape)| {
                 let data: &[u8] = bytemuck::cast_slice(self.get(name));
-                let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), data)
-                    .expect("shape matches data");
+                let view = safetensors::tensor::TensorView::new(
+                    safetensors::Dtype::F32,
+                    shape.clone(),
+                    data,
+                )
+                .expect("shape matches data");
                 (name.clone(), view)
             })
             .collect();

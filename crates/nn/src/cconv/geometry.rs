@@ -62,7 +62,13 @@ impl CConvGeometry {
 
     /// Records the geometry of `inp` under `opts`. Its uniform is written at record time:
     /// record it once per submission.
-    pub fn record(&mut self, gpu: &Gpu, pass: &mut wgpu::ComputePass<'_>, opts: &CConvOptions, inp: &GeometryInputs<'_>) {
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        opts: &CConvOptions,
+        inp: &GeometryInputs<'_>,
+    ) {
         if inp.n_out == 0 {
             return;
         }
@@ -90,7 +96,8 @@ impl CConvGeometry {
             _pad3: 0,
         };
         if params != self.params {
-            gpu.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
+            gpu.queue
+                .write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
             self.params = params;
         }
         let key = vec![
@@ -114,6 +121,11 @@ impl CConvGeometry {
             );
             self.bind = Some((key, bind));
         }
-        dispatch(pass, &self.pipeline, &self.bind.as_ref().unwrap().1, inp.n_out as u32);
+        dispatch(
+            pass,
+            &self.pipeline,
+            &self.bind.as_ref().unwrap().1,
+            inp.n_out as u32,
+        );
     }
 }

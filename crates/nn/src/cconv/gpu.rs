@@ -134,7 +134,10 @@ impl CConvLayer {
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
         // The private-column variant holds one column slice (≤ 64 cells) per invocation.
-        let fill = gpu.pipeline(&columns_shader(opts.in_channels.is_multiple_of(4) && opts.cells() <= 64), "main");
+        let fill = gpu.pipeline(
+            &columns_shader(opts.in_channels.is_multiple_of(4) && opts.cells() <= 64),
+            "main",
+        );
         Self {
             opts,
             gemm,
