@@ -6,6 +6,7 @@
 // The neighbour geometry (filter coordinates u and window a_ij per CSR entry) comes from
 // cconv_geometry.wgsl; interpolation mirrors crates/nn/src/cconv/mapping.rs.
 //!include index
+//!include cconv_interp
 
 struct Params {
     row0: u32,        // first output point of this chunk
@@ -44,12 +45,6 @@ fn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {}
 //COL_END
 @group(0) @binding(6) var<storage, read_write> psi: array<f32>;
 
-// Round half away from zero (roundf); WGSL round() is half-to-even.
-fn round_half_away(v: f32) -> f32 {
-    let t = trunc(v);
-    return select(t, t + sign(v), abs(v - t) >= 0.5);
-}
-
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let id = flat_index(gid, nwg);
@@ -87,48 +82,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         }
 
         if (P.interp == 2u) {
-            let km = vec3<i32>(kx) - 1;
-            let ix = clamp(i32(round_half_away(u.x)), 0, km.x);
-            let iy = clamp(i32(round_half_away(u.y)), 0, km.y);
-            let iz = clamp(i32(round_half_away(u.z)), 0, km.z);
-            let s = (u32(iz) * P.kh + u32(iy)) * P.kw + u32(ix);
-            col_add(cbase, s, cin, nc, 1.0, f);
+            col_add(cbase, nearest_cell(u, kx), cin, nc, 1.0, f);
             continue;
         }
-
-        var i0: vec3<i32>;
-        var i1: vec3<i32>;
-        var fr: vec3<f32>;
         let border = P.interp == 1u;
-        for (var a = 0u; a < 3u; a++) {
-            let km = i32(kx[a]) - 1;
-            if (border) {
-                let fl = floor(u[a]);
-                i0[a] = i32(fl);
-                i1[a] = i0[a] + 1;
-                fr[a] = u[a] - fl;
-            } else {
-                // i32() truncates toward zero, like the op's int cast.
-                i0[a] = clamp(i32(u[a]), 0, km);
-                i1[a] = clamp(i0[a] + 1, 0, km);
-                fr[a] = clamp(u[a] - f32(i0[a]), 0.0, 1.0);
-            }
-        }
+        let t = trilinear(u, border, kx);
         for (var k = 0u; k < 8u; k++) {
-            let bx = (k & 1u) != 0u;
-            let by = (k & 2u) != 0u;
-            let bz = (k & 4u) != 0u;
-            let ix = select(i0.x, i1.x, bx);
-            let iy = select(i0.y, i1.y, by);
-            let iz = select(i0.z, i1.z, bz);
-            var w = (select(1.0 - fr.x, fr.x, bx) * select(1.0 - fr.y, fr.y, by)) * select(1.0 - fr.z, fr.z, bz);
-            var s = (u32(iz) * P.kh + u32(iy)) * P.kw + u32(ix);
-            if (border) {
-                let inside = all(vec3<i32>(ix, iy, iz) >= vec3<i32>(0)) && all(vec3<i32>(ix, iy, iz) < vec3<i32>(kx));
-                if (!inside) { w = 0.0; s = 0u; }
-            }
+            let c = trilinear_corner(t, k, border, kx);
             // Coincident clamped corners are accumulated separately, as in the op.
-            col_add(cbase, s, cin, nc, w, f);
+            col_add(cbase, c.s, cin, nc, c.w, f);
         }
     }
 

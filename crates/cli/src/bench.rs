@@ -30,6 +30,9 @@ pub struct Args {
     /// Also time a block of about this many fluid particles (e.g. 100000 on a GPU).
     #[arg(long)]
     large: Option<usize>,
+    /// Print where one step's time goes (each stage submitted and waited for alone).
+    #[arg(long)]
+    profile: bool,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -111,6 +114,17 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         fx.box_positions.len(),
         gpu.describe()
     );
+    if a.profile {
+        let mut sim = Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v).map_err(|e| e.to_string())?;
+        sim.set_profiling(true);
+        for _ in 0..3 {
+            sim.step().map_err(|e| e.to_string())?;
+        }
+        println!("profile of one step (ms):");
+        for (name, ms) in sim.profile() {
+            println!("  {name:<30} {ms:>8.1}");
+        }
+    }
     if let Some(py) = &a.peer_python {
         let peer_ms = peer(py, a.steps)?;
         println!("open3d: {peer_ms:.1} ms/step (CPU, 2 threads)");

@@ -26,7 +26,10 @@ macro_rules! shader {
 }
 
 /// The shared snippets, by name.
-const SNIPPETS: &[(&str, &str)] = &[("index", include_str!("../../../shaders/common/index.wgsl"))];
+const SNIPPETS: &[(&str, &str)] = &[
+    ("index", include_str!("../../../shaders/common/index.wgsl")),
+    ("cconv_interp", include_str!("../../../shaders/common/cconv_interp.wgsl")),
+];
 
 /// Resolves `//!include` lines (one level; snippets do not include others).
 pub fn preprocess(src: &str) -> String {

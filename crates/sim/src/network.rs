@@ -1,6 +1,8 @@
 //! The paper's network on the GPU (spec `cconv.md` §9.2), one step per call:
 //! integrate → grid at x* → neighbour lists → layers → correction.
 
+use std::time::Instant;
+
 use lf_gpu::{Gpu, GpuBuf};
 use lf_grid::{Grid, NeighborSearch, read_totals};
 use lf_nn::{
@@ -67,7 +69,11 @@ pub struct Simulator<'g> {
     /// Geometry of the fluid→fluid lists, shared by every fluid conv of a step.
     ff_geometry: CConvGeometry,
     steps: u64,
+    /// Per-stage wall times of the last step, when profiling (see [`Simulator::set_profiling`]).
+    profile: Option<Vec<(&'static str, f64)>>,
 }
+
+const LAYER_NAMES: [&str; 3] = ["layer 1", "layer 2", "layer 3"];
 
 fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
@@ -139,6 +145,7 @@ impl<'g> Simulator<'g> {
             bf: NeighborSearch::new(gpu),
             ff_geometry: CConvGeometry::new(gpu),
             steps: 0,
+            profile: None,
             config,
         })
     }
@@ -180,6 +187,17 @@ impl<'g> Simulator<'g> {
         self.fluid = Self::fluid_buffers(self.gpu, &self.config, x, v);
     }
 
+    /// With `on`, every stage of a step is submitted and waited for on its own (slower),
+    /// and [`Simulator::profile`] returns their wall times in ms.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.profile = on.then(Vec::new);
+    }
+
+    /// Stage names and wall times (ms) of the last step, when profiling.
+    pub fn profile(&self) -> &[(&'static str, f64)] {
+        self.profile.as_deref().unwrap_or(&[])
+    }
+
     pub fn n_fluid(&self) -> usize {
         self.fluid.n
     }
@@ -198,107 +216,99 @@ impl<'g> Simulator<'g> {
         }
         let f = &self.fluid;
         let radius = self.config.radius();
-        // Pass 1: integrate, grid the fluid at x*, count neighbours.
+        let mut profile = self.profile.as_ref().map(|_| (Vec::new(), Instant::now()));
         let mut enc = gpu.encoder();
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            f.integrator.record_integrate(&mut pass);
+        // Records `body` into its own compute pass of `enc`; when profiling, submits and
+        // waits after it so each stage's wall time can be told apart.
+        macro_rules! stage {
+            ($name:expr, |$pass:ident| $body:block) => {{
+                {
+                    let mut $pass = enc.begin_compute_pass(&Default::default());
+                    $body
+                }
+                if let Some((times, t)) = profile.as_mut() {
+                    gpu.submit(std::mem::replace(&mut enc, gpu.encoder()));
+                    gpu.wait();
+                    times.push(($name, t.elapsed().as_secs_f64() * 1e3));
+                    *t = Instant::now();
+                }
+            }};
         }
-        self.fluid_grid
-            .record_build(gpu, &mut enc, &f.x_star, n, radius)?;
-        self.ff
-            .record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
-        self.bf
-            .record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
-        gpu.submit(enc);
+
+        // Pass 1: integrate, grid the fluid at x*, count neighbours.
+        stage!("integrate", |pass| { f.integrator.record_integrate(&mut pass); });
+        self.fluid_grid.record_build(gpu, &mut enc, &f.x_star, n, radius)?;
+        self.ff.record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
+        self.bf.record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
+        gpu.submit(std::mem::replace(&mut enc, gpu.encoder()));
         // The one readback of the step: list lengths, to size the index buffers.
         read_totals(gpu, &mut [&mut self.ff, &mut self.bf])?;
+        if let Some((times, t)) = profile.as_mut() {
+            times.push(("grid build + neighbour count", t.elapsed().as_secs_f64() * 1e3));
+            *t = Instant::now();
+        }
 
         // Pass 2: fill the lists, run the layers, correct the positions.
-        let mut enc = gpu.encoder();
-        self.ff
-            .record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
-        self.bf
-            .record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            let c0 = self.config.layer_channels[0];
-            let w0 = 3 * c0;
-            let plain = GemmEpilogue::default();
-            let ff_geometry = GeometryInputs {
-                inp_positions: &f.x_star,
-                out_positions: &f.x_star,
-                n_out: n,
-                row_splits: self.ff.row_splits(),
-                index: self.ff.index(),
-            };
-            // Every fluid conv has the same geometric options as conv0_fluid.
-            self.ff_geometry
-                .record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
-            let fluid_lists = |inp_features| CConvInputs {
-                inp_positions: &f.x_star,
-                inp_features,
-                out_positions: &f.x_star,
-                n_out: n,
-                row_splits: self.ff.row_splits(),
-                index: self.ff.index(),
-                geometry: Some(&self.ff_geometry),
-            };
-            // h0 = concat(obstacle conv, fluid conv, dense): the paper's channel order.
-            let obstacle = CConvInputs {
-                inp_positions: &self.boundary.positions,
-                inp_features: MatView::full(&self.boundary.normals, 3),
-                out_positions: &f.x_star,
-                n_out: n,
-                row_splits: self.bf.row_splits(),
-                index: self.bf.index(),
-                geometry: None,
-            };
-            self.conv0_obstacle.record(
-                gpu,
-                &mut pass,
-                &obstacle,
-                MatView::slice(&f.h0, w0, 0),
-                &plain,
-            );
-            let f0 = MatView::full(&f.feat0, 4);
-            self.conv0_fluid.record(
-                gpu,
-                &mut pass,
-                &fluid_lists(f0),
-                MatView::slice(&f.h0, w0, c0),
-                &plain,
-            );
-            self.dense0_fluid.record(
-                gpu,
-                &mut pass,
-                f0,
-                n,
-                MatView::slice(&f.h0, w0, 2 * c0),
-                &plain,
-            );
+        self.ff.record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
+        self.bf.record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
+        let c0 = self.config.layer_channels[0];
+        let w0 = 3 * c0;
+        let plain = GemmEpilogue::default();
+        let ff_geometry = GeometryInputs {
+            inp_positions: &f.x_star,
+            out_positions: &f.x_star,
+            n_out: n,
+            row_splits: self.ff.row_splits(),
+            index: self.ff.index(),
+        };
+        // Every fluid conv has the same geometric options as conv0_fluid.
+        stage!("neighbour fill + geometry", |pass| {
+            self.ff_geometry.record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
+        });
+        let fluid_lists = |inp_features| CConvInputs {
+            inp_positions: &f.x_star,
+            inp_features,
+            out_positions: &f.x_star,
+            n_out: n,
+            row_splits: self.ff.row_splits(),
+            index: self.ff.index(),
+            geometry: Some(&self.ff_geometry),
+        };
+        // h0 = concat(obstacle conv, fluid conv, dense): the paper's channel order.
+        let obstacle = CConvInputs {
+            inp_positions: &self.boundary.positions,
+            inp_features: MatView::full(&self.boundary.normals, 3),
+            out_positions: &f.x_star,
+            n_out: n,
+            row_splits: self.bf.row_splits(),
+            index: self.bf.index(),
+            geometry: None,
+        };
+        let f0 = MatView::full(&f.feat0, 4);
+        stage!("layer 0", |pass| {
+            self.conv0_obstacle.record(gpu, &mut pass, &obstacle, MatView::slice(&f.h0, w0, 0), &plain);
+            self.conv0_fluid.record(gpu, &mut pass, &fluid_lists(f0), MatView::slice(&f.h0, w0, c0), &plain);
+            self.dense0_fluid.record(gpu, &mut pass, f0, n, MatView::slice(&f.h0, w0, 2 * c0), &plain);
+        });
 
-            // Then h_{i} = conv(relu(h_{i-1})) + dense(relu(h_{i-1})) [+ h_{i-1}].
-            let (mut prev, mut prev_w): (&GpuBuf<f32>, usize) = (&f.h0, w0);
-            for (l, h) in self.layers.iter_mut().zip(&f.h) {
-                let inp = MatView::full(prev, prev_w);
-                let out = MatView::full(h, l.channels);
-                let relu = GemmEpilogue {
-                    relu_a: true,
-                    ..Default::default()
-                };
+        // Then h_i = conv(relu(h_{i-1})) + dense(relu(h_{i-1})) [+ h_{i-1}].
+        let (mut prev, mut prev_w): (&GpuBuf<f32>, usize) = (&f.h0, w0);
+        for (i, (l, h)) in self.layers.iter_mut().zip(&f.h).enumerate() {
+            let inp = MatView::full(prev, prev_w);
+            let out = MatView::full(h, l.channels);
+            let relu = GemmEpilogue { relu_a: true, ..Default::default() };
+            let residual = (prev_w == l.channels).then_some(inp);
+            let sum = GemmEpilogue { relu_a: true, accumulate: true, residual };
+            stage!(LAYER_NAMES.get(i).copied().unwrap_or("layer"), |pass| {
                 l.conv.record(gpu, &mut pass, &fluid_lists(inp), out, &relu);
-                let residual = (prev_w == l.channels).then_some(inp);
-                let sum = GemmEpilogue {
-                    relu_a: true,
-                    accumulate: true,
-                    residual,
-                };
                 l.dense.record(gpu, &mut pass, inp, n, out, &sum);
-                prev = h;
-                prev_w = l.channels;
-            }
-            f.integrator.record_correct(&mut pass);
+            });
+            prev = h;
+            prev_w = l.channels;
+        }
+        stage!("correct", |pass| { f.integrator.record_correct(&mut pass); });
+        if let (Some(out), Some((times, _))) = (self.profile.as_mut(), profile) {
+            *out = times;
         }
         gpu.submit(enc);
         self.steps += 1;
