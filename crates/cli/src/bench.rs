@@ -115,7 +115,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         gpu.describe()
     );
     if a.profile {
-        let mut sim = Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v).map_err(|e| e.to_string())?;
+        let mut sim = Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v)
+            .map_err(|e| e.to_string())?;
         sim.set_profiling(true);
         for _ in 0..3 {
             sim.step().map_err(|e| e.to_string())?;

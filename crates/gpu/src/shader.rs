@@ -28,7 +28,10 @@ macro_rules! shader {
 /// The shared snippets, by name.
 const SNIPPETS: &[(&str, &str)] = &[
     ("index", include_str!("../../../shaders/common/index.wgsl")),
-    ("cconv_interp", include_str!("../../../shaders/common/cconv_interp.wgsl")),
+    (
+        "cconv_interp",
+        include_str!("../../../shaders/common/cconv_interp.wgsl"),
+    ),
 ];
 
 /// Resolves `//!include` lines (one level; snippets do not include others).

@@ -2,9 +2,9 @@
 //! non-cubic kernels, C_in not a multiple of 4, chunking, determinism.
 mod common;
 
-use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_layer};
+use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_gpu_path, run_layer};
 use lf_nn::{
-    CConvLayer, CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
+    CConvLayer, CConvOptions, ConvPath, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
 };
 
 /// Random points in a box a few radii wide, half of the outputs on input points.
@@ -77,16 +77,18 @@ fn every_option_combination() {
                             ..base(5, 7, [4, 4, 4])
                         };
                         let c = case(&mut rng, opts, 60, 40);
-                        let (want, got) = (cpu(&c), run_gpu(&gpu, &c, None));
-                        let e = rel_err(&got, &want);
-                        worst = worst.max(e);
-                        assert!(e <= 1e-5, "{:?}: rel err {e}", c.opts);
+                        let want = cpu(&c);
+                        for path in [ConvPath::Columns, ConvPath::TransformGather] {
+                            let e = rel_err(&run_gpu_path(&gpu, &c, None, path), &want);
+                            worst = worst.max(e);
+                            assert!(e <= 1e-5, "{path:?} {:?}: rel err {e}", c.opts);
+                        }
                     }
                 }
             }
         }
     }
-    eprintln!("72 combinations: worst GPU vs CPU rel err {worst:.3e}");
+    eprintln!("72 combinations × 2 paths: worst GPU vs CPU rel err {worst:.3e}");
 }
 
 #[test]
@@ -113,11 +115,13 @@ fn non_cubic_kernels_and_odd_channels() {
                     ..base(cin, cout, ks)
                 };
                 let c = case(&mut rng, opts, 50, 33);
-                let e = rel_err(&run_gpu(&gpu, &c, None), &cpu(&c));
-                assert!(
-                    e <= 1e-5,
-                    "{ks:?} C_in {cin} C_out {cout} {interpolation:?} align {align_corners}: {e}"
-                );
+                for path in [ConvPath::Columns, ConvPath::TransformGather] {
+                    let e = rel_err(&run_gpu_path(&gpu, &c, None, path), &cpu(&c));
+                    assert!(
+                        e <= 1e-5,
+                        "{path:?} {ks:?} C_in {cin} C_out {cout} {interpolation:?} align {align_corners}: {e}"
+                    );
+                }
             }
         }
     }

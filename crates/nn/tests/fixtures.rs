@@ -2,8 +2,8 @@
 //! layer against the real op's output, max abs error / max abs value ≤ 1e-5.
 mod common;
 
-use common::{ConvCase, gpu, rel_err, run_gpu};
-use lf_nn::{CConvOptions, CoordinateMapping, Interpolation, Window, cconv_forward_cpu};
+use common::{ConvCase, gpu, rel_err, run_gpu_path};
+use lf_nn::{CConvOptions, ConvPath, CoordinateMapping, Interpolation, Window, cconv_forward_cpu};
 use safetensors::SafeTensors;
 
 const FIXTURE: &str = concat!(
@@ -96,14 +96,32 @@ fn check_case(name: &str) {
         &case.bias,
     );
     let gpu = gpu();
-    let dev = run_gpu(&gpu, &case, None);
-    let (ec, eg) = (rel_err(&cpu, &want), rel_err(&dev, &want));
-    eprintln!(
-        "{name}: rel err CPU twin {ec:.3e}, GPU {eg:.3e}, GPU vs CPU {:.3e}",
-        rel_err(&dev, &cpu)
-    );
+    let ec = rel_err(&cpu, &want);
     assert!(ec <= 1e-5, "{name}: CPU twin rel err {ec}");
-    assert!(eg <= 1e-5, "{name}: GPU rel err {eg}");
+    let twin_t = lf_nn::cconv_forward_transform_cpu(
+        &case.opts,
+        &case.inp_pos,
+        &case.inp_feat,
+        &case.out_pos,
+        &case.csr,
+        &case.kernel,
+        &case.bias,
+    );
+    let et = rel_err(&twin_t, &want);
+    assert!(et <= 1e-5, "{name}: transform CPU twin rel err {et}");
+    for (path, twin) in [
+        (ConvPath::Columns, &cpu),
+        (ConvPath::TransformGather, &twin_t),
+    ] {
+        let dev = run_gpu_path(&gpu, &case, None, path);
+        let eg = rel_err(&dev, &want);
+        eprintln!(
+            "{name} {path:?}: rel err CPU twin {:.3e}, GPU {eg:.3e}, GPU vs its CPU twin {:.3e}",
+            rel_err(twin, &want),
+            rel_err(&dev, twin)
+        );
+        assert!(eg <= 1e-5, "{name} {path:?}: GPU rel err {eg}");
+    }
 }
 
 #[test]

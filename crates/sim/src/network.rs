@@ -236,21 +236,31 @@ impl<'g> Simulator<'g> {
         }
 
         // Pass 1: integrate, grid the fluid at x*, count neighbours.
-        stage!("integrate", |pass| { f.integrator.record_integrate(&mut pass); });
-        self.fluid_grid.record_build(gpu, &mut enc, &f.x_star, n, radius)?;
-        self.ff.record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
-        self.bf.record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
+        stage!("integrate", |pass| {
+            f.integrator.record_integrate(&mut pass);
+        });
+        self.fluid_grid
+            .record_build(gpu, &mut enc, &f.x_star, n, radius)?;
+        self.ff
+            .record_count(gpu, &mut enc, &self.fluid_grid, &f.x_star, n, true)?;
+        self.bf
+            .record_count(gpu, &mut enc, &self.boundary.grid, &f.x_star, n, true)?;
         gpu.submit(std::mem::replace(&mut enc, gpu.encoder()));
         // The one readback of the step: list lengths, to size the index buffers.
         read_totals(gpu, &mut [&mut self.ff, &mut self.bf])?;
         if let Some((times, t)) = profile.as_mut() {
-            times.push(("grid build + neighbour count", t.elapsed().as_secs_f64() * 1e3));
+            times.push((
+                "grid build + neighbour count",
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
             *t = Instant::now();
         }
 
         // Pass 2: fill the lists, run the layers, correct the positions.
-        self.ff.record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
-        self.bf.record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
+        self.ff
+            .record_fill(gpu, &mut enc, &self.fluid_grid, &f.x_star)?;
+        self.bf
+            .record_fill(gpu, &mut enc, &self.boundary.grid, &f.x_star)?;
         let c0 = self.config.layer_channels[0];
         let w0 = 3 * c0;
         let plain = GemmEpilogue::default();
@@ -263,7 +273,8 @@ impl<'g> Simulator<'g> {
         };
         // Every fluid conv has the same geometric options as conv0_fluid.
         stage!("neighbour fill + geometry", |pass| {
-            self.ff_geometry.record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
+            self.ff_geometry
+                .record(gpu, &mut pass, &self.conv0_fluid.opts, &ff_geometry);
         });
         let fluid_lists = |inp_features| CConvInputs {
             inp_positions: &f.x_star,
@@ -286,9 +297,28 @@ impl<'g> Simulator<'g> {
         };
         let f0 = MatView::full(&f.feat0, 4);
         stage!("layer 0", |pass| {
-            self.conv0_obstacle.record(gpu, &mut pass, &obstacle, MatView::slice(&f.h0, w0, 0), &plain);
-            self.conv0_fluid.record(gpu, &mut pass, &fluid_lists(f0), MatView::slice(&f.h0, w0, c0), &plain);
-            self.dense0_fluid.record(gpu, &mut pass, f0, n, MatView::slice(&f.h0, w0, 2 * c0), &plain);
+            self.conv0_obstacle.record(
+                gpu,
+                &mut pass,
+                &obstacle,
+                MatView::slice(&f.h0, w0, 0),
+                &plain,
+            );
+            self.conv0_fluid.record(
+                gpu,
+                &mut pass,
+                &fluid_lists(f0),
+                MatView::slice(&f.h0, w0, c0),
+                &plain,
+            );
+            self.dense0_fluid.record(
+                gpu,
+                &mut pass,
+                f0,
+                n,
+                MatView::slice(&f.h0, w0, 2 * c0),
+                &plain,
+            );
         });
 
         // Then h_i = conv(relu(h_{i-1})) + dense(relu(h_{i-1})) [+ h_{i-1}].
@@ -296,9 +326,16 @@ impl<'g> Simulator<'g> {
         for (i, (l, h)) in self.layers.iter_mut().zip(&f.h).enumerate() {
             let inp = MatView::full(prev, prev_w);
             let out = MatView::full(h, l.channels);
-            let relu = GemmEpilogue { relu_a: true, ..Default::default() };
+            let relu = GemmEpilogue {
+                relu_a: true,
+                ..Default::default()
+            };
             let residual = (prev_w == l.channels).then_some(inp);
-            let sum = GemmEpilogue { relu_a: true, accumulate: true, residual };
+            let sum = GemmEpilogue {
+                relu_a: true,
+                accumulate: true,
+                residual,
+            };
             stage!(LAYER_NAMES.get(i).copied().unwrap_or("layer"), |pass| {
                 l.conv.record(gpu, &mut pass, &fluid_lists(inp), out, &relu);
                 l.dense.record(gpu, &mut pass, inp, n, out, &sum);
@@ -306,7 +343,9 @@ impl<'g> Simulator<'g> {
             prev = h;
             prev_w = l.channels;
         }
-        stage!("correct", |pass| { f.integrator.record_correct(&mut pass); });
+        stage!("correct", |pass| {
+            f.integrator.record_correct(&mut pass);
+        });
         if let (Some(out), Some((times, _))) = (self.profile.as_mut(), profile) {
             *out = times;
         }

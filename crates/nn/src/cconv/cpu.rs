@@ -79,3 +79,79 @@ pub fn cconv_forward_cpu(
     }
     out
 }
+
+/// CPU twin of the transform-then-gather path (`cconv_gather.wgsl`): the same sum as
+/// [`cconv_forward_cpu`] in the GPU path's order, `G_j[s] = Σ_c f_j[c]·W[s, c, :]` first,
+/// then `Σ_{j, k} w_k·(a_ij·G_j[s_k])`, then `/ψ` and `+ bias`.
+pub fn cconv_forward_transform_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    inp_feat: &[f32],
+    out_pos: &[[f32; 3]],
+    csr: &Csr,
+    kernel: &[f32],
+    bias: &[f32],
+) -> Vec<f32> {
+    let (cin, cout, cells) = (opts.in_channels, opts.out_channels, opts.cells());
+    assert_eq!(
+        kernel.len(),
+        cells * cin * cout,
+        "kernel must be [K_d,K_h,K_w,C_in,C_out]"
+    );
+    assert_eq!(inp_feat.len(), inp_pos.len() * cin);
+    let mut g = vec![0.0f32; inp_pos.len() * cells * cout];
+    for (j, f) in inp_feat
+        .chunks_exact(cin.max(1))
+        .enumerate()
+        .take(inp_pos.len())
+    {
+        for s in 0..cells {
+            for o in 0..cout {
+                let mut acc = 0.0f32;
+                for c in 0..cin {
+                    acc += f[c] * kernel[(s * cin + c) * cout + o];
+                }
+                g[(j * cells + s) * cout + o] = acc;
+            }
+        }
+    }
+    let ex = ExtentScalars::new(opts.extent);
+    let mut out = vec![0.0f32; out_pos.len() * cout];
+    for (i, y) in out_pos.iter().enumerate() {
+        let row = &mut out[i * cout..][..cout];
+        let mut psi = 0.0f32;
+        for &j in csr.neighbors(i) {
+            let x = inp_pos[j as usize];
+            let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+            let a = match opts.window {
+                Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+                None => 1.0,
+            };
+            psi += a;
+            let pairs = interpolate(
+                filter_coordinates(map_to_cube(opts.coordinate_mapping, d, &ex), opts),
+                opts,
+            );
+            for k in 0..pairs.n {
+                let gj = &g[(j as usize * cells + pairs.s[k] as usize) * cout..][..cout];
+                for (r, gv) in row.iter_mut().zip(gj) {
+                    *r += pairs.w[k] * (a * gv);
+                }
+            }
+        }
+        if opts.normalize {
+            let psi = if opts.window.is_some() {
+                psi
+            } else {
+                csr.neighbors(i).len() as f32
+            };
+            if psi != 0.0 {
+                row.iter_mut().for_each(|r| *r /= psi);
+            }
+        }
+        for (r, b) in row.iter_mut().zip(bias) {
+            *r += b;
+        }
+    }
+    out
+}

@@ -7,6 +7,7 @@ use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
 
 use super::geometry::{CConvGeometry, GeometryInputs};
+use super::transform::{Transform, chunk_channels};
 use super::{CConvOptions, Interpolation};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, GemmVariant, Rows};
@@ -107,6 +108,23 @@ pub struct CConvLayer {
     slots: Vec<FillSlot>,
     /// Own geometry for calls that bring none.
     geometry: Option<CConvGeometry>,
+    /// The transform-then-gather path, for layers whose C_out is small against C_in.
+    transform: Option<Transform>,
+    path: ConvPath,
+}
+
+/// Which formulation a layer runs; both compute the op's sum, in different orders.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvPath {
+    /// Transform-then-gather when inputs are no more numerous than the outputs (the input
+    /// buffer's length is the input count) and 4⌈C_out/4⌉ ≤ ⌈C_in/4⌉. Its `G` is large and
+    /// gathered at random, so on lavapipe it only paid off for narrow outputs: the paper's
+    /// conv3 (64 → 3) went from ~5× to ~1× its GEMM's cost; conv2 (64 → 64) got slower.
+    Auto,
+    /// Columns then GEMM, the reference's order (spec §5.4).
+    Columns,
+    /// Transform then gather (`cconv_gather.wgsl`).
+    TransformGather,
 }
 
 impl CConvLayer {
@@ -139,7 +157,6 @@ impl CConvLayer {
             "main",
         );
         Self {
-            opts,
             gemm,
             fill,
             chunk_rows,
@@ -147,7 +164,15 @@ impl CConvLayer {
             psi: None,
             slots: Vec::new(),
             geometry: None,
+            transform: Some(Transform::new(gpu, kernel, bias)),
+            path: ConvPath::Auto,
+            opts,
         }
+    }
+
+    /// Forces a formulation (tests compare both); the default is [`ConvPath::Auto`].
+    pub fn set_path(&mut self, path: ConvPath) {
+        self.path = path;
     }
 
     /// Output points per chunk (tests force small chunks; numerics do not change).
@@ -208,6 +233,20 @@ impl CConvLayer {
                 &*g
             }
         };
+        let n_in = inp.inp_positions.len;
+        let wants_transform = match self.path {
+            ConvPath::Columns => false,
+            ConvPath::TransformGather => true,
+            ConvPath::Auto => n_in <= n_out && 4 * o.out_channels.div_ceil(4) <= cin.div_ceil(4),
+        };
+        if let (true, Some(oc)) = (wants_transform, chunk_channels(gpu, o, n_in)) {
+            let t = self
+                .transform
+                .as_mut()
+                .expect("transform path built with the layer");
+            t.record(gpu, pass, o, inp, n_in, oc, geometry, out, epi);
+            return;
+        }
         let [kd, kh, kw] = o.kernel_size.map(|k| k as u32);
         let flags = (o.window.is_some() as u32)
             | (o.align_corners as u32) << 1

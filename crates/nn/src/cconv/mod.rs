@@ -6,10 +6,11 @@ mod cpu;
 mod geometry;
 mod gpu;
 pub mod mapping;
+mod transform;
 
-pub use cpu::cconv_forward_cpu;
+pub use cpu::{cconv_forward_cpu, cconv_forward_transform_cpu};
 pub use geometry::{CConvGeometry, GeometryInputs};
-pub use gpu::{CConvInputs, CConvLayer};
+pub use gpu::{CConvInputs, CConvLayer, ConvPath};
 
 /// How a relative position in the filter ball is mapped into the filter's cube (§3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

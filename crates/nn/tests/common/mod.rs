@@ -3,7 +3,7 @@
 
 use lf_gpu::{AdapterChoice, Gpu};
 use lf_grid::Csr;
-use lf_nn::{CConvInputs, CConvLayer, CConvOptions, GemmEpilogue, MatView};
+use lf_nn::{CConvInputs, CConvLayer, CConvOptions, ConvPath, GemmEpilogue, MatView};
 
 pub fn gpu() -> Gpu {
     let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
@@ -69,7 +69,18 @@ pub struct ConvCase {
 
 /// Runs the GPU layer once (optionally with a forced chunk size); returns `[n_out, C_out]`.
 pub fn run_gpu(gpu: &Gpu, c: &ConvCase, chunk_rows: Option<usize>) -> Vec<f32> {
+    run_gpu_path(gpu, c, chunk_rows, ConvPath::Auto)
+}
+
+/// As [`run_gpu`] with a forced formulation.
+pub fn run_gpu_path(
+    gpu: &Gpu,
+    c: &ConvCase,
+    chunk_rows: Option<usize>,
+    path: ConvPath,
+) -> Vec<f32> {
     let mut layer = CConvLayer::new(gpu, c.opts.clone(), &c.kernel, &c.bias);
+    layer.set_path(path);
     if let Some(r) = chunk_rows {
         layer.set_chunk_rows(r);
     }
