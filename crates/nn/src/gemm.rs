@@ -85,16 +85,17 @@ pub struct GemmVariant {
 }
 
 impl GemmVariant {
-    /// The tile for an adapter and output width `n`. On lavapipe (measured on the conv1
-    /// shape, 8000×6144×64) one row × 16 columns per invocation is fastest: the B loads are
-    /// uniform broadcasts, so a wide column tile amortises each gathered A load; narrow
-    /// outputs (the last conv has 3) take 4 rows instead. A shared-memory tiled kernel
-    /// for real GPUs would be chosen here.
-    pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
-        let _real_gpu = !gpu.is_software();
+    /// The tile for an adapter and output width `n`: 8 rows × up to 32 columns per
+    /// invocation, every index unrolled into named registers. Measured on lavapipe for the
+    /// conv1 shape (`cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`):
+    /// 8×32 20.6 GFLOP/s, 8×16 18.3, 10×32 19.6, 16×16 18.1, 8×64 15.8, 4×32 16.0. B and
+    /// bias loads are uniform across lanes (the column tile comes from the workgroup id),
+    /// so only A rows are gathered. Real GPUs take the same kernel (no shared-memory
+    /// variant yet: none was available to measure one on).
+    pub fn for_gpu_and_width(_gpu: &Gpu, n: usize) -> Self {
         Self {
             tm: 8,
-            tnv: n.div_ceil(4).clamp(1, 4) as u32,
+            tnv: n.div_ceil(4).clamp(1, 8) as u32,
         }
     }
 
