@@ -77,25 +77,47 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
     s
 }
 
-/// Register tile of one invocation: `tm` rows × `4·tnv` columns.
+/// Register tile of one invocation: `tm` rows × `4·tnv` columns of `gemm.wgsl`, or with
+/// `tiled` the workgroup-memory kernel `gemm_tiled.wgsl` (64×64 blocks, [`GemmVariant::TILED`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct GemmVariant {
     pub tm: u32,
     pub tnv: u32,
+    pub tiled: bool,
 }
 
+const GEMM_TILED: Shader = lf_gpu::shader!("gemm_tiled");
+
 impl GemmVariant {
+    /// The tiled kernel: 64 rows per workgroup (`tm` 1 × 64 lanes) and 64-column blocks
+    /// (`tnv` 16), which is how the host sizes the dispatch and pads B.
+    pub const TILED: GemmVariant = GemmVariant {
+        tm: 1,
+        tnv: 16,
+        tiled: true,
+    };
+
+    /// A register-tiled variant of `gemm.wgsl`.
+    pub const fn registers(tm: u32, tnv: u32) -> Self {
+        GemmVariant {
+            tm,
+            tnv,
+            tiled: false,
+        }
+    }
+
     /// The tile for an adapter and output width `n`: 8 rows × up to 32 columns per
     /// invocation, every index unrolled into named registers. Measured on lavapipe for the
     /// conv1 shape (`cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`):
     /// 8×32 20.6 GFLOP/s, 8×16 18.3, 10×32 19.6, 16×16 18.1, 8×64 15.8, 4×32 16.0. B and
     /// bias loads are uniform across lanes (the column tile comes from the workgroup id),
-    /// so only A rows are gathered. Real GPUs take the same kernel (no shared-memory
-    /// variant yet: none was available to measure one on).
-    pub fn for_gpu_and_width(_gpu: &Gpu, n: usize) -> Self {
-        Self {
-            tm: 8,
-            tnv: n.div_ceil(4).clamp(1, 8) as u32,
+    /// so only A rows are gathered. Real GPUs take the tiled kernel, whose loads coalesce;
+    /// it is tested on lavapipe but has not been timed on a GPU (none was available).
+    pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
+        if gpu.is_software() {
+            Self::registers(8, n.div_ceil(4).clamp(1, 8) as u32)
+        } else {
+            Self::TILED
         }
     }
 
@@ -107,6 +129,9 @@ impl GemmVariant {
     /// The WGSL of this variant: the template with its tile constants replaced, and with
     /// `vec4_a` the A operand read as `array<vec4<f32>>` (needs 4-aligned rows).
     pub fn shader(self, vec4_a: bool) -> Shader {
+        if self.tiled {
+            return GEMM_TILED;
+        }
         static CACHE: OnceLock<Mutex<HashMap<(GemmVariant, bool), Shader>>> = OnceLock::new();
         let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
         *cache.entry((self, vec4_a)).or_insert_with(|| {

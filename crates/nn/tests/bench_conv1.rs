@@ -40,10 +40,7 @@ fn conv1_timing() {
         .ok()
         .map(|s| {
             let v: Vec<u32> = s.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            GemmVariant {
-                tm: v[0],
-                tnv: v[1],
-            }
+            GemmVariant::registers(v[0], v[1])
         })
         .unwrap_or(GemmVariant::for_gpu(&gpu));
     eprintln!("gemm tile {variant:?}");

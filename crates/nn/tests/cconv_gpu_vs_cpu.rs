@@ -4,7 +4,8 @@ mod common;
 
 use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_gpu_path, run_layer};
 use lf_nn::{
-    CConvLayer, CConvOptions, ConvPath, CoordinateMapping, Interpolation, Window, cconv_forward_cpu,
+    CConvLayer, CConvOptions, ConvPath, CoordinateMapping, GemmVariant, Interpolation, Window,
+    cconv_forward_cpu,
 };
 
 /// Random points in a box a few radii wide, half of the outputs on input points.
@@ -177,4 +178,24 @@ fn empty_neighbourhoods() {
     let (want, got) = (cpu(&c), run_gpu(&gpu, &c, None));
     assert!(rel_err(&got, &want) <= 1e-5);
     assert_eq!(&got[20 * 6..21 * 6], &c.bias[..]);
+}
+
+#[test]
+fn tiled_gemm_layer_matches_cpu() {
+    // The real-GPU GEMM, run here on the software adapter for correctness.
+    let gpu = gpu();
+    let mut rng = Rng(9);
+    for (cin, cout) in [(5, 7), (96, 64), (64, 3)] {
+        let c = case(&mut rng, base(cin, cout, [4, 4, 4]), 120, 90);
+        let mut layer = CConvLayer::with_gemm_variant(
+            &gpu,
+            c.opts.clone(),
+            &c.kernel,
+            &c.bias,
+            GemmVariant::TILED,
+        );
+        layer.set_path(ConvPath::Columns);
+        let e = rel_err(&run_layer(&gpu, &mut layer, &c), &cpu(&c));
+        assert!(e <= 1e-5, "C_in {cin} C_out {cout}: rel err {e}");
+    }
 }

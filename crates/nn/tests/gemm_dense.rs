@@ -11,10 +11,11 @@ fn gemm_views_and_epilogue() {
     let mut rng = Rng(11);
     let variants = [
         GemmVariant::for_gpu(&gpu),
-        GemmVariant { tm: 4, tnv: 2 },
-        GemmVariant { tm: 2, tnv: 2 },
-        GemmVariant { tm: 1, tnv: 1 },
-        GemmVariant { tm: 1, tnv: 4 },
+        GemmVariant::TILED,
+        GemmVariant::registers(4, 2),
+        GemmVariant::registers(2, 2),
+        GemmVariant::registers(1, 1),
+        GemmVariant::registers(1, 4),
     ];
     // (rows, k, n, a_stride, a_offset, out_stride, out_offset): aligned and unaligned A.
     for (rows, k, n, a_stride, a_off, o_stride, o_off) in [
