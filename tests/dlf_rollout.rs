@@ -2,6 +2,7 @@
 
 mod common;
 
+use lfluids::gpu::Gpu;
 use lfluids::sim::reference::{RolloutFixture, max_position_error};
 use lfluids::sim::{NetworkConfig, Simulator, Weights, cpu::step_cpu};
 
@@ -13,21 +14,26 @@ fn weights() -> Weights {
     .expect("pretrained weights")
 }
 
+/// The simulator on a fixture's initial state and boundary.
+fn simulator<'g>(gpu: &'g Gpu, w: &Weights, fx: &RolloutFixture) -> Simulator<'g> {
+    Simulator::new(
+        gpu,
+        w,
+        &fx.box_positions,
+        &fx.box_normals,
+        &fx.fluid_positions0,
+        &fx.fluid_velocities0,
+    )
+    .expect("simulator")
+}
+
 /// Steps the GPU simulator through the fixture, checking every kept step up to `last`
 /// against `tolerance(step)`; returns the per-step errors.
 fn check_rollout(name: &str, last: i32, tolerance: impl Fn(i32) -> f32) -> Vec<(i32, f32)> {
     let fx = RolloutFixture::load(&common::fixture(name)).expect("fixture");
     let gpu = common::gpu();
     let w = weights();
-    let mut sim = Simulator::new(
-        &gpu,
-        &w,
-        &fx.box_positions,
-        &fx.box_normals,
-        &fx.fluid_positions0,
-        &fx.fluid_velocities0,
-    )
-    .expect("simulator");
+    let mut sim = simulator(&gpu, &w, &fx);
     let mut errors = Vec::new();
     for step in 1..=last {
         sim.step().expect("step");
@@ -84,15 +90,7 @@ fn gpu_step_matches_cpu_twin() {
         RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
     let gpu = common::gpu();
     let w = weights();
-    let mut sim = Simulator::new(
-        &gpu,
-        &w,
-        &fx.box_positions,
-        &fx.box_normals,
-        &fx.fluid_positions0,
-        &fx.fluid_velocities0,
-    )
-    .expect("simulator");
+    let mut sim = simulator(&gpu, &w, &fx);
     sim.step().expect("step");
     let cpu = step_cpu(
         &w,
@@ -120,15 +118,7 @@ fn same_inputs_same_bits() {
     let gpu = common::gpu();
     let w = weights();
     let run = || {
-        let mut sim = Simulator::new(
-            &gpu,
-            &w,
-            &fx.box_positions,
-            &fx.box_normals,
-            &fx.fluid_positions0,
-            &fx.fluid_velocities0,
-        )
-        .expect("simulator");
+        let mut sim = simulator(&gpu, &w, &fx);
         for _ in 0..3 {
             sim.step().expect("step");
         }

@@ -3,7 +3,49 @@
 use lf_grid::Csr;
 
 use super::CConvOptions;
-use super::mapping::{ExtentScalars, filter_coordinates, interpolate, map_to_cube, poly6};
+use super::mapping::{ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6};
+
+/// Window importance `a_ij` and interpolation pairs of neighbour `x` of output point `y`.
+pub(crate) fn neighbor_geometry(
+    opts: &CConvOptions,
+    ex: &ExtentScalars,
+    x: [f32; 3],
+    y: [f32; 3],
+) -> (f32, Pairs) {
+    // Input minus output (§2).
+    let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+    let a = match opts.window {
+        // δ exactly as the search computes it: (dx² + dy²) + dz².
+        Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+        None => 1.0,
+    };
+    let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, ex), opts);
+    (a, interpolate(u, opts))
+}
+
+/// §5.3 then the bias: divide by ψ (window importances if a window is set, else the
+/// neighbour count) when normalizing and ψ ≠ 0, then add the bias.
+pub(crate) fn finish_row(
+    opts: &CConvOptions,
+    row: &mut [f32],
+    psi_window: f32,
+    n_neighbors: usize,
+    bias: &[f32],
+) {
+    if opts.normalize {
+        let psi = if opts.window.is_some() {
+            psi_window
+        } else {
+            n_neighbors as f32
+        };
+        if psi != 0.0 {
+            row.iter_mut().for_each(|r| *r /= psi);
+        }
+    }
+    for (r, b) in row.iter_mut().zip(bias) {
+        *r += b;
+    }
+}
 
 /// `out[N_out, C_out]` of one CConv layer, bias included.
 ///
@@ -35,17 +77,8 @@ pub fn cconv_forward_cpu(
         col.fill(0.0);
         let mut psi = 0.0f32;
         for &j in csr.neighbors(i) {
-            let x = inp_pos[j as usize];
-            // Input minus output (§2).
-            let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
-            let imp = match opts.window {
-                // δ exactly as the search computes it: (dx² + dy²) + dz².
-                Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
-                None => 1.0,
-            };
+            let (imp, pairs) = neighbor_geometry(opts, &ex, inp_pos[j as usize], *y);
             psi += imp;
-            let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, &ex), opts);
-            let pairs = interpolate(u, opts);
             let f = &inp_feat[j as usize * cin..][..cin];
             for k in 0..pairs.n {
                 let (s, w) = (pairs.s[k] as usize, pairs.w[k]);
@@ -62,20 +95,7 @@ pub fn cconv_forward_cpu(
             }
             *r = acc;
         }
-        // ψ: window importances if a window is set, else the neighbour count (§5.3).
-        if opts.normalize {
-            let psi = if opts.window.is_some() {
-                psi
-            } else {
-                csr.neighbors(i).len() as f32
-            };
-            if psi != 0.0 {
-                row.iter_mut().for_each(|r| *r /= psi);
-            }
-        }
-        for (r, b) in row.iter_mut().zip(bias) {
-            *r += b;
-        }
+        finish_row(opts, row, psi, csr.neighbors(i).len(), bias);
     }
     out
 }
@@ -121,17 +141,8 @@ pub fn cconv_forward_transform_cpu(
         let row = &mut out[i * cout..][..cout];
         let mut psi = 0.0f32;
         for &j in csr.neighbors(i) {
-            let x = inp_pos[j as usize];
-            let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
-            let a = match opts.window {
-                Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
-                None => 1.0,
-            };
+            let (a, pairs) = neighbor_geometry(opts, &ex, inp_pos[j as usize], *y);
             psi += a;
-            let pairs = interpolate(
-                filter_coordinates(map_to_cube(opts.coordinate_mapping, d, &ex), opts),
-                opts,
-            );
             for k in 0..pairs.n {
                 let gj = &g[(j as usize * cells + pairs.s[k] as usize) * cout..][..cout];
                 for (r, gv) in row.iter_mut().zip(gj) {
@@ -139,19 +150,7 @@ pub fn cconv_forward_transform_cpu(
                 }
             }
         }
-        if opts.normalize {
-            let psi = if opts.window.is_some() {
-                psi
-            } else {
-                csr.neighbors(i).len() as f32
-            };
-            if psi != 0.0 {
-                row.iter_mut().for_each(|r| *r /= psi);
-            }
-        }
-        for (r, b) in row.iter_mut().zip(bias) {
-            *r += b;
-        }
+        finish_row(opts, row, psi, csr.neighbors(i).len(), bias);
     }
     out
 }
