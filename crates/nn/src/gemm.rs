@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, wgpu};
 
 use crate::MatView;
 
@@ -201,13 +201,6 @@ struct Params {
     _pad: u32,
 }
 
-/// One dispatch's reusable resources: its uniform and its bind group for the last-seen buffers.
-struct Slot {
-    uniform: wgpu::Buffer,
-    params: Params,
-    bind: Option<(Vec<wgpu::Buffer>, bool, wgpu::BindGroup)>,
-}
-
 /// A GEMM with a fixed `B [k, n]` and `bias [n]`, uploaded once.
 pub struct Gemm {
     pub k: usize,
@@ -220,7 +213,8 @@ pub struct Gemm {
     /// Scalar-A and vec4-A pipelines; the latter when A's rows are 4-aligned.
     pipeline: wgpu::ComputePipeline,
     pipeline_a4: wgpu::ComputePipeline,
-    slots: Vec<Slot>,
+    /// One per chunk: a slot holds one set of parameters per submission.
+    slots: Vec<ParamSlot<Params>>,
 }
 
 /// Which part of A and out one dispatch covers (chunking over rows).
@@ -364,25 +358,9 @@ impl Gemm {
             _pad: 0,
         };
         while self.slots.len() <= slot {
-            self.slots.push(Slot {
-                uniform: gpu.uniform("gemm.params", &params),
-                params,
-                bind: None,
-            });
-        }
-        let s = &mut self.slots[slot];
-        if s.params != params {
-            gpu.queue
-                .write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
-            s.params = params;
+            self.slots.push(ParamSlot::new(gpu, "gemm.params", params));
         }
         let psi = r.psi.unwrap_or(&self.dummy);
-        let key = vec![
-            r.a.buf.buffer.clone(),
-            r.out.buf.buffer.clone(),
-            res.buf.buffer.clone(),
-            psi.buffer.clone(),
-        ];
         let a4 = r.a.stride.is_multiple_of(4)
             && r.a.offset.is_multiple_of(4)
             && r.a.buf.len.is_multiple_of(4);
@@ -391,24 +369,20 @@ impl Gemm {
         } else {
             &self.pipeline
         };
-        if s.bind
-            .as_ref()
-            .is_none_or(|(k, f, _)| *k != key || *f != a4)
-        {
-            let bind = gpu.bind(
-                pipeline,
-                &[
-                    s.uniform.as_entire_binding(),
-                    r.a.buf.binding(),
-                    self.b.binding(),
-                    self.bias.binding(),
-                    r.out.buf.binding(),
-                    res.buf.binding(),
-                    psi.binding(),
-                ],
-            );
-            s.bind = Some((key, a4, bind));
-        }
+        let s = &mut self.slots[slot];
+        s.set(gpu, params);
+        let bind = s.bind(
+            gpu,
+            pipeline,
+            &[
+                r.a.buf.binding(),
+                self.b.binding(),
+                self.bias.binding(),
+                r.out.buf.binding(),
+                res.buf.binding(),
+                psi.binding(),
+            ],
+        );
         let rows_per_wg = 64 * self.variant.tm as usize;
         let groups = col_tiles * r.rows.div_ceil(rows_per_wg) as u32;
         let (x, y) = if groups <= 65535 {
@@ -417,7 +391,7 @@ impl Gemm {
             (65535, groups.div_ceil(65535))
         };
         pass.set_pipeline(pipeline);
-        pass.set_bind_group(0, &s.bind.as_ref().unwrap().2, &[]);
+        pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
     }
 }

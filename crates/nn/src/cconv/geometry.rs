@@ -6,7 +6,7 @@
 //! that share those (the paper's fluid convs 0–3) compute it once.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
 use super::mapping::ExtentScalars;
 use super::{CConvOptions, CoordinateMapping};
@@ -44,9 +44,7 @@ pub struct CConvGeometry {
     /// `vec4(u, a)` per CSR entry, as long as the index buffer.
     pub geom: GpuBuf<[f32; 4]>,
     pipeline: wgpu::ComputePipeline,
-    uniform: wgpu::Buffer,
-    params: Params,
-    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
+    slot: ParamSlot<Params>,
 }
 
 impl CConvGeometry {
@@ -54,9 +52,7 @@ impl CConvGeometry {
         Self {
             geom: gpu.zeros("cconv.geometry", 1),
             pipeline: gpu.pipeline(&GEOMETRY, "main"),
-            uniform: gpu.uniform("cconv.geometry.params", &Params::zeroed()),
-            params: Params::zeroed(),
-            bind: None,
+            slot: ParamSlot::new(gpu, "cconv.geometry.params", Params::zeroed()),
         }
     }
 
@@ -95,37 +91,18 @@ impl CConvGeometry {
             offset: opts.offset,
             _pad3: 0,
         };
-        if params != self.params {
-            gpu.queue
-                .write_buffer(&self.uniform, 0, bytemuck::bytes_of(&params));
-            self.params = params;
-        }
-        let key = vec![
-            inp.inp_positions.buffer.clone(),
-            inp.out_positions.buffer.clone(),
-            inp.row_splits.buffer.clone(),
-            inp.index.buffer.clone(),
-            self.geom.buffer.clone(),
-        ];
-        if self.bind.as_ref().is_none_or(|(k, _)| *k != key) {
-            let bind = gpu.bind(
-                &self.pipeline,
-                &[
-                    self.uniform.as_entire_binding(),
-                    inp.inp_positions.binding(),
-                    inp.out_positions.binding(),
-                    inp.row_splits.binding(),
-                    inp.index.binding(),
-                    self.geom.binding(),
-                ],
-            );
-            self.bind = Some((key, bind));
-        }
-        dispatch(
-            pass,
+        self.slot.set(gpu, params);
+        let bind = self.slot.bind(
+            gpu,
             &self.pipeline,
-            &self.bind.as_ref().unwrap().1,
-            inp.n_out as u32,
+            &[
+                inp.inp_positions.binding(),
+                inp.out_positions.binding(),
+                inp.row_splits.binding(),
+                inp.index.binding(),
+                self.geom.binding(),
+            ],
         );
+        dispatch(pass, &self.pipeline, bind, inp.n_out as u32);
     }
 }

@@ -4,7 +4,7 @@
 //! scratch (N_out × L floats is 197 MB for the paper's conv1) and has no numeric effect.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
 use super::geometry::{CConvGeometry, GeometryInputs};
 use super::transform::{Transform, chunk_channels};
@@ -90,12 +90,6 @@ struct FillParams {
     _pad: [u32; 2],
 }
 
-struct FillSlot {
-    uniform: wgpu::Buffer,
-    params: FillParams,
-    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
-}
-
 /// One continuous-convolution layer with its kernel and bias resident on the GPU and
 /// its scratch (columns, ψ, uniforms, bind groups) reused across calls.
 pub struct CConvLayer {
@@ -105,7 +99,7 @@ pub struct CConvLayer {
     chunk_rows: usize,
     columns: Option<GpuBuf<f32>>,
     psi: Option<GpuBuf<f32>>,
-    slots: Vec<FillSlot>,
+    slots: Vec<ParamSlot<FillParams>>,
     /// Own geometry for calls that bring none.
     geometry: Option<CConvGeometry>,
     /// The transform-then-gather path, for layers whose C_out is small against C_in.
@@ -279,46 +273,23 @@ impl CConvLayer {
                 _pad: [0; 2],
             };
             while self.slots.len() <= c {
-                self.slots.push(FillSlot {
-                    uniform: gpu.uniform("cconv.params", &params),
-                    params,
-                    bind: None,
-                });
+                self.slots.push(ParamSlot::new(gpu, "cconv.params", params));
             }
-            let s = &mut self.slots[c];
-            if s.params != params {
-                gpu.queue
-                    .write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
-                s.params = params;
-            }
-            let key = vec![
-                geometry.geom.buffer.clone(),
-                fv.buf.buffer.clone(),
-                inp.row_splits.buffer.clone(),
-                inp.index.buffer.clone(),
-                columns.buffer.clone(),
-            ];
-            if s.bind.as_ref().is_none_or(|(k, _)| *k != key) {
-                let bind = gpu.bind(
-                    &self.fill,
-                    &[
-                        s.uniform.as_entire_binding(),
-                        geometry.geom.binding(),
-                        fv.buf.binding(),
-                        inp.row_splits.binding(),
-                        inp.index.binding(),
-                        columns.binding(),
-                        psi.binding(),
-                    ],
-                );
-                s.bind = Some((key, bind));
-            }
-            dispatch(
-                pass,
+            let slot = &mut self.slots[c];
+            slot.set(gpu, params);
+            let bind = slot.bind(
+                gpu,
                 &self.fill,
-                &s.bind.as_ref().unwrap().1,
-                (rows * n_groups) as u32,
+                &[
+                    geometry.geom.binding(),
+                    fv.buf.binding(),
+                    inp.row_splits.binding(),
+                    inp.index.binding(),
+                    columns.binding(),
+                    psi.binding(),
+                ],
             );
+            dispatch(pass, &self.fill, bind, (rows * n_groups) as u32);
             let r = Rows {
                 a: MatView {
                     buf: columns,

@@ -6,7 +6,7 @@
 //! smaller than C_in. Output channels are chunked so `G` fits one storage binding.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
 use super::geometry::CConvGeometry;
 use super::{CConvInputs, CConvOptions, Interpolation};
@@ -35,12 +35,6 @@ struct Params {
     _pad: [u32; 2],
 }
 
-struct Slot {
-    uniform: wgpu::Buffer,
-    params: Params,
-    bind: Option<(Vec<wgpu::Buffer>, wgpu::BindGroup)>,
-}
-
 pub(crate) struct Transform {
     /// The layer's kernel `[cells, C_in, C_out]`, kept to rebuild the chunks' B.
     kernel: Vec<f32>,
@@ -51,7 +45,7 @@ pub(crate) struct Transform {
     gemms: Vec<Gemm>,
     g: GpuBuf<f32>,
     gather: wgpu::ComputePipeline,
-    slots: Vec<Slot>,
+    slots: Vec<ParamSlot<Params>>,
 }
 
 /// Output channels per chunk for `n_in` input points, or `None` if not even 4 fit.
@@ -152,49 +146,25 @@ impl Transform {
                 _pad: [0; 2],
             };
             while self.slots.len() <= c {
-                let uniform = gpu.uniform("cconv.gather.params", &params);
-                self.slots.push(Slot {
-                    uniform,
-                    params,
-                    bind: None,
-                });
+                self.slots
+                    .push(ParamSlot::new(gpu, "cconv.gather.params", params));
             }
-            let s = &mut self.slots[c];
-            if s.params != params {
-                gpu.queue
-                    .write_buffer(&s.uniform, 0, bytemuck::bytes_of(&params));
-                s.params = params;
-            }
-            let key = vec![
-                geometry.geom.buffer.clone(),
-                inp.row_splits.buffer.clone(),
-                inp.index.buffer.clone(),
-                self.g.buffer.clone(),
-                out.buf.buffer.clone(),
-                res.buf.buffer.clone(),
-            ];
-            if s.bind.as_ref().is_none_or(|(k, _)| *k != key) {
-                let bind = gpu.bind(
-                    &self.gather,
-                    &[
-                        s.uniform.as_entire_binding(),
-                        geometry.geom.binding(),
-                        inp.row_splits.binding(),
-                        inp.index.binding(),
-                        self.g.binding(),
-                        self.bias.binding(),
-                        out.buf.binding(),
-                        res.buf.binding(),
-                    ],
-                );
-                s.bind = Some((key, bind));
-            }
-            dispatch(
-                pass,
+            let slot = &mut self.slots[c];
+            slot.set(gpu, params);
+            let bind = slot.bind(
+                gpu,
                 &self.gather,
-                &s.bind.as_ref().unwrap().1,
-                (inp.n_out * oc / 4) as u32,
+                &[
+                    geometry.geom.binding(),
+                    inp.row_splits.binding(),
+                    inp.index.binding(),
+                    self.g.binding(),
+                    self.bias.binding(),
+                    out.buf.binding(),
+                    res.buf.binding(),
+                ],
             );
+            dispatch(pass, &self.gather, bind, (inp.n_out * oc / 4) as u32);
         }
     }
 }
