@@ -72,6 +72,20 @@ impl SceneError {
     }
 }
 
+/// Reads a whole text file; a failure names the file.
+pub(crate) fn read_text(path: &Path) -> Result<String, SceneError> {
+    std::fs::read_to_string(path).map_err(|source| {
+        SceneError::new(
+            path,
+            None,
+            ErrorKind::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        )
+    })
+}
+
 impl fmt::Display for SceneError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}", self.file.display())?;

@@ -63,16 +63,7 @@ impl Mesh {
     /// like Open3D's triangle normals, ours come from the winding order.
     pub fn load_obj(path: impl AsRef<Path>) -> Result<Mesh, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| {
-            SceneError::new(
-                path,
-                None,
-                ErrorKind::Io {
-                    path: path.to_path_buf(),
-                    source,
-                },
-            )
-        })?;
+        let text = crate::error::read_text(path)?;
         Mesh::from_obj_str(&text, path)
     }
 

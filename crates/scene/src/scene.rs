@@ -89,16 +89,7 @@ impl Scene {
     /// Reads, validates and samples a scene file. Mesh paths are relative to its directory.
     pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| {
-            SceneError::new(
-                path,
-                None,
-                ErrorKind::Io {
-                    path: path.to_path_buf(),
-                    source,
-                },
-            )
-        })?;
+        let text = crate::error::read_text(path)?;
         let base = path.parent().unwrap_or(Path::new(""));
         Scene::from_json_str(&text, path, base)
     }
