@@ -13,8 +13,11 @@ use lf_gpu::{AdapterChoice, Gpu};
 
 /// Where the workspace keeps its files, for defaults that work from a clean clone.
 pub fn workspace_path(rel: &str) -> PathBuf {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2);
-    root.expect("crates/cli lies two levels below the workspace root").join(rel)
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2);
+    root.expect("crates/cli lies two levels below the workspace root")
+        .join(rel)
 }
 
 #[derive(Parser)]

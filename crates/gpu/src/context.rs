@@ -347,6 +347,51 @@ impl Gpu {
             .expect("device lost while waiting");
     }
 
+    /// Maps `buffers` for reading (blocking) after the work submitted so far. Polls until
+    /// every map callback has run: a single wait can return before a callback fires when
+    /// the queue was already idle at map time (seen on lavapipe).
+    pub fn map_read(&self, buffers: &[&wgpu::Buffer]) -> Result<(), String> {
+        use std::sync::{Arc, Mutex};
+        let results: Vec<Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>> = buffers
+            .iter()
+            .map(|b| {
+                let slot = Arc::new(Mutex::new(None));
+                let done = slot.clone();
+                b.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                    *done.lock().expect("map lock") = Some(r)
+                });
+                slot
+            })
+            .collect();
+        let start = std::time::Instant::now();
+        loop {
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| e.to_string())?;
+            let pending = results
+                .iter()
+                .filter(|r| r.lock().expect("map lock").is_none())
+                .count();
+            if pending == 0 {
+                break;
+            }
+            if start.elapsed() > std::time::Duration::from_secs(60) {
+                return Err(format!(
+                    "{pending} buffer maps did not complete within 60 s"
+                ));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
+        for r in results {
+            r.lock()
+                .expect("map lock")
+                .take()
+                .expect("checked above")
+                .map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    }
+
     /// Copies `buf` back to the host (blocking).
     pub fn read<T: Pod>(&self, buf: &GpuBuf<T>) -> Vec<T> {
         self.read_range(buf, 0, buf.len)
@@ -369,9 +414,8 @@ impl Gpu {
         let mut enc = self.encoder();
         enc.copy_buffer_to_buffer(&buf.buffer, (start * size) as u64, &staging, 0, padded);
         self.submit(enc);
+        self.map_read(&[&staging]).expect("readback map failed");
         let slice = staging.slice(..);
-        slice.map_async(wgpu::MapMode::Read, |r| r.expect("readback map failed"));
-        self.wait();
         let view = slice.get_mapped_range().expect("readback view");
         let out: Vec<T> = bytemuck::pod_collect_to_vec(&view[..bytes as usize]);
         drop(view);

@@ -26,11 +26,13 @@ mod cpu;
 mod grid;
 pub mod scan;
 mod search;
+mod transpose;
 
 pub use cpu::{Csr, SortedCells, counting_sort_cpu, exclusive_scan_cpu, neighbors_cpu};
 pub use grid::Grid;
 pub use scan::Scan;
 pub use search::{NeighborSearch, read_totals};
+pub use transpose::{CsrTranspose, TransposedCsr, transpose_csr_cpu};
 
 use std::fmt;
 

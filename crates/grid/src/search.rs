@@ -8,8 +8,6 @@
 //! query i's neighbours, in cell visit order (z, y, x ascending), ascending index within a
 //! cell. Both buffers are capacities and may be longer than the live range.
 
-use std::sync::{Arc, Mutex};
-
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
 
@@ -299,30 +297,13 @@ pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<()
     {
         return Err(SearchError::NotCounted);
     }
-    let results: Vec<Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>> = searches
-        .iter()
-        .map(|s| {
-            let slot = Arc::new(Mutex::new(None));
-            let done = slot.clone();
-            s.staging
-                .slice(..)
-                .map_async(wgpu::MapMode::Read, move |r| {
-                    *done.lock().expect("map callback lock") = Some(r);
-                });
-            slot
-        })
-        .collect();
-    gpu.wait();
-    for (s, result) in searches.iter_mut().zip(results) {
+    let staging: Vec<&wgpu::Buffer> = searches.iter().map(|s| &s.staging).collect();
+    gpu.map_read(&staging).map_err(SearchError::Readback)?;
+    for s in searches.iter_mut() {
         let Stage::Counted { queries } = &s.stage else {
             unreachable!("checked above")
         };
         let queries = queries.clone();
-        match result.lock().expect("map callback lock").take() {
-            Some(Ok(())) => {}
-            Some(Err(e)) => return Err(SearchError::Readback(e.to_string())),
-            None => return Err(SearchError::Readback("map did not complete".into())),
-        }
         let total = {
             let view = s
                 .staging

@@ -8,8 +8,9 @@ pub mod gemm;
 mod view;
 
 pub use cconv::{
-    CConvGeometry, CConvInputs, CConvLayer, CConvOptions, ConvPath, CoordinateMapping,
-    GeometryInputs, Interpolation, Window, cconv_forward_cpu, cconv_forward_transform_cpu,
+    CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvInputs, CConvLayer,
+    CConvOptions, ConvPath, CoordinateMapping, GeometryInputs, Interpolation, Window,
+    cconv_backward_cpu, cconv_forward_cpu, cconv_forward_transform_cpu,
 };
 pub use dense::{Dense, dense_cpu};
 pub use gemm::{CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};

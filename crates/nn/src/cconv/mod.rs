@@ -2,12 +2,19 @@
 //! semantics (spec `cconv.md` §2–5, §12): fill a "columns" matrix per output point from
 //! its neighbours, then one GEMM with the flattened kernel.
 
+mod backward;
+mod backward_cpu;
 mod cpu;
 mod geometry;
 mod gpu;
 pub mod mapping;
 mod transform;
 
+pub use backward::{CConvBackward, CConvBackwardInputs};
+pub use backward_cpu::{
+    BIAS_CHUNK, CConvGrads, cconv_backward_cpu, cconv_grad_bias_cpu, cconv_grad_inp_features_cpu,
+    cconv_grad_kernel_cpu, cconv_scaled_upstream_cpu,
+};
 pub use cpu::{cconv_forward_cpu, cconv_forward_transform_cpu};
 pub use geometry::{CConvGeometry, GeometryInputs};
 pub use gpu::{CConvInputs, CConvLayer, ConvPath};

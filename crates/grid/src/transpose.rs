@@ -1,0 +1,211 @@
+//! Transposed (inverted) neighbour lists: for each data point j, the queries i with
+//! j ∈ N(i), in ascending i, and for each the position `nb` of the pair in the forward
+//! CSR index (so per-pair data computed along the forward lists, e.g. the CConv
+//! geometry, can be read back). The CConv backward gathers input-feature gradients over
+//! these lists (spec `cconv.md` §7.2, Open3D's `invert_neighbors_list`).
+//!
+//! GPU (`shaders/grid_transpose.wgsl`), four barrier-free stages:
+//! 1. `count`: per query i, an integer atomic increment of `row_splits[j]` for each pair;
+//! 2. [`Scan`]: the counts become row splits;
+//! 3. `fill`: per query i, each pair claims a slot of its j's list with an atomic cursor
+//!    (order within a list depends on scheduling here);
+//! 4. `sort`: per data point j, an insertion sort of its list by pair index `nb`. A data
+//!    point occurs at most once per query list and forward rows are contiguous in
+//!    ascending i, so ascending `nb` is ascending i: the final lists are a unique order,
+//!    the same bits every run whatever the atomics did. Lists are short (tens of
+//!    entries for the paper's radius), so the O(d²) sort is cheap next to the gather.
+//!
+//! The CPU twin is [`transpose_csr_cpu`].
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+
+use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
+use crate::{Csr, Scan};
+
+const SHADER: Shader = lf_gpu::shader!("grid_transpose");
+
+/// Inverted lists: the entries of data point j are `row_splits[j]..row_splits[j + 1]`;
+/// entry e names query `query[e]` and forward pair `pair[e]` (`csr.index[pair[e]] == j`).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct TransposedCsr {
+    pub row_splits: Vec<u32>,
+    pub query: Vec<u32>,
+    pub pair: Vec<u32>,
+}
+
+impl TransposedCsr {
+    pub fn rows(&self) -> usize {
+        self.row_splits.len().saturating_sub(1)
+    }
+    /// `(query i, pair nb)` entries of data point j, ascending i.
+    pub fn entries(&self, j: usize) -> impl Iterator<Item = (u32, u32)> + '_ {
+        let r = self.row_splits[j] as usize..self.row_splits[j + 1] as usize;
+        self.query[r.clone()]
+            .iter()
+            .copied()
+            .zip(self.pair[r].iter().copied())
+    }
+}
+
+/// CPU twin of [`CsrTranspose`]: inverts `csr` over `n_data` data points, ascending i in
+/// every list (visiting the pairs in forward order makes each list ascending).
+pub fn transpose_csr_cpu(csr: &Csr, n_data: usize) -> TransposedCsr {
+    let mut counts = vec![0u32; n_data];
+    for &j in &csr.index {
+        counts[j as usize] += 1;
+    }
+    let row_splits = crate::exclusive_scan_cpu(&counts);
+    let mut cursor = row_splits.clone();
+    let mut query = vec![0u32; csr.index.len()];
+    let mut pair = vec![0u32; csr.index.len()];
+    for i in 0..csr.rows() {
+        for nb in csr.row_splits[i]..csr.row_splits[i + 1] {
+            let j = csr.index[nb as usize] as usize;
+            let e = cursor[j] as usize;
+            cursor[j] += 1;
+            query[e] = i as u32;
+            pair[e] = nb;
+        }
+    }
+    TransposedCsr {
+        row_splits,
+        query,
+        pair,
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    n_queries: u32,
+    n_data: u32,
+    _pad: [u32; 2],
+}
+
+/// GPU inversion of CSR lists; owns the result buffers (capacities, grown ×1.5) and
+/// reuses them across calls.
+pub struct CsrTranspose {
+    /// `[n_data + 1]` row splits of the inverted lists.
+    pub row_splits: GpuBuf<u32>,
+    /// Query i of each entry.
+    pub query: GpuBuf<u32>,
+    /// Forward pair index nb of each entry.
+    pub pair: GpuBuf<u32>,
+    cursor: GpuBuf<u32>,
+    params: wgpu::Buffer,
+    scan: Scan,
+    binds: BindCache,
+    n_data: usize,
+}
+
+impl CsrTranspose {
+    pub fn new(gpu: &Gpu) -> Self {
+        Self {
+            row_splits: gpu.zeros("transpose row_splits", 1),
+            query: gpu.zeros("transpose query", 1),
+            pair: gpu.zeros("transpose pair", 1),
+            cursor: gpu.zeros("transpose cursor", 1),
+            params: gpu.uniform("transpose params", &Params::zeroed()),
+            scan: Scan::new(gpu),
+            binds: BindCache::default(),
+            n_data: 0,
+        }
+    }
+
+    /// Records the inversion of the lists `row_splits [n_queries + 1]` / `index [n_pairs]`
+    /// over `n_data` data points. `n_pairs` is the forward total (the last row split, which
+    /// a [`crate::NeighborSearch`] reads back anyway). Uniforms are written at record
+    /// time: record once per submission.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        row_splits: &GpuBuf<u32>,
+        index: &GpuBuf<u32>,
+        n_queries: usize,
+        n_data: usize,
+        n_pairs: usize,
+    ) {
+        assert!(row_splits.len > n_queries && index.len >= n_pairs);
+        self.n_data = n_data;
+        ensure_len(
+            gpu,
+            &mut self.row_splits,
+            n_data + 1,
+            "transpose row_splits",
+        );
+        ensure_len(gpu, &mut self.cursor, n_data + 1, "transpose cursor");
+        ensure_len(gpu, &mut self.query, n_pairs.max(1), "transpose query");
+        ensure_len(gpu, &mut self.pair, n_pairs.max(1), "transpose pair");
+        write_uniform(
+            gpu,
+            &self.params,
+            &Params {
+                n_queries: n_queries as u32,
+                n_data: n_data as u32,
+                _pad: [0; 2],
+            },
+        );
+        let count = gpu.pipeline(&SHADER, "count");
+        let fill = gpu.pipeline(&SHADER, "fill");
+        let sort = gpu.pipeline(&SHADER, "sort");
+        let key = [
+            &row_splits.buffer,
+            &index.buffer,
+            &self.row_splits.buffer,
+            &self.cursor.buffer,
+            &self.query.buffer,
+            &self.pair.buffer,
+        ];
+        let (p, rs, ix) = (&self.params, row_splits, index);
+        let (trs, cur, q, pr) = (&self.row_splits, &self.cursor, &self.query, &self.pair);
+        let groups = self.binds.get(&key, || {
+            let all = [
+                p.as_entire_binding(),
+                rs.binding(),
+                ix.binding(),
+                trs.binding(),
+                cur.binding(),
+                q.binding(),
+                pr.binding(),
+            ];
+            // Each entry point binds only what it uses.
+            let at = |pl: &wgpu::ComputePipeline, which: &[u32]| {
+                let e: Vec<_> = which
+                    .iter()
+                    .map(|&b| (b, all[b as usize].clone()))
+                    .collect();
+                bind_at(gpu, pl, &e)
+            };
+            vec![
+                at(&count, &[0, 1, 2, 3]),
+                at(&fill, &[0, 1, 2, 3, 4, 5, 6]),
+                at(&sort, &[0, 3, 5, 6]),
+            ]
+        });
+        let (g_count, g_fill, g_sort) = (groups[0].clone(), groups[1].clone(), groups[2].clone());
+        encoder.clear_buffer(&self.row_splits.buffer, 0, None);
+        encoder.clear_buffer(&self.cursor.buffer, 0, None);
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            dispatch(&mut pass, &count, &g_count, n_queries as u32);
+        }
+        self.scan.record(gpu, encoder, &self.row_splits, n_data);
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        dispatch(&mut pass, &fill, &g_fill, n_queries as u32);
+        dispatch(&mut pass, &sort, &g_sort, n_data as u32);
+    }
+
+    /// Reads the last recorded inversion back (blocking; tests).
+    pub fn read(&self, gpu: &Gpu) -> TransposedCsr {
+        let row_splits = gpu.read_range(&self.row_splits, 0, self.n_data + 1);
+        let total = *row_splits.last().unwrap() as usize;
+        TransposedCsr {
+            query: gpu.read_range(&self.query, 0, total),
+            pair: gpu.read_range(&self.pair, 0, total),
+            row_splits,
+        }
+    }
+}

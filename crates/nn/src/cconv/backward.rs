@@ -1,0 +1,422 @@
+//! GPU CConv backward (spec §7.2) for the scalar loss `Σ out·G`: gradients w.r.t. the
+//! kernel, the bias and the input features; none w.r.t. positions, the window or ψ.
+//! Every kernel is barrier-free and atomic-free in floats, summing in a fixed order, so
+//! the same inputs give the same bits. Stages, all recorded into one encoder:
+//!
+//! 1. the inverted neighbour lists ([`lf_grid::CsrTranspose`], ascending i per input j);
+//! 2. the pair geometry `vec4(u, a)` along the forward lists ([`CConvGeometry`]), unless
+//!    the caller brings the forward's;
+//! 3. `cconv_backward_scale.wgsl`: `G'_i = G_i/ψ_i` (normalize) or `G_i`;
+//! 4. `cconv_backward_bias.wgsl`: chunk sums of G, then the chunk sums in order;
+//! 5. per chunk of output points, the forward's column fill (`cconv_columns.wgsl`), then
+//!    `cconv_backward_kernel.wgsl` continues each `grad_kernel[t,o]` running sum over it;
+//! 6. `cconv_backward_features.wgsl`: per (j, c) a gather over j's inverted list.
+//!
+//! CPU twins: [`super::backward_cpu`].
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_grid::CsrTranspose;
+
+use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
+use super::geometry::{CConvGeometry, GeometryInputs};
+use super::gpu::COLUMNS_CAP_BYTES;
+use super::{CConvOptions, Interpolation};
+use crate::MatView;
+
+const COLUMNS: Shader = lf_gpu::shader!("cconv_columns");
+const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
+const BIAS: Shader = lf_gpu::shader!("cconv_backward_bias");
+const KERNEL: Shader = lf_gpu::shader!("cconv_backward_kernel");
+const FEATURES: Shader = lf_gpu::shader!("cconv_backward_features");
+
+/// `cconv_columns.wgsl`'s parameters (the same layout as the forward's).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct FillParams {
+    row0: u32,
+    rows: u32,
+    cin: u32,
+    n_groups: u32,
+    feat_stride: u32,
+    feat_offset: u32,
+    col_len: u32,
+    kw: u32,
+    kh: u32,
+    kd: u32,
+    interp: u32,
+    flags: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct ScaleParams {
+    n_out: u32,
+    cout: u32,
+    flags: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct BiasParams {
+    n_out: u32,
+    cout: u32,
+    chunks: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct KernelParams {
+    row0: u32,
+    rows: u32,
+    col_len: u32,
+    cout: u32,
+    first: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct FeatureParams {
+    n_in: u32,
+    cin: u32,
+    cout: u32,
+    interp: u32,
+    kw: u32,
+    kh: u32,
+    kd: u32,
+    _pad: u32,
+}
+
+/// What one backward call reads: the forward's inputs and the upstream gradient.
+pub struct CConvBackwardInputs<'a> {
+    pub inp_positions: &'a GpuBuf<[f32; 4]>,
+    /// `[N_in, C_in]` features as the forward read them (possibly a channel slice).
+    pub inp_features: MatView<'a>,
+    pub n_in: usize,
+    pub out_positions: &'a GpuBuf<[f32; 4]>,
+    pub n_out: usize,
+    /// Forward CSR lists (output point → input neighbours) and their total pair count.
+    pub row_splits: &'a GpuBuf<u32>,
+    pub index: &'a GpuBuf<u32>,
+    pub n_pairs: usize,
+    /// `G = ∂L/∂out`, `[N_out, C_out]` contiguous.
+    pub upstream: &'a GpuBuf<f32>,
+    /// The lists' geometry under these options, already recorded in this submission
+    /// (e.g. the forward's); `None`: the backward computes its own.
+    pub geometry: Option<&'a CConvGeometry>,
+}
+
+fn grow(gpu: &Gpu, buf: &mut GpuBuf<f32>, needed: usize, label: &str) {
+    if buf.len < needed {
+        *buf = gpu.zeros(label, needed.max(buf.len + buf.len / 2));
+    }
+}
+
+fn interp_code(i: Interpolation) -> u32 {
+    match i {
+        Interpolation::Linear => 0,
+        Interpolation::LinearBorder => 1,
+        Interpolation::NearestNeighbor => 2,
+    }
+}
+
+/// The backward of one CConv layer, its kernel resident, scratch and results reused
+/// across calls. Results: `grad_kernel [L·C_out]`, `grad_bias [C_out]`,
+/// `grad_inp_features [N_in·C_in]` (first N_in rows live).
+pub struct CConvBackward {
+    pub opts: CConvOptions,
+    pub grad_kernel: GpuBuf<f32>,
+    pub grad_bias: GpuBuf<f32>,
+    pub grad_inp_features: GpuBuf<f32>,
+    /// The inverted lists of the last call.
+    pub transpose: CsrTranspose,
+    kernel: GpuBuf<f32>,
+    geometry: CConvGeometry,
+    g_scaled: GpuBuf<f32>,
+    columns: GpuBuf<f32>,
+    bias_partials: GpuBuf<f32>,
+    psi_unused: GpuBuf<f32>,
+    chunk_rows: usize,
+    pipes: [wgpu::ComputePipeline; 6],
+    scale_slot: ParamSlot<ScaleParams>,
+    bias_slots: [ParamSlot<BiasParams>; 2],
+    fill_slots: Vec<ParamSlot<FillParams>>,
+    kernel_slots: Vec<ParamSlot<KernelParams>>,
+    feature_slot: ParamSlot<FeatureParams>,
+}
+
+impl CConvBackward {
+    /// `kernel [K_d, K_h, K_w, C_in, C_out]` row-major, the forward's.
+    pub fn new(gpu: &Gpu, opts: CConvOptions, kernel: &[f32]) -> Self {
+        let (l, cout) = (opts.column_len(), opts.out_channels);
+        assert_eq!(
+            kernel.len(),
+            l * cout,
+            "kernel must be [K_d,K_h,K_w,C_in,C_out]"
+        );
+        let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
+        Self {
+            grad_kernel: gpu.zeros("cconv.bwd.grad_kernel", l * cout),
+            grad_bias: gpu.zeros("cconv.bwd.grad_bias", cout),
+            grad_inp_features: gpu.zeros("cconv.bwd.grad_inp", 1),
+            transpose: CsrTranspose::new(gpu),
+            kernel: gpu.upload("cconv.bwd.kernel", kernel),
+            geometry: CConvGeometry::new(gpu),
+            g_scaled: gpu.zeros("cconv.bwd.g_scaled", 1),
+            columns: gpu.zeros("cconv.bwd.columns", 1),
+            bias_partials: gpu.zeros("cconv.bwd.bias_partials", 1),
+            psi_unused: gpu.zeros("cconv.bwd.psi", 1),
+            chunk_rows: ((cap / (4 * l as u64)) as usize).max(1),
+            pipes: [
+                gpu.pipeline(&COLUMNS, "main"),
+                gpu.pipeline(&SCALE, "main"),
+                gpu.pipeline(&BIAS, "partial"),
+                gpu.pipeline(&BIAS, "total"),
+                gpu.pipeline(&KERNEL, "main"),
+                gpu.pipeline(&FEATURES, "main"),
+            ],
+            scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
+            bias_slots: [
+                ParamSlot::new(gpu, "cconv.bwd.bias", BiasParams::zeroed()),
+                ParamSlot::new(gpu, "cconv.bwd.bias", BiasParams::zeroed()),
+            ],
+            fill_slots: Vec::new(),
+            kernel_slots: Vec::new(),
+            feature_slot: ParamSlot::new(gpu, "cconv.bwd.features", FeatureParams::zeroed()),
+            opts,
+        }
+    }
+
+    /// Output points per column chunk (tests force small chunks; results do not change).
+    pub fn set_chunk_rows(&mut self, rows: usize) {
+        assert!(rows > 0);
+        self.chunk_rows = rows;
+    }
+
+    /// Replaces the kernel the feature gradient multiplies with (e.g. after an update).
+    pub fn set_kernel(&mut self, gpu: &Gpu, kernel: &[f32]) {
+        gpu.write(&self.kernel, kernel);
+    }
+
+    /// Records all three gradients into `encoder`. Uniforms are written at record time:
+    /// record once per submission.
+    pub fn record(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        inp: &CConvBackwardInputs<'_>,
+    ) {
+        let o = &self.opts;
+        let (cin, cout, l) = (o.in_channels, o.out_channels, o.column_len());
+        let (n_in, n_out) = (inp.n_in, inp.n_out);
+        assert!(inp.out_positions.len >= n_out && inp.row_splits.len > n_out);
+        assert!(inp.inp_positions.len >= n_in && inp.upstream.len >= n_out * cout);
+        assert!(inp.index.len >= inp.n_pairs);
+        let fv = inp.inp_features;
+        assert!(
+            n_in == 0 || (n_in - 1) * fv.stride as usize + fv.offset as usize + cin <= fv.buf.len
+        );
+        grow(
+            gpu,
+            &mut self.grad_inp_features,
+            n_in * cin,
+            "cconv.bwd.grad_inp",
+        );
+        grow(gpu, &mut self.g_scaled, n_out * cout, "cconv.bwd.g_scaled");
+        let rows_cap = self.chunk_rows.min(n_out).max(1);
+        grow(gpu, &mut self.columns, rows_cap * l, "cconv.bwd.columns");
+        let bias_chunks = n_out.div_ceil(BIAS_CHUNK).max(1);
+        grow(
+            gpu,
+            &mut self.bias_partials,
+            bias_chunks * cout,
+            "cconv.bwd.bias_partials",
+        );
+
+        self.transpose.record(
+            gpu,
+            encoder,
+            inp.row_splits,
+            inp.index,
+            n_out,
+            n_in,
+            inp.n_pairs,
+        );
+
+        let chunks: Vec<usize> = (0..n_out).step_by(self.chunk_rows).collect();
+        if chunks.is_empty() {
+            // No output points: the kernel gradient is an empty sum.
+            encoder.clear_buffer(&self.grad_kernel.buffer, 0, None);
+        }
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        let geometry = match inp.geometry {
+            Some(g) => g,
+            None => {
+                let gi = GeometryInputs {
+                    inp_positions: inp.inp_positions,
+                    out_positions: inp.out_positions,
+                    n_out,
+                    row_splits: inp.row_splits,
+                    index: inp.index,
+                };
+                self.geometry.record(gpu, &mut pass, o, &gi);
+                &self.geometry
+            }
+        };
+        let geom = &geometry.geom;
+        let [p_fill, p_scale, p_partial, p_total, p_kernel, p_feat] = &self.pipes;
+
+        // ψ and G'.
+        let window = o.window.is_some() as u32;
+        self.scale_slot.set(
+            gpu,
+            ScaleParams {
+                n_out: n_out as u32,
+                cout: cout as u32,
+                flags: window | (o.normalize as u32) << 2,
+                _pad: 0,
+            },
+        );
+        let b = self.scale_slot.bind(
+            gpu,
+            p_scale,
+            &[
+                geom.binding(),
+                inp.row_splits.binding(),
+                inp.upstream.binding(),
+                self.g_scaled.binding(),
+            ],
+        );
+        dispatch(&mut pass, p_scale, b, n_out as u32);
+
+        // grad_bias: chunk sums, then their sum in order.
+        let bp = BiasParams {
+            n_out: n_out as u32,
+            cout: cout as u32,
+            chunks: bias_chunks as u32,
+            _pad: 0,
+        };
+        let stages = [
+            (
+                p_partial,
+                bias_chunks * cout,
+                inp.upstream,
+                &self.bias_partials,
+            ),
+            (p_total, cout, &self.bias_partials, &self.grad_bias),
+        ];
+        for (slot, (pipe, threads, src, dst)) in self.bias_slots.iter_mut().zip(stages) {
+            slot.set(gpu, bp);
+            let b = slot.bind(gpu, pipe, &[src.binding(), dst.binding()]);
+            dispatch(&mut pass, pipe, b, threads as u32);
+        }
+
+        // grad_kernel: column fill then the running sums, chunk by chunk.
+        let [kd, kh, kw] = o.kernel_size.map(|k| k as u32);
+        // Window and alignment as the forward; no ψ write, no ReLU.
+        let fill_flags = window | (o.align_corners as u32) << 1;
+        let n_groups = cin.div_ceil(4);
+        for (c, &row0) in chunks.iter().enumerate() {
+            let rows = self.chunk_rows.min(n_out - row0);
+            let fp = FillParams {
+                row0: row0 as u32,
+                rows: rows as u32,
+                cin: cin as u32,
+                n_groups: n_groups as u32,
+                feat_stride: fv.stride,
+                feat_offset: fv.offset,
+                col_len: l as u32,
+                kw,
+                kh,
+                kd,
+                interp: interp_code(o.interpolation),
+                flags: fill_flags,
+                _pad: [0; 2],
+            };
+            let kp = KernelParams {
+                row0: row0 as u32,
+                rows: rows as u32,
+                col_len: l as u32,
+                cout: cout as u32,
+                first: (c == 0) as u32,
+                _pad: [0; 3],
+            };
+            while self.fill_slots.len() <= c {
+                self.fill_slots
+                    .push(ParamSlot::new(gpu, "cconv.bwd.fill", fp));
+                self.kernel_slots
+                    .push(ParamSlot::new(gpu, "cconv.bwd.kernel", kp));
+            }
+            let s = &mut self.fill_slots[c];
+            s.set(gpu, fp);
+            let b = s.bind(
+                gpu,
+                p_fill,
+                &[
+                    geom.binding(),
+                    fv.buf.binding(),
+                    inp.row_splits.binding(),
+                    inp.index.binding(),
+                    self.columns.binding(),
+                    self.psi_unused.binding(),
+                ],
+            );
+            dispatch(&mut pass, p_fill, b, (rows * n_groups) as u32);
+            let s = &mut self.kernel_slots[c];
+            s.set(gpu, kp);
+            let b = s.bind(
+                gpu,
+                p_kernel,
+                &[
+                    self.columns.binding(),
+                    self.g_scaled.binding(),
+                    self.grad_kernel.binding(),
+                ],
+            );
+            dispatch(&mut pass, p_kernel, b, (l * cout) as u32);
+        }
+
+        // grad_inp_features over the inverted lists.
+        self.feature_slot.set(
+            gpu,
+            FeatureParams {
+                n_in: n_in as u32,
+                cin: cin as u32,
+                cout: cout as u32,
+                interp: interp_code(o.interpolation),
+                kw,
+                kh,
+                kd,
+                _pad: 0,
+            },
+        );
+        let t = &self.transpose;
+        let b = self.feature_slot.bind(
+            gpu,
+            p_feat,
+            &[
+                geom.binding(),
+                t.row_splits.binding(),
+                t.query.binding(),
+                t.pair.binding(),
+                self.kernel.binding(),
+                self.g_scaled.binding(),
+                self.grad_inp_features.binding(),
+            ],
+        );
+        dispatch(&mut pass, p_feat, b, (n_in * cin) as u32);
+    }
+
+    /// Reads the gradients of the last call back (blocking).
+    pub fn read(&self, gpu: &Gpu, n_in: usize) -> CConvGrads {
+        CConvGrads {
+            kernel: gpu.read(&self.grad_kernel),
+            bias: gpu.read(&self.grad_bias),
+            inp_features: gpu.read_range(&self.grad_inp_features, 0, n_in * self.opts.in_channels),
+        }
+    }
+}

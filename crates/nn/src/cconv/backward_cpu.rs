@@ -1,0 +1,189 @@
+//! CPU twins of the CConv backward (spec §7.2) for the scalar loss `Σ out·G`, with
+//! `G [N_out, C_out]` the upstream gradient. Gradients flow to the kernel, the bias and
+//! the input features only: not through positions, the window or ψ (as in Open3D).
+//!
+//! Summation orders are the GPU kernels' (`shaders/cconv_backward_*.wgsl`), so twin and
+//! kernel differ only where the geometry's sqrt/atan/division do.
+
+use lf_grid::{Csr, TransposedCsr};
+
+use super::CConvOptions;
+use super::mapping::{ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6};
+
+/// Output points per partial sum of the bias gradient; `cconv_backward_bias.wgsl` uses the same.
+pub const BIAS_CHUNK: usize = 256;
+
+/// The three gradients of one layer, laid out like the forward's tensors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CConvGrads {
+    /// `[K_d, K_h, K_w, C_in, C_out]` (= `[L, C_out]`).
+    pub kernel: Vec<f32>,
+    /// `[C_out]`.
+    pub bias: Vec<f32>,
+    /// `[N_in, C_in]`.
+    pub inp_features: Vec<f32>,
+}
+
+/// One pair's window importance a_ij and interpolation pairs, exactly as the forward.
+fn pair_geometry(
+    opts: &CConvOptions,
+    ex: &ExtentScalars,
+    x: [f32; 3],
+    y: [f32; 3],
+) -> (f32, Pairs) {
+    let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+    let a = match opts.window {
+        Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+        None => 1.0,
+    };
+    let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, ex), opts);
+    (a, interpolate(u, opts))
+}
+
+/// `G'_i = G_i/ψ_i` when normalising (ψ ≠ 0), else `G_i`; ψ as the forward sums it.
+pub fn cconv_scaled_upstream_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    out_pos: &[[f32; 3]],
+    csr: &Csr,
+    upstream: &[f32],
+) -> Vec<f32> {
+    let cout = opts.out_channels;
+    assert_eq!(upstream.len(), out_pos.len() * cout);
+    let mut g = upstream.to_vec();
+    if !opts.normalize {
+        return g;
+    }
+    let ex = ExtentScalars::new(opts.extent);
+    for (i, y) in out_pos.iter().enumerate() {
+        let psi = if opts.window.is_some() {
+            let mut psi = 0.0f32;
+            for &j in csr.neighbors(i) {
+                psi += pair_geometry(opts, &ex, inp_pos[j as usize], *y).0;
+            }
+            psi
+        } else {
+            csr.neighbors(i).len() as f32
+        };
+        if psi != 0.0 {
+            g[i * cout..][..cout].iter_mut().for_each(|v| *v /= psi);
+        }
+    }
+    g
+}
+
+/// `grad_bias[o] = Σ_i G[i,o]`: sequential sums over chunks of [`BIAS_CHUNK`] points,
+/// then the chunk sums in ascending order.
+pub fn cconv_grad_bias_cpu(cout: usize, upstream: &[f32]) -> Vec<f32> {
+    let n = upstream.len() / cout.max(1);
+    (0..cout)
+        .map(|o| {
+            let mut total = 0.0f32;
+            for c0 in (0..n).step_by(BIAS_CHUNK) {
+                let mut part = 0.0f32;
+                for i in c0..(c0 + BIAS_CHUNK).min(n) {
+                    part += upstream[i * cout + o];
+                }
+                total += part;
+            }
+            total
+        })
+        .collect()
+}
+
+/// `grad_kernel[t,o] = Σ_i Col_i[t]·G'_i[o]`, one sequential sum per entry in ascending
+/// i; `Col_i` rebuilt as [`super::cconv_forward_cpu`] fills it. `g_scaled` is G' from
+/// [`cconv_scaled_upstream_cpu`].
+pub fn cconv_grad_kernel_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    inp_feat: &[f32],
+    out_pos: &[[f32; 3]],
+    csr: &Csr,
+    g_scaled: &[f32],
+) -> Vec<f32> {
+    let (cin, cout, l) = (opts.in_channels, opts.out_channels, opts.column_len());
+    assert_eq!(inp_feat.len(), inp_pos.len() * cin);
+    assert_eq!(g_scaled.len(), out_pos.len() * cout);
+    let ex = ExtentScalars::new(opts.extent);
+    let mut grad = vec![0.0f32; l * cout];
+    let mut col = vec![0.0f32; l];
+    for (i, y) in out_pos.iter().enumerate() {
+        col.fill(0.0);
+        for &j in csr.neighbors(i) {
+            let (imp, pairs) = pair_geometry(opts, &ex, inp_pos[j as usize], *y);
+            let f = &inp_feat[j as usize * cin..][..cin];
+            for k in 0..pairs.n {
+                let (s, w) = (pairs.s[k] as usize, pairs.w[k]);
+                for c in 0..cin {
+                    col[s * cin + c] += w * (f[c] * imp);
+                }
+            }
+        }
+        let gi = &g_scaled[i * cout..][..cout];
+        for (t, &ct) in col.iter().enumerate() {
+            for (r, &g) in grad[t * cout..][..cout].iter_mut().zip(gi) {
+                *r += ct * g;
+            }
+        }
+    }
+    grad
+}
+
+/// The adjoint of the forward w.r.t. the input features (spec §7.2):
+/// `∂L/∂f_j[c] = Σ_{i: j∈N(i)} a_ij · Σ_k w_k · Σ_o W[s_k,c,o]·G'_i[o]`, over the
+/// inverted lists in ascending i; each bracket is a sequential f32 sum (o, then k), and
+/// a_ij multiplies the per-pair sum.
+pub fn cconv_grad_inp_features_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    out_pos: &[[f32; 3]],
+    transposed: &TransposedCsr,
+    kernel: &[f32],
+    g_scaled: &[f32],
+) -> Vec<f32> {
+    let (cin, cout) = (opts.in_channels, opts.out_channels);
+    assert_eq!(kernel.len(), opts.column_len() * cout);
+    assert_eq!(transposed.rows(), inp_pos.len());
+    let ex = ExtentScalars::new(opts.extent);
+    let mut grad = vec![0.0f32; inp_pos.len() * cin];
+    for (j, x) in inp_pos.iter().enumerate() {
+        let row = &mut grad[j * cin..][..cin];
+        for (i, _nb) in transposed.entries(j) {
+            let (a, pairs) = pair_geometry(opts, &ex, *x, out_pos[i as usize]);
+            let gi = &g_scaled[i as usize * cout..][..cout];
+            for (c, r) in row.iter_mut().enumerate() {
+                let mut e = 0.0f32;
+                for k in 0..pairs.n {
+                    let wrow = &kernel[(pairs.s[k] as usize * cin + c) * cout..][..cout];
+                    let mut dot = 0.0f32;
+                    for (wv, gv) in wrow.iter().zip(gi) {
+                        dot += wv * gv;
+                    }
+                    e += pairs.w[k] * dot;
+                }
+                *r += a * e;
+            }
+        }
+    }
+    grad
+}
+
+/// All three gradients (the inverted lists built with [`lf_grid::transpose_csr_cpu`]).
+pub fn cconv_backward_cpu(
+    opts: &CConvOptions,
+    inp_pos: &[[f32; 3]],
+    inp_feat: &[f32],
+    out_pos: &[[f32; 3]],
+    csr: &Csr,
+    kernel: &[f32],
+    upstream: &[f32],
+) -> CConvGrads {
+    let g = cconv_scaled_upstream_cpu(opts, inp_pos, out_pos, csr, upstream);
+    let t = lf_grid::transpose_csr_cpu(csr, inp_pos.len());
+    CConvGrads {
+        kernel: cconv_grad_kernel_cpu(opts, inp_pos, inp_feat, out_pos, csr, &g),
+        bias: cconv_grad_bias_cpu(opts.out_channels, upstream),
+        inp_features: cconv_grad_inp_features_cpu(opts, inp_pos, out_pos, &t, kernel, &g),
+    }
+}

@@ -1,0 +1,258 @@
+//! GPU CConv backward against its CPU twins and Open3D's gradients; the GPU transpose of
+//! the neighbour lists; determinism and chunk independence.
+mod backward_common;
+
+use backward_common::{CASES, Case, Rng, fixture, random_case, rel_err};
+use lf_gpu::{AdapterChoice, Gpu};
+use lf_nn::{
+    CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvOptions, CoordinateMapping,
+    GeometryInputs, Interpolation, MatView, Window, cconv_backward_cpu,
+};
+
+fn gpu() -> Gpu {
+    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
+    eprintln!("adapter: {}", gpu.describe());
+    gpu
+}
+
+fn vec4(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
+    p.iter().map(|q| [q[0], q[1], q[2], 0.0]).collect()
+}
+
+fn cpu(c: &Case) -> CConvGrads {
+    cconv_backward_cpu(
+        &c.opts,
+        &c.inp_pos,
+        &c.inp_feat,
+        &c.out_pos,
+        &c.csr,
+        &c.kernel,
+        &c.upstream,
+    )
+}
+
+/// One backward on the GPU; features optionally as a channel slice of a wider buffer.
+/// With `shared`, the geometry is recorded by the caller (as a forward would) and passed in.
+fn run_opts(
+    gpu: &Gpu,
+    bwd: &mut CConvBackward,
+    c: &Case,
+    slice: Option<(usize, usize)>,
+    shared: bool,
+) -> CConvGrads {
+    let cin = c.opts.in_channels;
+    let inp_pos = gpu.upload("inp_pos", &vec4(&c.inp_pos));
+    let out_pos = gpu.upload("out_pos", &vec4(&c.out_pos));
+    let (stride, offset) = slice.unwrap_or((cin, 0));
+    let mut wide = vec![f32::NAN; c.inp_pos.len() * stride];
+    for (j, f) in c.inp_feat.chunks_exact(cin).enumerate() {
+        wide[j * stride + offset..][..cin].copy_from_slice(f);
+    }
+    let feat = gpu.upload("feat", &wide);
+    let rs = gpu.upload("row_splits", &c.csr.row_splits);
+    let idx = gpu.upload("index", &c.csr.index);
+    let g = gpu.upload("upstream", &c.upstream);
+    let mut geo = CConvGeometry::new(gpu);
+    let mut enc = gpu.encoder();
+    if shared {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        let gi = GeometryInputs {
+            inp_positions: &inp_pos,
+            out_positions: &out_pos,
+            n_out: c.out_pos.len(),
+            row_splits: &rs,
+            index: &idx,
+        };
+        geo.record(gpu, &mut pass, &c.opts, &gi);
+    }
+    let inputs = CConvBackwardInputs {
+        inp_positions: &inp_pos,
+        inp_features: MatView::slice(&feat, stride, offset),
+        n_in: c.inp_pos.len(),
+        out_positions: &out_pos,
+        n_out: c.out_pos.len(),
+        row_splits: &rs,
+        index: &idx,
+        n_pairs: c.csr.index.len(),
+        upstream: &g,
+        geometry: shared.then_some(&geo),
+    };
+    bwd.record(gpu, &mut enc, &inputs);
+    gpu.submit(enc);
+    bwd.read(gpu, c.inp_pos.len())
+}
+
+fn run(gpu: &Gpu, bwd: &mut CConvBackward, c: &Case, slice: Option<(usize, usize)>) -> CConvGrads {
+    run_opts(gpu, bwd, c, slice, false)
+}
+
+fn run_new(gpu: &Gpu, c: &Case, chunk_rows: Option<usize>) -> CConvGrads {
+    let mut bwd = CConvBackward::new(gpu, c.opts.clone(), &c.kernel);
+    if let Some(r) = chunk_rows {
+        bwd.set_chunk_rows(r);
+    }
+    run(gpu, &mut bwd, c, None)
+}
+
+fn errs(a: &CConvGrads, b: &CConvGrads) -> [f32; 3] {
+    [
+        rel_err(&a.kernel, &b.kernel),
+        rel_err(&a.bias, &b.bias),
+        rel_err(&a.inp_features, &b.inp_features),
+    ]
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+fn same_bits(a: &CConvGrads, b: &CConvGrads) -> bool {
+    bits(&a.kernel) == bits(&b.kernel)
+        && bits(&a.bias) == bits(&b.bias)
+        && bits(&a.inp_features) == bits(&b.inp_features)
+}
+
+#[test]
+fn transpose_gpu_matches_cpu() {
+    let gpu = gpu();
+    let mut rng = Rng(21);
+    let c = random_case(&mut rng, CConvOptions::dlf(1, 1), 500, 400);
+    let want = lf_grid::transpose_csr_cpu(&c.csr, c.inp_pos.len());
+    let rs = gpu.upload("row_splits", &c.csr.row_splits);
+    let idx = gpu.upload("index", &c.csr.index);
+    let mut t = lf_grid::CsrTranspose::new(&gpu);
+    for _ in 0..2 {
+        let mut enc = gpu.encoder();
+        t.record(
+            &gpu,
+            &mut enc,
+            &rs,
+            &idx,
+            c.out_pos.len(),
+            c.inp_pos.len(),
+            c.csr.index.len(),
+        );
+        gpu.submit(enc);
+        assert_eq!(t.read(&gpu), want);
+    }
+    assert!(c.csr.index.len() > 2000);
+}
+
+#[test]
+fn fixture_gradients() {
+    let gpu = gpu();
+    for name in CASES {
+        let c = fixture(name);
+        let [wk, wb, wf] = c.want.clone().unwrap();
+        let want = CConvGrads {
+            kernel: wk,
+            bias: wb,
+            inp_features: wf,
+        };
+        let twin = cpu(&c);
+        let dev = run_new(&gpu, &c, None);
+        let (e, et) = (errs(&dev, &want), errs(&dev, &twin));
+        eprintln!(
+            "{name}: GPU rel err vs Open3D kernel {:.3e}, bias {:.3e}, inp_features {:.3e}; \
+             vs CPU twin {:.3e}, {:.3e}, {:.3e}",
+            e[0], e[1], e[2], et[0], et[1], et[2]
+        );
+        assert!(e.iter().all(|&e| e <= 1e-4), "{name} vs Open3D: {e:?}");
+        assert!(et.iter().all(|&e| e <= 1e-5), "{name} vs twin: {et:?}");
+        assert_eq!(bits(&dev.bias), bits(&twin.bias), "{name}: bias order");
+    }
+}
+
+#[test]
+fn deterministic_and_chunk_independent() {
+    let gpu = gpu();
+    let mut rng = Rng(22);
+    let mut opts = CConvOptions::dlf(6, 5);
+    opts.normalize = true;
+    let c = random_case(&mut rng, opts, 300, 600);
+    let whole = run_new(&gpu, &c, None);
+    assert!(
+        same_bits(&whole, &run_new(&gpu, &c, None)),
+        "two runs differ"
+    );
+    for rows in [1, 37, 256] {
+        assert!(
+            same_bits(&whole, &run_new(&gpu, &c, Some(rows))),
+            "chunk {rows} differs"
+        );
+    }
+    // A reused object, features as a channel slice of a wider buffer.
+    let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
+    bwd.set_chunk_rows(100);
+    assert!(same_bits(&whole, &run(&gpu, &mut bwd, &c, Some((11, 3)))));
+    assert!(same_bits(&whole, &run(&gpu, &mut bwd, &c, None)));
+    // The geometry brought by the caller (shared with the forward).
+    assert!(same_bits(&whole, &run_opts(&gpu, &mut bwd, &c, None, true)));
+    let e = errs(&whole, &cpu(&c));
+    assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
+}
+
+#[test]
+fn random_options_match_cpu() {
+    let gpu = gpu();
+    let mut rng = Rng(23);
+    let mut worst = [0.0f32; 3];
+    let mut n = 0;
+    for mapping in [
+        CoordinateMapping::BallToCubeVolumePreserving,
+        CoordinateMapping::BallToCubeRadial,
+        CoordinateMapping::Identity,
+    ] {
+        for interpolation in [
+            Interpolation::Linear,
+            Interpolation::LinearBorder,
+            Interpolation::NearestNeighbor,
+        ] {
+            for normalize in [false, true] {
+                // Window, alignment and kernel shape drawn at random.
+                let r = rng.next_u32();
+                let ks = [[4, 4, 4], [3, 2, 5], [2, 5, 3]][(r % 3) as usize];
+                let (cin, cout) = [(5, 7), (4, 3), (1, 9)][(r / 3 % 3) as usize];
+                let opts = CConvOptions {
+                    coordinate_mapping: mapping,
+                    interpolation,
+                    window: (r & 16 != 0).then_some(Window::Poly6),
+                    normalize,
+                    align_corners: r & 32 != 0,
+                    offset: [0.1, -0.2, 0.05],
+                    ignore_query_points: r & 64 != 0,
+                    kernel_size: ks,
+                    ..CConvOptions::dlf(cin, cout)
+                };
+                let c = random_case(&mut rng, opts, 80, 60);
+                let e = errs(&run_new(&gpu, &c, Some(25)), &cpu(&c));
+                for (w, e) in worst.iter_mut().zip(e) {
+                    *w = w.max(e);
+                }
+                assert!(e.iter().all(|&e| e <= 1e-5), "{:?}: {e:?}", c.opts);
+                n += 1;
+            }
+        }
+    }
+    eprintln!("{n} option sets: worst GPU vs CPU rel err {worst:?}");
+}
+
+#[test]
+fn empty_neighbourhoods() {
+    let gpu = gpu();
+    let mut rng = Rng(24);
+    let mut opts = CConvOptions::dlf(4, 6);
+    opts.normalize = true;
+    let mut c = random_case(&mut rng, opts, 30, 30);
+    // Far-away outputs (no neighbours, ψ = 0) and far-away inputs (no one's neighbour).
+    for p in c.out_pos.iter_mut().skip(20) {
+        *p = [5.0, 5.0, 5.0];
+    }
+    for p in c.inp_pos.iter_mut().skip(25) {
+        *p = [-5.0, -5.0, -5.0];
+    }
+    c.csr = lf_grid::neighbors_cpu(&c.inp_pos, &c.out_pos, c.opts.radius(), true);
+    let (want, got) = (cpu(&c), run_new(&gpu, &c, None));
+    assert!(errs(&got, &want).iter().all(|&e| e <= 1e-5));
+    assert!(got.inp_features[25 * 4..].iter().all(|&v| v == 0.0));
+}
