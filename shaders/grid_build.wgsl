@@ -1,6 +1,6 @@
 // Grid build: counting sort of data points into hashed cells of edge = radius.
-// histogram -> (grid_scan, in place over cell_start) -> scatter -> sort_buckets.
-// Integer atomics only count; the per-bucket sort removes their nondeterministic order.
+// histogram -> (grid_scan, in place over cell_start) -> scatter -> order.
+// Integer atomics only count; `order` removes their nondeterministic order.
 //!include index
 
 struct BuildParams {
@@ -18,6 +18,8 @@ struct BuildParams {
 @group(0) @binding(3) var<storage, read_write> sorted_index: array<u32>;
 @group(0) @binding(4) var<storage, read_write> sorted_pos: array<vec4<f32>>;
 @group(0) @binding(5) var<uniform> params: BuildParams;
+// Bucket members in the atomics' order, before `order`.
+@group(0) @binding(6) var<storage, read_write> scattered: array<u32>;
 
 fn bucket_of(j: u32) -> u32 {
     return cell_hash(cell_of(positions[j].xyz, params.inv_cell)) & params.table_mask;
@@ -34,28 +36,25 @@ fn histogram(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgro
 fn scatter(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let j = flat_index(gid, nwg);
     if (j >= params.n_points) { return; }
-    sorted_index[atomicLoad(&cell_start[bucket_of(j)]) + rank[j]] = j;
+    scattered[atomicLoad(&cell_start[bucket_of(j)]) + rank[j]] = j;
 }
 
-// One invocation per bucket: insertion sort by point index (buckets hold ~10 points), so
-// the in-cell order is ascending j whatever order the atomics gave; then gather positions
-// into sorted order so queries read candidates contiguously.
+// One invocation per point: its place in its bucket is the number of members with a
+// smaller index, so buckets come out in ascending j whatever order the atomics gave, and
+// the positions are gathered in that order so queries read candidates contiguously.
+// O(bucket size) per invocation: an insertion sort with one invocation per bucket was cut
+// short on lavapipe for a 3,000-point bucket (gallivm bounds the iterations of a loop).
 @compute @workgroup_size(64)
-fn sort_buckets(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let b = flat_index(gid, nwg);
-    if (b >= params.table_size) { return; }
+fn order(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let j = flat_index(gid, nwg);
+    if (j >= params.n_points) { return; }
+    let b = bucket_of(j);
     let start = atomicLoad(&cell_start[b]);
     let end = atomicLoad(&cell_start[b + 1u]);
-    for (var k = start + 1u; k < end; k++) {
-        let v = sorted_index[k];
-        var m = k;
-        while (m > start && sorted_index[m - 1u] > v) {
-            sorted_index[m] = sorted_index[m - 1u];
-            m--;
-        }
-        sorted_index[m] = v;
-    }
+    var r = 0u;
     for (var k = start; k < end; k++) {
-        sorted_pos[k] = positions[sorted_index[k]];
+        r += select(0u, 1u, scattered[k] < j);
     }
+    sorted_index[start + r] = j;
+    sorted_pos[start + r] = positions[j];
 }

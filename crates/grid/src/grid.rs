@@ -3,7 +3,7 @@
 //! the points of every cell hashing to h, ascending by point index.
 //!
 //! Build = clear counts → histogram (atomic counts, each point keeps its rank) → scan
-//! (bucket starts) → scatter → per-bucket sort by index (makes the order deterministic)
+//! (bucket starts) → scatter → order (each point's place by index: deterministic order)
 //! and gather of the sorted positions. The CPU twin is [`crate::counting_sort_cpu`].
 
 use bytemuck::{Pod, Zeroable};
@@ -40,6 +40,8 @@ pub struct Grid {
     /// Bucket starts, `table_size + 1` live entries (capacity may be larger).
     cell_start: GpuBuf<u32>,
     rank: GpuBuf<u32>,
+    /// Bucket members in the atomics' order, before `order`.
+    scattered: GpuBuf<u32>,
     /// Original point index of each sorted slot.
     sorted_index: GpuBuf<u32>,
     /// `positions[sorted_index[k]]` (xyz, w copied): queries read candidates contiguously.
@@ -58,6 +60,7 @@ impl Grid {
             table_size: 1,
             cell_start: gpu.zeros("grid cell_start", 2),
             rank: gpu.zeros("grid rank", 1),
+            scattered: gpu.zeros("grid scattered", 1),
             sorted_index: gpu.zeros("grid sorted_index", 1),
             sorted_pos: gpu.zeros("grid sorted_pos", 1),
             params: gpu.uniform("grid params", &BuildParams::zeroed()),
@@ -96,6 +99,7 @@ impl Grid {
         self.table_size = table_size;
         ensure_len(gpu, &mut self.cell_start, table_size + 1, "grid cell_start");
         ensure_len(gpu, &mut self.rank, n, "grid rank");
+        ensure_len(gpu, &mut self.scattered, n, "grid scattered");
         ensure_len(gpu, &mut self.sorted_index, n, "grid sorted_index");
         ensure_len(gpu, &mut self.sorted_pos, n, "grid sorted_pos");
         let params = BuildParams {
@@ -108,17 +112,19 @@ impl Grid {
 
         let histogram = gpu.pipeline(&SHADER, "histogram");
         let scatter = gpu.pipeline(&SHADER, "scatter");
-        let sort_buckets = gpu.pipeline(&SHADER, "sort_buckets");
+        let order = gpu.pipeline(&SHADER, "order");
         let key = [
             &positions.buffer,
             &self.cell_start.buffer,
             &self.rank.buffer,
+            &self.scattered.buffer,
             &self.sorted_index.buffer,
             &self.sorted_pos.buffer,
         ];
-        let (cell_start, rank, sorted_index, sorted_pos, uniform) = (
+        let (cell_start, rank, scattered, sorted_index, sorted_pos, uniform) = (
             &self.cell_start,
             &self.rank,
+            &self.scattered,
             &self.sorted_index,
             &self.sorted_pos,
             &self.params,
@@ -143,19 +149,20 @@ impl Grid {
                         (0, positions.binding()),
                         (1, cell_start.binding()),
                         (2, rank.binding()),
-                        (3, sorted_index.binding()),
                         (5, u()),
+                        (6, scattered.binding()),
                     ],
                 ),
                 bind_at(
                     gpu,
-                    &sort_buckets,
+                    &order,
                     &[
                         (0, positions.binding()),
                         (1, cell_start.binding()),
                         (3, sorted_index.binding()),
                         (4, sorted_pos.binding()),
                         (5, u()),
+                        (6, scattered.binding()),
                     ],
                 ),
             ]
@@ -178,10 +185,10 @@ impl Grid {
             dispatch(&mut pass, &scatter, &groups[1], n as u32);
         }
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("grid sort"),
+            label: Some("grid order"),
             timestamp_writes: None,
         });
-        dispatch(&mut pass, &sort_buckets, &groups[2], table_size as u32);
+        dispatch(&mut pass, &order, &groups[2], n as u32);
         Ok(())
     }
 

@@ -7,13 +7,12 @@
 //! GPU (`shaders/grid_transpose.wgsl`), four barrier-free stages:
 //! 1. `count`: per query i, an integer atomic increment of `row_splits[j]` for each pair;
 //! 2. [`Scan`]: the counts become row splits;
-//! 3. `fill`: per query i, each pair claims a slot of its j's list with an atomic cursor
-//!    (order within a list depends on scheduling here);
-//! 4. `sort`: per data point j, an insertion sort of its list by pair index `nb`. A data
+//! 3. `fill`: per query i, each pair claims a slot of its j's scratch list with an atomic
+//!    cursor (order within a list depends on scheduling here);
+//! 4. `order`: per entry, its place is its rank by pair index `nb` within its list. A data
 //!    point occurs at most once per query list and forward rows are contiguous in
 //!    ascending i, so ascending `nb` is ascending i: the final lists are a unique order,
-//!    the same bits every run whatever the atomics did. Lists are short (tens of
-//!    entries for the paper's radius), so the O(d²) sort is cheap next to the gather.
+//!    the same bits every run whatever the atomics did.
 //!
 //! The CPU twin is [`transpose_csr_cpu`].
 
@@ -80,7 +79,8 @@ pub fn transpose_csr_cpu(csr: &Csr, n_data: usize) -> TransposedCsr {
 struct Params {
     n_queries: u32,
     n_data: u32,
-    _pad: [u32; 2],
+    n_pairs: u32,
+    _pad: u32,
 }
 
 /// GPU inversion of CSR lists; owns the result buffers (capacities, grown ×1.5) and
@@ -93,6 +93,9 @@ pub struct CsrTranspose {
     /// Forward pair index nb of each entry.
     pub pair: GpuBuf<u32>,
     cursor: GpuBuf<u32>,
+    /// Lists in the atomics' order, before `order`.
+    scratch_query: GpuBuf<u32>,
+    scratch_pair: GpuBuf<u32>,
     params: wgpu::Buffer,
     scan: Scan,
     binds: BindCache,
@@ -106,6 +109,8 @@ impl CsrTranspose {
             query: gpu.zeros("transpose query", 1),
             pair: gpu.zeros("transpose pair", 1),
             cursor: gpu.zeros("transpose cursor", 1),
+            scratch_query: gpu.zeros("transpose scratch query", 1),
+            scratch_pair: gpu.zeros("transpose scratch pair", 1),
             params: gpu.uniform("transpose params", &Params::zeroed()),
             scan: Scan::new(gpu),
             binds: BindCache::default(),
@@ -139,18 +144,31 @@ impl CsrTranspose {
         ensure_len(gpu, &mut self.cursor, n_data + 1, "transpose cursor");
         ensure_len(gpu, &mut self.query, n_pairs.max(1), "transpose query");
         ensure_len(gpu, &mut self.pair, n_pairs.max(1), "transpose pair");
+        ensure_len(
+            gpu,
+            &mut self.scratch_query,
+            n_pairs.max(1),
+            "transpose scratch query",
+        );
+        ensure_len(
+            gpu,
+            &mut self.scratch_pair,
+            n_pairs.max(1),
+            "transpose scratch pair",
+        );
         write_uniform(
             gpu,
             &self.params,
             &Params {
                 n_queries: n_queries as u32,
                 n_data: n_data as u32,
-                _pad: [0; 2],
+                n_pairs: n_pairs as u32,
+                _pad: 0,
             },
         );
         let count = gpu.pipeline(&SHADER, "count");
         let fill = gpu.pipeline(&SHADER, "fill");
-        let sort = gpu.pipeline(&SHADER, "sort");
+        let order = gpu.pipeline(&SHADER, "order");
         let key = [
             &row_splits.buffer,
             &index.buffer,
@@ -158,9 +176,12 @@ impl CsrTranspose {
             &self.cursor.buffer,
             &self.query.buffer,
             &self.pair.buffer,
+            &self.scratch_query.buffer,
+            &self.scratch_pair.buffer,
         ];
         let (p, rs, ix) = (&self.params, row_splits, index);
         let (trs, cur, q, pr) = (&self.row_splits, &self.cursor, &self.query, &self.pair);
+        let (sq, sp) = (&self.scratch_query, &self.scratch_pair);
         let groups = self.binds.get(&key, || {
             let all = [
                 p.as_entire_binding(),
@@ -170,6 +191,8 @@ impl CsrTranspose {
                 cur.binding(),
                 q.binding(),
                 pr.binding(),
+                sq.binding(),
+                sp.binding(),
             ];
             // Each entry point binds only what it uses.
             let at = |pl: &wgpu::ComputePipeline, which: &[u32]| {
@@ -181,11 +204,11 @@ impl CsrTranspose {
             };
             vec![
                 at(&count, &[0, 1, 2, 3]),
-                at(&fill, &[0, 1, 2, 3, 4, 5, 6]),
-                at(&sort, &[0, 3, 5, 6]),
+                at(&fill, &[0, 1, 2, 3, 4, 7, 8]),
+                at(&order, &[0, 2, 3, 5, 6, 7, 8]),
             ]
         });
-        let (g_count, g_fill, g_sort) = (groups[0].clone(), groups[1].clone(), groups[2].clone());
+        let (g_count, g_fill, g_order) = (groups[0].clone(), groups[1].clone(), groups[2].clone());
         encoder.clear_buffer(&self.row_splits.buffer, 0, None);
         encoder.clear_buffer(&self.cursor.buffer, 0, None);
         {
@@ -195,7 +218,7 @@ impl CsrTranspose {
         self.scan.record(gpu, encoder, &self.row_splits, n_data);
         let mut pass = encoder.begin_compute_pass(&Default::default());
         dispatch(&mut pass, &fill, &g_fill, n_queries as u32);
-        dispatch(&mut pass, &sort, &g_sort, n_data as u32);
+        dispatch(&mut pass, &order, &g_order, n_pairs as u32);
     }
 
     /// Reads the last recorded inversion back (blocking; tests).

@@ -32,7 +32,7 @@ fn counting_sort_matches_cpu() {
     check(&fluid_block(&mut rng, [30, 20, 25], [0.5; 3]), &mut grid);
     check(&[], &mut grid);
     // Many points in few cells: long buckets exercise the insertion sort.
-    let crowd: Vec<[f32; 3]> = (0..400)
+    let crowd: Vec<[f32; 3]> = (0..3000)
         .map(|i| [(i % 3) as f32 * 0.01, 0.0, 0.0])
         .collect();
     check(&crowd, &mut grid);
@@ -41,7 +41,7 @@ fn counting_sort_matches_cpu() {
 #[test]
 fn long_buckets_repeatedly() {
     let mut grid = Grid::new(gpu());
-    let crowd: Vec<[f32; 3]> = (0..400)
+    let crowd: Vec<[f32; 3]> = (0..3000)
         .map(|i| [(i % 3) as f32 * 0.01, 0.0, 0.0])
         .collect();
     for _ in 0..30 {
