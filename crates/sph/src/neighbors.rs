@@ -1,0 +1,155 @@
+//! Fixed-radius neighbour lists for the CPU twin: a simple uniform grid (cells of edge =
+//! support radius, a hash map from cell to its points), rows in ascending neighbour index.
+//!
+//! The GPU solver uses `lf-grid` (counting-sort grid + CSR) instead; both produce
+//! [`lf_grid::Csr`] rows with the same membership rule as `lf_grid::neighbors_cpu`:
+//! `(dx² + dy²) + dz² ≤ fl(radius²)`. Every stage takes its lists as arguments, so a GPU
+//! comparison can feed the CPU stages the GPU's own lists (same sum order).
+
+use std::collections::HashMap;
+
+use glam::Vec3;
+pub use lf_grid::Csr;
+
+/// Points bucketed into cubic cells of edge `cell`.
+pub struct UniformGrid {
+    inv_cell: f32,
+    cells: HashMap<[i32; 3], Vec<u32>>,
+}
+
+impl UniformGrid {
+    pub fn new(points: &[Vec3], cell: f32) -> Self {
+        let inv_cell = 1.0 / cell;
+        let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
+        for (j, &p) in points.iter().enumerate() {
+            cells
+                .entry(cell_of(p, inv_cell))
+                .or_default()
+                .push(j as u32);
+        }
+        UniformGrid { inv_cell, cells }
+    }
+
+    /// The CSR lists of `points` (those this grid was built over) within `radius` of each
+    /// query; with `exclude_self`, query `i` drops point `i` (same set queried against
+    /// itself). `radius` must not exceed the cell edge.
+    pub fn search(
+        &self,
+        points: &[Vec3],
+        queries: &[Vec3],
+        radius: f32,
+        exclude_self: bool,
+    ) -> Csr {
+        assert!(
+            radius * self.inv_cell <= 1.0 + 1e-6,
+            "radius exceeds the cell"
+        );
+        let r2 = radius * radius;
+        let mut csr = Csr {
+            row_splits: Vec::with_capacity(queries.len() + 1),
+            index: Vec::new(),
+        };
+        csr.row_splits.push(0);
+        let mut row: Vec<u32> = Vec::with_capacity(64);
+        for (i, &q) in queries.iter().enumerate() {
+            row.clear();
+            let c = cell_of(q, self.inv_cell);
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                            continue;
+                        };
+                        for &j in list {
+                            if exclude_self && j as usize == i {
+                                continue;
+                            }
+                            if dist2(points[j as usize], q) <= r2 {
+                                row.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+            row.sort_unstable();
+            csr.index.extend_from_slice(&row);
+            csr.row_splits.push(csr.index.len() as u32);
+        }
+        csr
+    }
+}
+
+/// Squared distance in `lf_grid`'s order: `(dx² + dy²) + dz²`.
+pub fn dist2(a: Vec3, b: Vec3) -> f32 {
+    let d = a - b;
+    (d.x * d.x + d.y * d.y) + d.z * d.z
+}
+
+fn cell_of(p: Vec3, inv_cell: f32) -> [i32; 3] {
+    let c = (p * inv_cell).floor();
+    [c.x as i32, c.y as i32, c.z as i32]
+}
+
+/// The neighbourhoods one DFSPH step uses, both over the fluid particles as queries.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Neighborhoods {
+    /// fluid → fluid, self excluded (CompactNSearch's convention).
+    pub fluid: Csr,
+    /// fluid → static boundary particles.
+    pub boundary: Csr,
+}
+
+impl Neighborhoods {
+    /// `#fluid + #boundary` neighbours of fluid particle `i` (the "particle deficiency"
+    /// count of the divergence solver).
+    pub fn count(&self, i: usize) -> usize {
+        self.fluid.neighbors(i).len() + self.boundary.neighbors(i).len()
+    }
+}
+
+/// Fluid→fluid and fluid→boundary lists within `radius`.
+pub fn find_neighborhoods(
+    fluid: &[Vec3],
+    boundary: &[Vec3],
+    boundary_grid: &UniformGrid,
+    radius: f32,
+) -> Neighborhoods {
+    let fluid_grid = UniformGrid::new(fluid, radius);
+    Neighborhoods {
+        fluid: fluid_grid.search(fluid, fluid, radius, true),
+        boundary: boundary_grid.search(boundary, fluid, radius, false),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_brute_force() {
+        let mut s = 7u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let pts: Vec<Vec3> = (0..800)
+            .map(|_| Vec3::new(rnd(), rnd(), rnd()) * 0.5 - 0.1)
+            .collect();
+        let qs: Vec<Vec3> = (0..300)
+            .map(|_| Vec3::new(rnd(), rnd(), rnd()) * 0.5 - 0.1)
+            .collect();
+        let r = 0.1;
+        let arr = |v: &[Vec3]| v.iter().map(|p| p.to_array()).collect::<Vec<_>>();
+        let grid = UniformGrid::new(&pts, r);
+        let got = grid.search(&pts, &qs, r, false);
+        assert_eq!(got, lf_grid::neighbors_cpu(&arr(&pts), &arr(&qs), r, false));
+        let own = grid.search(&pts, &pts, r, true);
+        let brute = lf_grid::neighbors_cpu(&arr(&pts), &arr(&pts), r, true);
+        assert_eq!(
+            own, brute,
+            "distinct random points: self = same coordinates"
+        );
+    }
+}
