@@ -216,7 +216,7 @@ impl Gpu {
 
     /// Largest storage binding in bytes; bigger work is chunked to fit.
     pub fn max_binding_bytes(&self) -> u64 {
-        self.device.limits().max_storage_buffer_binding_size as u64
+        self.device.limits().max_storage_buffer_binding_size
     }
 
     /// The compute pipeline for `entry` of `shader`, compiled once per device.
@@ -352,7 +352,8 @@ impl Gpu {
     /// the queue was already idle at map time (seen on lavapipe).
     pub fn map_read(&self, buffers: &[&wgpu::Buffer]) -> Result<(), String> {
         use std::sync::{Arc, Mutex};
-        let results: Vec<Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>> = buffers
+        type MapResult = Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>;
+        let results: Vec<MapResult> = buffers
             .iter()
             .map(|b| {
                 let slot = Arc::new(Mutex::new(None));

@@ -33,7 +33,7 @@ pub fn rows<T: bytemuck::Pod, const D: usize>(
 ) -> Result<Vec<[T; D]>, WeightsError> {
     let view = st.tensor(name).map_err(|_| err(path, name, "missing"))?;
     let flat: Vec<T> = bytemuck::pod_collect_to_vec(view.data());
-    if flat.len() % D != 0 {
+    if !flat.len().is_multiple_of(D) {
         return Err(err(
             path,
             name,
