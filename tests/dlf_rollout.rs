@@ -3,8 +3,9 @@
 mod common;
 
 use lfluids::gpu::Gpu;
+use lfluids::gpu::wgpu;
 use lfluids::sim::reference::{RolloutFixture, max_position_error};
-use lfluids::sim::{NetworkConfig, Simulator, Weights, cpu::step_cpu};
+use lfluids::sim::{NetworkConfig, SimError, Simulator, Weights, cpu::step_cpu};
 
 fn weights() -> Weights {
     Weights::load(
@@ -137,4 +138,38 @@ fn same_inputs_same_bits() {
             .zip(b.1.iter().flatten())
             .all(|(x, y)| x.to_bits() == y.to_bits())
     );
+}
+
+#[test]
+fn buffers_past_the_binding_limit_are_a_clear_error() {
+    // A device whose largest storage binding (4 MiB) holds the 8,000-particle example's
+    // buffers but not its 6.3 MB of fluid neighbour geometry.
+    let (device, queue, info) = pollster::block_on(async {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
+        let adapter = instance
+            .request_adapter(&Default::default())
+            .await
+            .expect("adapter");
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: 4 << 20,
+            ..wgpu::Limits::default()
+        };
+        let desc = wgpu::DeviceDescriptor {
+            required_limits: limits,
+            ..Default::default()
+        };
+        let (device, queue) = adapter.request_device(&desc).await.expect("device");
+        (device, queue, adapter.get_info())
+    });
+    let gpu = Gpu::from_device(device, queue, info);
+    let fx =
+        RolloutFixture::load(&common::fixture("dlf_rollout_full.safetensors")).expect("fixture");
+    let mut sim = simulator(&gpu, &weights(), &fx);
+    match sim.step() {
+        Err(SimError::TooLarge { what, bytes, limit }) => {
+            assert_eq!((what, limit), ("the fluid neighbour geometry", 4 << 20));
+            assert!(bytes > limit);
+        }
+        other => panic!("expected TooLarge, got {other:?}"),
+    }
 }

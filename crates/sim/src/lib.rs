@@ -20,6 +20,13 @@ use std::fmt;
 pub enum SimError {
     Grid(lf_grid::GridError),
     Search(lf_grid::SearchError),
+    /// A per-particle or per-pair buffer that would exceed the adapter's largest storage
+    /// binding. (Only the CConv columns are chunked so far.)
+    TooLarge {
+        what: &'static str,
+        bytes: u64,
+        limit: u64,
+    },
 }
 
 impl fmt::Display for SimError {
@@ -27,6 +34,10 @@ impl fmt::Display for SimError {
         match self {
             SimError::Grid(e) => write!(f, "neighbour grid: {e}"),
             SimError::Search(e) => write!(f, "neighbour search: {e}"),
+            SimError::TooLarge { what, bytes, limit } => write!(
+                f,
+                "{what} needs {bytes} bytes, more than this adapter's largest storage binding ({limit}); use fewer particles or an adapter with larger bindings"
+            ),
         }
     }
 }

@@ -248,6 +248,22 @@ impl<'g> Simulator<'g> {
         gpu.submit(std::mem::replace(&mut enc, gpu.encoder()));
         // The one readback of the step: list lengths, to size the index buffers.
         read_totals(gpu, &mut [&mut self.ff, &mut self.bf])?;
+        let limit = gpu.max_binding_bytes();
+        for (what, bytes) in [
+            ("the fluid neighbour geometry", 16 * self.ff.total() as u64),
+            (
+                "the boundary neighbour geometry",
+                16 * self.bf.total() as u64,
+            ),
+            (
+                "the first layer's features",
+                (4 * 3 * self.config.layer_channels[0] * n) as u64,
+            ),
+        ] {
+            if bytes > limit {
+                return Err(SimError::TooLarge { what, bytes, limit });
+            }
+        }
         if let Some((times, t)) = profile.as_mut() {
             times.push((
                 "grid build + neighbour count",
