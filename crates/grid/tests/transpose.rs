@@ -20,7 +20,10 @@ fn check(csr: &Csr, n_data: usize) {
 fn long_and_random_lists() {
     let mut rng = Rng::new(3);
     // 3,000 queries that all see data point 0, plus a few random others each.
-    let mut csr = Csr { row_splits: vec![0], index: Vec::new() };
+    let mut csr = Csr {
+        row_splits: vec![0],
+        index: Vec::new(),
+    };
     for _ in 0..3000 {
         let mut row: Vec<u32> = (0..5).map(|_| 1 + rng.next_u32() % 500).collect();
         row.push(0);
@@ -31,5 +34,11 @@ fn long_and_random_lists() {
     }
     check(&csr, 501);
     // Empty lists and unreferenced data points.
-    check(&Csr { row_splits: vec![0, 0, 0], index: vec![] }, 4);
+    check(
+        &Csr {
+            row_splits: vec![0, 0, 0],
+            index: vec![],
+        },
+        4,
+    );
 }

@@ -4,6 +4,7 @@
 
 pub mod cconv;
 pub mod dense;
+pub mod dense_backward;
 pub mod gemm;
 mod view;
 
@@ -13,5 +14,9 @@ pub use cconv::{
     cconv_backward_cpu, cconv_forward_cpu, cconv_forward_transform_cpu,
 };
 pub use dense::{Dense, dense_cpu};
+pub use dense_backward::{
+    DENSE_BWD_CHUNK, DenseBackward, DenseBackwardInputs, DenseGrads, dense_grad_input_cpu,
+    dense_grad_params_cpu,
+};
 pub use gemm::{CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
 pub use view::{MatView, MatViewMut};
