@@ -5,6 +5,7 @@
 mod config;
 pub mod cpu;
 pub mod integrate;
+pub mod loss;
 mod network;
 pub mod reference;
 mod weights;

@@ -1,0 +1,347 @@
+//! The CConv paper's training loss (spec cconv.md §9.3) on the GPU, with CPU twins.
+//!
+//! Per step, `ℓ = mean_i[exp(−n_i/40) · sqrt(‖p_i − gt_i‖² + 1e−9)^0.5]`, n_i the fluid
+//! neighbours of particle i at that step's x* (self excluded, f32, no gradient through
+//! n); per sample `L = 128 · (0.5·ℓ1 + 0.5·ℓ2)` (a batch divides by its size later).
+//!
+//! Float order (CPU twins and shaders alike, all f32): `d = p − gt`,
+//! `d² = (dx² + dy²) + dz²`, `s = sqrt(d² + 1e−9)`, term `= exp(−n/40) · sqrt(s)` (torch
+//! takes sqrt, then pow 0.5). The mean sums the terms in f32 in fixed chunks of
+//! [`LOSS_CHUNK`], each chunk sequentially in ascending i, then the chunk sums the same
+//! way, level by level until one is left, and divides that by N. Torch's own mean uses a
+//! different (vectorised, cascaded) order, so the twins agree with it to rounding
+//! (≈1e−6 relative for 8,000 particles), not bits.
+//!
+//! GPU stages: `shaders/loss_terms.wgsl` (per-particle terms), `shaders/loss_reduce.wgsl`
+//! (one level of the chunked sum per dispatch), `shaders/loss_grad.wgsl` (∂(u·ℓ)/∂p for
+//! an upstream scalar u, into a caller's `[N, 3]` buffer). n comes from a neighbour
+//! search's `row_splits` (`n_i = rs[i+1] − rs[i]`).
+
+use bytemuck::{Pod, Zeroable};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+
+const TERMS: Shader = lf_gpu::shader!("loss_terms");
+const REDUCE: Shader = lf_gpu::shader!("loss_reduce");
+const GRAD: Shader = lf_gpu::shader!("loss_grad");
+
+/// Entries per invocation of one reduction level: bounds the loop in one invocation.
+pub const LOSS_CHUNK: usize = 256;
+/// The sample loss's overall scale and each step's weight: `L = 128·(0.5·ℓ1 + 0.5·ℓ2)`.
+pub const LOSS_SCALE: f32 = 128.0;
+pub const STEP_WEIGHT: f32 = 0.5;
+/// The upstream scalar of each step's ℓ in `L`: `∂L/∂ℓ_k = 128 · 0.5 = 64` (exact).
+pub const STEP_UPSTREAM: f32 = LOSS_SCALE * STEP_WEIGHT;
+const EPS: f32 = 1e-9;
+
+/// `exp(−n/40)` in f32, negation first, then the division (torch's `-n / 40`).
+pub fn importance(n: f32) -> f32 {
+    (-n / 40.0).exp()
+}
+
+/// Neighbour counts from a CSR's `row_splits` (length N + 1), as f32.
+pub fn counts_from_row_splits(row_splits: &[u32]) -> Vec<f32> {
+    row_splits
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f32)
+        .collect()
+}
+
+fn diff(p: &[f32; 3], g: &[f32; 3]) -> ([f32; 3], f32) {
+    let d = [p[0] - g[0], p[1] - g[1], p[2] - g[2]];
+    (d, (d[0] * d[0] + d[1] * d[1]) + d[2] * d[2])
+}
+
+/// CPU twin of `loss_terms.wgsl`: the per-particle terms `exp(−n/40)·sqrt(sqrt(d² + ε))`.
+pub fn step_terms_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> Vec<f32> {
+    assert_eq!(pred.len(), gt.len());
+    assert_eq!(pred.len(), n.len());
+    pred.iter()
+        .zip(gt)
+        .zip(n)
+        .map(|((p, g), &n)| {
+            let (_, d2) = diff(p, g);
+            importance(n) * (d2 + EPS).sqrt().sqrt()
+        })
+        .collect()
+}
+
+/// CPU twin of the `loss_reduce.wgsl` levels: sums of `chunk` consecutive values in f32,
+/// each ascending, repeated until one value is left. An empty input sums to 0.
+pub fn chunked_sum_cpu(values: &[f32], chunk: usize) -> f32 {
+    assert!(chunk >= 2, "a chunk of {chunk} never reduces");
+    let mut level: Vec<f32> = values.to_vec();
+    loop {
+        let next: Vec<f32> = level
+            .chunks(chunk)
+            .map(|c| c.iter().fold(0.0f32, |a, &v| a + v))
+            .collect();
+        if next.len() <= 1 {
+            return next.first().copied().unwrap_or(0.0);
+        }
+        level = next;
+    }
+}
+
+/// One step's loss ℓ with an explicit reduction chunk (the GPU's, for tests forcing
+/// several levels).
+pub fn step_loss_chunked_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32], chunk: usize) -> f32 {
+    assert!(!pred.is_empty(), "the mean of no particles");
+    chunked_sum_cpu(&step_terms_cpu(pred, gt, n), chunk) / pred.len() as f32
+}
+
+/// CPU twin of [`StepLoss::record_forward`]: one step's loss ℓ.
+pub fn step_loss_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> f32 {
+    step_loss_chunked_cpu(pred, gt, n, LOSS_CHUNK)
+}
+
+/// CPU twin of `loss_grad.wgsl`: `∂(upstream·ℓ)/∂pred` as `[N, 3]` rows (no gradient
+/// through n). With r = d² + ε, s = sqrt(r), q = sqrt(s):
+/// `((upstream / N)·w)·0.5 / (s·q) · d_a`, since `∂ r^¼/∂p_a = ½·d_a / r^¾`.
+pub fn step_loss_grad_cpu(
+    pred: &[[f32; 3]],
+    gt: &[[f32; 3]],
+    n: &[f32],
+    upstream: f32,
+) -> Vec<[f32; 3]> {
+    assert_eq!(pred.len(), gt.len());
+    assert_eq!(pred.len(), n.len());
+    let count = pred.len() as f32;
+    pred.iter()
+        .zip(gt)
+        .zip(n)
+        .map(|((p, g), &n)| {
+            let (d, d2) = diff(p, g);
+            let s = (d2 + EPS).sqrt();
+            let q = s.sqrt();
+            let coef = ((upstream / count) * importance(n)) * 0.5 / (s * q);
+            d.map(|da| coef * da)
+        })
+        .collect()
+}
+
+/// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` in f32, torch's order.
+pub fn combine_sample_loss(l1: f32, l2: f32) -> f32 {
+    LOSS_SCALE * (STEP_WEIGHT * l1 + STEP_WEIGHT * l2)
+}
+
+/// One sample's loss from both steps' predictions, ground truth and neighbour counts.
+pub fn sample_loss_cpu(
+    x1_pred: &[[f32; 3]],
+    x1_gt: &[[f32; 3]],
+    n1: &[f32],
+    x2_pred: &[[f32; 3]],
+    x2_gt: &[[f32; 3]],
+    n2: &[f32],
+) -> f32 {
+    combine_sample_loss(
+        step_loss_cpu(x1_pred, x1_gt, n1),
+        step_loss_cpu(x2_pred, x2_gt, n2),
+    )
+}
+
+/// ℓ evaluated in f64 throughout (a reference for finite-difference checks).
+pub fn step_loss_f64(pred: &[[f64; 3]], gt: &[[f32; 3]], n: &[f32]) -> f64 {
+    let total: f64 = pred
+        .iter()
+        .zip(gt)
+        .zip(n)
+        .map(|((p, g), &n)| {
+            let d2: f64 = (0..3).map(|a| (p[a] - g[a] as f64).powi(2)).sum();
+            (-(n as f64) / 40.0).exp() * (d2 + 1e-9).sqrt().sqrt()
+        })
+        .sum();
+    total / pred.len() as f64
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct TermsParams {
+    n: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct ReduceParams {
+    len: u32,
+    chunk: u32,
+    count: u32,
+    flags: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct GradParams {
+    n: u32,
+    flags: u32,
+    upstream: f32,
+    _pad: u32,
+}
+
+/// What the loss reads: predicted and ground-truth positions (`[N]` vec4, w ignored, as
+/// the simulator's state buffers) and the fluid search's `row_splits` (≥ N + 1 entries).
+pub struct StepLossInputs<'a> {
+    pub pred: &'a GpuBuf<[f32; 4]>,
+    pub gt: &'a GpuBuf<[f32; 4]>,
+    pub row_splits: &'a GpuBuf<u32>,
+}
+
+/// One step's loss ℓ and its gradient for N particles. Results: [`StepLoss::loss`]
+/// (`[1]`); the gradient goes to a caller's buffer.
+pub struct StepLoss {
+    pub n: usize,
+    /// ℓ, written by [`StepLoss::record_forward`].
+    pub loss: GpuBuf<f32>,
+    terms: GpuBuf<f32>,
+    /// Outputs of every reduction level but the last (which writes `loss`).
+    partials: Vec<GpuBuf<f32>>,
+    chunk: usize,
+    pipes: [wgpu::ComputePipeline; 3],
+    terms_slot: ParamSlot<TermsParams>,
+    reduce_slots: Vec<ParamSlot<ReduceParams>>,
+    grad_slot: ParamSlot<GradParams>,
+}
+
+impl StepLoss {
+    pub fn new(gpu: &Gpu, n: usize) -> Self {
+        Self::with_chunk(gpu, n, LOSS_CHUNK)
+    }
+
+    /// With an explicit reduction chunk (tests force several levels; the CPU twin is
+    /// [`step_loss_chunked_cpu`]).
+    pub fn with_chunk(gpu: &Gpu, n: usize, chunk: usize) -> Self {
+        assert!(n > 0, "the mean of no particles");
+        assert!(chunk >= 2, "a chunk of {chunk} never reduces");
+        // Level lengths N → ⌈N/chunk⌉ → … → 1; every level but the last needs a buffer.
+        let mut lens = vec![n.div_ceil(chunk)];
+        while *lens.last().expect("nonempty") > 1 {
+            lens.push(lens.last().expect("nonempty").div_ceil(chunk));
+        }
+        let partials = lens[..lens.len() - 1]
+            .iter()
+            .map(|&l| gpu.zeros("loss.partials", l))
+            .collect();
+        let reduce_slots = lens
+            .iter()
+            .map(|_| ParamSlot::new(gpu, "loss.reduce", ReduceParams::zeroed()))
+            .collect();
+        Self {
+            n,
+            loss: gpu.zeros("loss.value", 1),
+            terms: gpu.zeros("loss.terms", n),
+            partials,
+            chunk,
+            pipes: [
+                gpu.pipeline(&TERMS, "main"),
+                gpu.pipeline(&REDUCE, "main"),
+                gpu.pipeline(&GRAD, "main"),
+            ],
+            terms_slot: ParamSlot::new(gpu, "loss.terms", TermsParams::zeroed()),
+            reduce_slots,
+            grad_slot: ParamSlot::new(gpu, "loss.grad", GradParams::zeroed()),
+        }
+    }
+
+    fn check(&self, inp: &StepLossInputs<'_>) {
+        assert!(inp.pred.len >= self.n, "pred has fewer than N rows");
+        assert!(inp.gt.len >= self.n, "gt has fewer than N rows");
+        assert!(
+            inp.row_splits.len > self.n,
+            "row_splits needs N + 1 entries"
+        );
+    }
+
+    /// Records the terms and the reduction to ℓ in [`StepLoss::loss`]. Uniforms are
+    /// written at record time: record once per submission.
+    pub fn record_forward(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        inp: &StepLossInputs<'_>,
+    ) {
+        self.check(inp);
+        let n = self.n as u32;
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        let [p_terms, p_reduce, _] = &self.pipes;
+        self.terms_slot.set(gpu, TermsParams { n, _pad: [0; 3] });
+        let b = self.terms_slot.bind(
+            gpu,
+            p_terms,
+            &[
+                inp.pred.binding(),
+                inp.gt.binding(),
+                inp.row_splits.binding(),
+                self.terms.binding(),
+            ],
+        );
+        dispatch(&mut pass, p_terms, b, n);
+        // Dispatches in one pass run in order (wgpu inserts the storage barriers).
+        let levels = self.reduce_slots.len();
+        let mut len = self.n;
+        for (k, slot) in self.reduce_slots.iter_mut().enumerate() {
+            let last = k + 1 == levels;
+            slot.set(
+                gpu,
+                ReduceParams {
+                    len: len as u32,
+                    chunk: self.chunk as u32,
+                    count: n,
+                    flags: last as u32,
+                },
+            );
+            let src = if k == 0 {
+                &self.terms
+            } else {
+                &self.partials[k - 1]
+            };
+            let dst = if last { &self.loss } else { &self.partials[k] };
+            let outs = len.div_ceil(self.chunk);
+            let b = slot.bind(gpu, p_reduce, &[src.binding(), dst.binding()]);
+            dispatch(&mut pass, p_reduce, b, outs as u32);
+            len = outs;
+        }
+    }
+
+    /// Records `grad = ∂(upstream·ℓ)/∂pred` (`+=` with `accumulate`) into `grad`
+    /// (`[N, 3]` f32 rows), for the backward chain. Independent of the forward.
+    pub fn record_backward(
+        &mut self,
+        gpu: &Gpu,
+        encoder: &mut wgpu::CommandEncoder,
+        inp: &StepLossInputs<'_>,
+        upstream: f32,
+        grad: &GpuBuf<f32>,
+        accumulate: bool,
+    ) {
+        self.check(inp);
+        assert!(grad.len >= 3 * self.n, "grad needs N·3 entries");
+        let n = self.n as u32;
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        let p_grad = &self.pipes[2];
+        self.grad_slot.set(
+            gpu,
+            GradParams {
+                n,
+                flags: accumulate as u32,
+                upstream,
+                _pad: 0,
+            },
+        );
+        let b = self.grad_slot.bind(
+            gpu,
+            p_grad,
+            &[
+                inp.pred.binding(),
+                inp.gt.binding(),
+                inp.row_splits.binding(),
+                grad.binding(),
+            ],
+        );
+        dispatch(&mut pass, p_grad, b, n);
+    }
+
+    /// Reads ℓ back (blocking).
+    pub fn read_loss(&self, gpu: &Gpu) -> f32 {
+        gpu.read(&self.loss)[0]
+    }
+}
