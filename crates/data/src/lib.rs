@@ -32,6 +32,19 @@
 //! Files are written under a temporary name in the same directory and renamed into place
 //! by [`RolloutWriter::finish`]; a writer dropped before that deletes its temporary file.
 //!
+//! # Dataset layout
+//!
+//! Sequences imported from other tools ([`import`]: SPlisHSPlasH VTK, CConv
+//! `.msgpack.zst` records) are written by [`write_dataset`] as one file per scene, in the
+//! layout above:
+//!
+//! - `/fluid`: one message per frame at time `frame_id / fps` (the sources give no
+//!   times; `fps` defaults to 50), fields `x, y, z, vx, vy, vz`, particles in id order;
+//! - `/boundary`: once at time 0 with `nx, ny, nz`, only when the source has a boundary;
+//! - metadata [`DATASET_METADATA`] `lfluids.dataset`: `source_format`, `source_files`
+//!   (one per line), `frame_count`, `particle_count` (of the first frame),
+//!   `boundary_point_count` and `fps`. [`read_dataset`] reads it all back.
+//!
 //! # Example
 //! ```no_run
 //! # fn main() -> lf_data::Result<()> {
@@ -48,6 +61,7 @@
 
 pub mod atomic;
 mod error;
+pub mod import;
 pub mod pointcloud;
 pub mod protobuf;
 mod reader;
@@ -55,6 +69,10 @@ pub mod schema;
 mod writer;
 
 pub use error::{Error, ErrorKind, Result};
+pub use import::Frames;
+pub use import::dataset::{DATASET_METADATA, DatasetSource, read_dataset, write_dataset};
+pub use import::dlf_msgpack::read_dlf_record;
+pub use import::vtk::{find_vtk_series, read_vtk_frame, read_vtk_series};
 pub use pointcloud::PointCloudFrame;
 pub use reader::{read_metadata, read_point_clouds};
 pub use writer::RolloutWriter;
