@@ -23,6 +23,12 @@ impl SplitMix64 {
     pub fn next_f64(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
+
+    /// Uniform in [lo, hi], computed in f64 and rounded once to f32 (the rounding can
+    /// reach `hi`).
+    pub fn uniform_f32(&mut self, lo: f32, hi: f32) -> f32 {
+        (lo as f64 + (hi as f64 - lo as f64) * self.next_f64()) as f32
+    }
 }
 
 /// Derives an independent stream seed (e.g. one per wall) from a base seed and an index.

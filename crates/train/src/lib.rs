@@ -4,10 +4,10 @@
 
 mod adam;
 mod init;
-mod rng;
 mod schedule;
 
 pub use adam::{Adam, AdamConfig, AdamState, adam_step_cpu};
 pub use init::init_weights;
-pub use rng::SplitMix64;
+/// The project's seeded generator (shared with scene sampling).
+pub use lf_scene::rng::SplitMix64;
 pub use schedule::LrSchedule;
