@@ -8,7 +8,8 @@
 use lf_grid::{Csr, TransposedCsr};
 
 use super::CConvOptions;
-use super::mapping::{ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6};
+use super::cpu::neighbor_geometry;
+use super::mapping::ExtentScalars;
 
 /// Output points per partial sum of the bias gradient; `cconv_backward_bias.wgsl` uses the same.
 pub const BIAS_CHUNK: usize = 256;
@@ -22,22 +23,6 @@ pub struct CConvGrads {
     pub bias: Vec<f32>,
     /// `[N_in, C_in]`.
     pub inp_features: Vec<f32>,
-}
-
-/// One pair's window importance a_ij and interpolation pairs, exactly as the forward.
-fn pair_geometry(
-    opts: &CConvOptions,
-    ex: &ExtentScalars,
-    x: [f32; 3],
-    y: [f32; 3],
-) -> (f32, Pairs) {
-    let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
-    let a = match opts.window {
-        Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
-        None => 1.0,
-    };
-    let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, ex), opts);
-    (a, interpolate(u, opts))
 }
 
 /// `G'_i = G_i/ψ_i` when normalising (ψ ≠ 0), else `G_i`; ψ as the forward sums it.
@@ -59,7 +44,7 @@ pub fn cconv_scaled_upstream_cpu(
         let psi = if opts.window.is_some() {
             let mut psi = 0.0f32;
             for &j in csr.neighbors(i) {
-                psi += pair_geometry(opts, &ex, inp_pos[j as usize], *y).0;
+                psi += neighbor_geometry(opts, &ex, inp_pos[j as usize], *y).0;
             }
             psi
         } else {
@@ -111,7 +96,7 @@ pub fn cconv_grad_kernel_cpu(
     for (i, y) in out_pos.iter().enumerate() {
         col.fill(0.0);
         for &j in csr.neighbors(i) {
-            let (imp, pairs) = pair_geometry(opts, &ex, inp_pos[j as usize], *y);
+            let (imp, pairs) = neighbor_geometry(opts, &ex, inp_pos[j as usize], *y);
             let f = &inp_feat[j as usize * cin..][..cin];
             for k in 0..pairs.n {
                 let (s, w) = (pairs.s[k] as usize, pairs.w[k]);
@@ -150,7 +135,7 @@ pub fn cconv_grad_inp_features_cpu(
     for (j, x) in inp_pos.iter().enumerate() {
         let row = &mut grad[j * cin..][..cin];
         for (i, _nb) in transposed.entries(j) {
-            let (a, pairs) = pair_geometry(opts, &ex, *x, out_pos[i as usize]);
+            let (a, pairs) = neighbor_geometry(opts, &ex, *x, out_pos[i as usize]);
             let gi = &g_scaled[i as usize * cout..][..cout];
             for (c, r) in row.iter_mut().enumerate() {
                 let mut e = 0.0f32;
