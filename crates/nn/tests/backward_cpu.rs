@@ -1,8 +1,8 @@
 //! CPU twins of the CConv backward against Open3D's gradients (the four fixture cases)
 //! and against central differences of an f64 evaluation of the loss.
-mod backward_common;
+mod common;
 
-use backward_common::{CASES, Case, Rng, fixture, loss_f64, random_case, rel_err};
+use common::{CASES, Case, Rng, fixture, loss_f64, random_case, rel_err};
 use lf_nn::{
     CConvOptions, CoordinateMapping, Interpolation, Window, cconv_backward_cpu, cconv_forward_cpu,
 };

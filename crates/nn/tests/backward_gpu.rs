@@ -1,8 +1,8 @@
 //! GPU CConv backward against its CPU twins and Open3D's gradients; the GPU transpose of
 //! the neighbour lists; determinism and chunk independence.
-mod backward_common;
+mod common;
 
-use backward_common::{CASES, Case, Rng, fixture, random_case, rel_err};
+use common::{CASES, Case, Rng, fixture, random_case, rel_err};
 use lf_gpu::{AdapterChoice, Gpu};
 use lf_nn::{
     CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvOptions, CoordinateMapping,

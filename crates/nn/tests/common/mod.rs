@@ -1,9 +1,14 @@
-//! Shared test helpers: the adapter, a tiny RNG, CPU data → GPU run of one layer.
+//! Shared test helpers: the adapter, a tiny RNG, CPU data → GPU run of one layer, and the
+//! Open3D fixture cases with their gradients, random cases, and an f64 evaluation of the
+//! loss `Σ out·G` for finite differences.
 #![allow(dead_code)]
 
 use lf_gpu::{AdapterChoice, Gpu};
 use lf_grid::Csr;
+use lf_nn::cconv::mapping::{ExtentScalars, filter_coordinates, interpolate, map_to_cube, poly6};
 use lf_nn::{CConvInputs, CConvLayer, CConvOptions, ConvPath, GemmEpilogue, MatView};
+use lf_nn::{CoordinateMapping, Interpolation, Window};
+use safetensors::SafeTensors;
 
 pub fn gpu() -> Gpu {
     let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
@@ -117,4 +122,187 @@ pub fn run_layer(gpu: &Gpu, layer: &mut CConvLayer, c: &ConvCase) -> Vec<f32> {
     }
     gpu.submit(enc);
     gpu.read(&out)
+}
+
+pub const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../../shared/fixtures/dlf/cconv_layer_cases.safetensors"
+);
+
+pub const CASES: [&str; 4] = [
+    "dlf",
+    "radial_normalized",
+    "identity_nearest",
+    "border_unaligned",
+];
+
+/// One layer's data, upstream gradient and (for fixtures) the reference gradients.
+pub struct Case {
+    pub opts: CConvOptions,
+    pub inp_pos: Vec<[f32; 3]>,
+    pub inp_feat: Vec<f32>,
+    pub out_pos: Vec<[f32; 3]>,
+    pub kernel: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub csr: Csr,
+    pub upstream: Vec<f32>,
+    /// Open3D's `output` (empty for random cases).
+    pub output: Vec<f32>,
+    /// Open3D's `grad_kernel`, `grad_bias`, `grad_inp_features` (empty for random cases).
+    pub want: Option<[Vec<f32>; 3]>,
+}
+
+fn points(v: &[f32]) -> Vec<[f32; 3]> {
+    v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+fn options(meta: &serde_json::Value, offset: [f32; 3], ks: &[usize]) -> CConvOptions {
+    let s = |k: &str| {
+        meta[k]
+            .as_str()
+            .unwrap_or_else(|| panic!("case field {k}"))
+            .to_string()
+    };
+    let b = |k: &str| s(k) == "True";
+    CConvOptions {
+        coordinate_mapping: match s("mapping").as_str() {
+            "ball_to_cube_volume_preserving" => CoordinateMapping::BallToCubeVolumePreserving,
+            "ball_to_cube_radial" => CoordinateMapping::BallToCubeRadial,
+            "identity" => CoordinateMapping::Identity,
+            m => panic!("mapping {m}"),
+        },
+        interpolation: match s("interp").as_str() {
+            "linear" => Interpolation::Linear,
+            "linear_border" => Interpolation::LinearBorder,
+            "nearest_neighbor" => Interpolation::NearestNeighbor,
+            m => panic!("interp {m}"),
+        },
+        window: b("window").then_some(Window::Poly6),
+        normalize: b("normalize"),
+        align_corners: b("align"),
+        offset,
+        ignore_query_points: b("ignore"),
+        extent: s("extent").parse().unwrap(),
+        kernel_size: [ks[0], ks[1], ks[2]],
+        in_channels: ks[3],
+        out_channels: ks[4],
+    }
+}
+
+/// A case of `cconv_layer_cases.safetensors`, lists by the CPU search (counts checked).
+pub fn fixture(name: &str) -> Case {
+    let bytes = std::fs::read(FIXTURE).expect("fixture");
+    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+    let cases: serde_json::Value =
+        serde_json::from_str(&header.metadata().as_ref().unwrap()["cases"]).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let t = |k: &str| {
+        let t = st.tensor(&format!("{name}.{k}")).unwrap();
+        (
+            bytemuck::pod_collect_to_vec::<u8, f32>(t.data()),
+            t.shape().to_vec(),
+        )
+    };
+    let (kernel, ks) = t("kernel");
+    let (off, _) = t("offset");
+    let opts = options(&cases[name], [off[0], off[1], off[2]], &ks);
+    let inp_pos = points(&t("inp_positions").0);
+    let out_pos = points(&t("out_positions").0);
+    let csr = lf_grid::neighbors_cpu(&inp_pos, &out_pos, opts.radius(), opts.ignore_query_points);
+    let counts: Vec<i32> = bytemuck::pod_collect_to_vec(
+        st.tensor(&format!("{name}.neighbor_counts"))
+            .unwrap()
+            .data(),
+    );
+    let ours: Vec<i32> = (0..csr.rows())
+        .map(|i| csr.neighbors(i).len() as i32)
+        .collect();
+    assert_eq!(ours, counts, "{name}: neighbour counts");
+    Case {
+        opts,
+        inp_pos,
+        inp_feat: t("inp_features").0,
+        out_pos,
+        kernel,
+        bias: t("bias").0,
+        csr,
+        upstream: t("upstream_grad").0,
+        output: t("output").0,
+        want: Some([
+            t("grad_kernel").0,
+            t("grad_bias").0,
+            t("grad_inp_features").0,
+        ]),
+    }
+}
+
+/// Random points a few radii wide, half of the outputs on input points.
+pub fn random_case(rng: &mut Rng, opts: CConvOptions, n_in: usize, n_out: usize) -> Case {
+    let inp_pos = rng.points(n_in, 0.0, 0.4);
+    let mut out_pos = rng.points(n_out, 0.0, 0.4);
+    for (i, p) in out_pos.iter_mut().enumerate().take(n_out / 2) {
+        *p = inp_pos[i % n_in];
+    }
+    let csr = lf_grid::neighbors_cpu(&inp_pos, &out_pos, opts.radius(), opts.ignore_query_points);
+    Case {
+        inp_feat: rng.vec(n_in * opts.in_channels, -1.0, 1.0),
+        kernel: rng.vec(opts.column_len() * opts.out_channels, -0.05, 0.05),
+        bias: rng.vec(opts.out_channels, -0.1, 0.1),
+        upstream: rng.vec(n_out * opts.out_channels, -1.0, 1.0),
+        opts,
+        inp_pos,
+        out_pos,
+        csr,
+        output: Vec::new(),
+        want: None,
+    }
+}
+
+/// `L = Σ_{i,o} G[i,o]·out[i,o]` in f64, the direct formulation
+/// `out_i = (1/ψ_i) Σ_j a_ij Σ_k w_k Σ_c W[s_k,c,:]·f_j[c] + b` with the geometry
+/// (a, s_k, w_k, ψ) in f32 exactly as the forward computes it.
+pub fn loss_f64(c: &Case, kernel: &[f32], bias: &[f32], feat: &[f32]) -> f64 {
+    let o = &c.opts;
+    let (cin, cout) = (o.in_channels, o.out_channels);
+    let ex = ExtentScalars::new(o.extent);
+    let mut loss = 0.0f64;
+    for (i, y) in c.out_pos.iter().enumerate() {
+        let mut out = vec![0.0f64; cout];
+        let mut psi = 0.0f32;
+        for &j in c.csr.neighbors(i) {
+            let x = c.inp_pos[j as usize];
+            let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
+            let a = match o.window {
+                Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+                None => 1.0,
+            };
+            psi += a;
+            let p = interpolate(
+                filter_coordinates(map_to_cube(o.coordinate_mapping, d, &ex), o),
+                o,
+            );
+            for k in 0..p.n {
+                for ch in 0..cin {
+                    let f = feat[j as usize * cin + ch] as f64 * a as f64 * p.w[k] as f64;
+                    for (oo, r) in out.iter_mut().enumerate() {
+                        *r += f * kernel[(p.s[k] as usize * cin + ch) * cout + oo] as f64;
+                    }
+                }
+            }
+        }
+        let psi = if o.window.is_some() {
+            psi
+        } else {
+            c.csr.neighbors(i).len() as f32
+        };
+        for (oo, r) in out.iter().enumerate() {
+            let v = if o.normalize && psi != 0.0 {
+                r / psi as f64
+            } else {
+                *r
+            };
+            loss += c.upstream[i * cout + oo] as f64 * (v + bias[oo] as f64);
+        }
+    }
+    loss
 }
