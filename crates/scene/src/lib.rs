@@ -25,15 +25,20 @@
 
 pub mod assets;
 pub mod error;
+pub mod generator;
 pub mod json;
 pub mod mesh;
 pub mod particles;
 pub mod rng;
 pub mod scene;
+pub mod shapes;
 pub mod surface;
 pub mod volume;
 
 pub use error::{ErrorKind, SceneError};
+pub use generator::{
+    BodyShape, GenerateError, GeneratedBody, GeneratedScene, GeneratorConfig, generate_scene,
+};
 pub use json::{FluidJson, SceneJson, WallJson, parse_scene_json};
 pub use mesh::{BoxFaces, Closedness, Mesh};
 pub use particles::{Boundary, Fluid, REMOVAL_INTERVAL, RemovalBounds, remove_out_of_scene};
