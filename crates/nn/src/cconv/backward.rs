@@ -20,7 +20,7 @@ use lf_grid::CsrTranspose;
 
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
-use super::gpu::COLUMNS_CAP_BYTES;
+use super::gpu::{COLUMNS_CAP_BYTES, FillParams};
 use super::{CConvOptions, Interpolation};
 use crate::MatView;
 
@@ -29,25 +29,6 @@ const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
 const BIAS: Shader = lf_gpu::shader!("cconv_backward_bias");
 const KERNEL: Shader = lf_gpu::shader!("cconv_backward_kernel");
 const FEATURES: Shader = lf_gpu::shader!("cconv_backward_features");
-
-/// `cconv_columns.wgsl`'s parameters (the same layout as the forward's).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-struct FillParams {
-    row0: u32,
-    rows: u32,
-    cin: u32,
-    n_groups: u32,
-    feat_stride: u32,
-    feat_offset: u32,
-    col_len: u32,
-    kw: u32,
-    kh: u32,
-    kd: u32,
-    interp: u32,
-    flags: u32,
-    _pad: [u32; 2],
-}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]

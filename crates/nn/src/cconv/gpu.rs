@@ -72,22 +72,23 @@ pub struct CConvInputs<'a> {
     pub geometry: Option<&'a CConvGeometry>,
 }
 
+/// `cconv_columns.wgsl`'s parameters (also used by the backward's column fill).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-struct FillParams {
-    row0: u32,
-    rows: u32,
-    cin: u32,
-    n_groups: u32,
-    feat_stride: u32,
-    feat_offset: u32,
-    col_len: u32,
-    kw: u32,
-    kh: u32,
-    kd: u32,
-    interp: u32,
-    flags: u32,
-    _pad: [u32; 2],
+pub(crate) struct FillParams {
+    pub row0: u32,
+    pub rows: u32,
+    pub cin: u32,
+    pub n_groups: u32,
+    pub feat_stride: u32,
+    pub feat_offset: u32,
+    pub col_len: u32,
+    pub kw: u32,
+    pub kh: u32,
+    pub kd: u32,
+    pub interp: u32,
+    pub flags: u32,
+    pub _pad: [u32; 2],
 }
 
 /// One continuous-convolution layer with its kernel and bias resident on the GPU and
