@@ -12,17 +12,16 @@
 //! different (vectorised, cascaded) order, so the twins agree with it to rounding
 //! (≈1e−6 relative for 8,000 particles), not bits.
 //!
-//! GPU stages: `shaders/loss_terms.wgsl` (per-particle terms), `shaders/loss_reduce.wgsl`
-//! (one level of the chunked sum per dispatch), `shaders/loss_grad.wgsl` (∂(u·ℓ)/∂p for
-//! an upstream scalar u, into a caller's `[N, 3]` buffer). n comes from a neighbour
+//! GPU stages: `shaders/loss_point.wgsl` (`terms`: per-particle terms; `grad`: ∂(u·ℓ)/∂p
+//! for an upstream scalar u, into a caller's `[N, 3]` buffer) and `shaders/loss_reduce.wgsl`
+//! (one level of the chunked sum per dispatch). n comes from a neighbour
 //! search's `row_splits` (`n_i = rs[i+1] − rs[i]`).
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
-const TERMS: Shader = lf_gpu::shader!("loss_terms");
+const POINT: Shader = lf_gpu::shader!("loss_point");
 const REDUCE: Shader = lf_gpu::shader!("loss_reduce");
-const GRAD: Shader = lf_gpu::shader!("loss_grad");
 
 /// Entries per invocation of one reduction level: bounds the loop in one invocation.
 pub const LOSS_CHUNK: usize = 256;
@@ -51,7 +50,7 @@ fn diff(p: &[f32; 3], g: &[f32; 3]) -> ([f32; 3], f32) {
     (d, (d[0] * d[0] + d[1] * d[1]) + d[2] * d[2])
 }
 
-/// CPU twin of `loss_terms.wgsl`: the per-particle terms `exp(−n/40)·sqrt(sqrt(d² + ε))`.
+/// CPU twin of `loss_point.wgsl`'s `terms`: the per-particle terms `exp(−n/40)·sqrt(sqrt(d² + ε))`.
 pub fn step_terms_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> Vec<f32> {
     assert_eq!(pred.len(), gt.len());
     assert_eq!(pred.len(), n.len());
@@ -94,7 +93,7 @@ pub fn step_loss_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> f32 {
     step_loss_chunked_cpu(pred, gt, n, LOSS_CHUNK)
 }
 
-/// CPU twin of `loss_grad.wgsl`: `∂(upstream·ℓ)/∂pred` as `[N, 3]` rows (no gradient
+/// CPU twin of `loss_point.wgsl`'s `grad`: `∂(upstream·ℓ)/∂pred` as `[N, 3]` rows (no gradient
 /// through n). With r = d² + ε, s = sqrt(r), q = sqrt(s):
 /// `((upstream / N)·w)·0.5 / (s·q) · d_a`, since `∂ r^¼/∂p_a = ½·d_a / r^¾`.
 pub fn step_loss_grad_cpu(
@@ -155,13 +154,6 @@ pub fn step_loss_f64(pred: &[[f64; 3]], gt: &[[f32; 3]], n: &[f32]) -> f64 {
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-struct TermsParams {
-    n: u32,
-    _pad: [u32; 3],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 struct ReduceParams {
     len: u32,
     chunk: u32,
@@ -171,7 +163,8 @@ struct ReduceParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-struct GradParams {
+/// `loss_point.wgsl`'s parameters (`terms` reads only `n`).
+struct PointParams {
     n: u32,
     flags: u32,
     upstream: f32,
@@ -197,9 +190,9 @@ pub struct StepLoss {
     partials: Vec<GpuBuf<f32>>,
     chunk: usize,
     pipes: [wgpu::ComputePipeline; 3],
-    terms_slot: ParamSlot<TermsParams>,
+    terms_slot: ParamSlot<PointParams>,
     reduce_slots: Vec<ParamSlot<ReduceParams>>,
-    grad_slot: ParamSlot<GradParams>,
+    grad_slot: ParamSlot<PointParams>,
 }
 
 impl StepLoss {
@@ -232,13 +225,13 @@ impl StepLoss {
             partials,
             chunk,
             pipes: [
-                gpu.pipeline(&TERMS, "main"),
+                gpu.pipeline(&POINT, "terms"),
                 gpu.pipeline(&REDUCE, "main"),
-                gpu.pipeline(&GRAD, "main"),
+                gpu.pipeline(&POINT, "grad"),
             ],
-            terms_slot: ParamSlot::new(gpu, "loss.terms", TermsParams::zeroed()),
+            terms_slot: ParamSlot::new(gpu, "loss.terms", PointParams::zeroed()),
             reduce_slots,
-            grad_slot: ParamSlot::new(gpu, "loss.grad", GradParams::zeroed()),
+            grad_slot: ParamSlot::new(gpu, "loss.grad", PointParams::zeroed()),
         }
     }
 
@@ -263,7 +256,13 @@ impl StepLoss {
         let n = self.n as u32;
         let mut pass = encoder.begin_compute_pass(&Default::default());
         let [p_terms, p_reduce, _] = &self.pipes;
-        self.terms_slot.set(gpu, TermsParams { n, _pad: [0; 3] });
+        self.terms_slot.set(
+            gpu,
+            PointParams {
+                n,
+                ..PointParams::zeroed()
+            },
+        );
         let b = self.terms_slot.bind(
             gpu,
             p_terms,
@@ -320,7 +319,7 @@ impl StepLoss {
         let p_grad = &self.pipes[2];
         self.grad_slot.set(
             gpu,
-            GradParams {
+            PointParams {
                 n,
                 flags: accumulate as u32,
                 upstream,

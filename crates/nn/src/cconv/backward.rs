@@ -18,10 +18,10 @@ use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 use lf_grid::CsrTranspose;
 
+use super::CConvOptions;
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
 use super::gpu::{COLUMNS_CAP_BYTES, FillParams};
-use super::{CConvOptions, Interpolation};
 use crate::MatView;
 
 const COLUMNS: Shader = lf_gpu::shader!("cconv_columns");
@@ -94,14 +94,6 @@ pub struct CConvBackwardInputs<'a> {
 fn grow(gpu: &Gpu, buf: &mut GpuBuf<f32>, needed: usize, label: &str) {
     if buf.len < needed {
         *buf = gpu.zeros(label, needed.max(buf.len + buf.len / 2));
-    }
-}
-
-fn interp_code(i: Interpolation) -> u32 {
-    match i {
-        Interpolation::Linear => 0,
-        Interpolation::LinearBorder => 1,
-        Interpolation::NearestNeighbor => 2,
     }
 }
 
@@ -303,21 +295,7 @@ impl CConvBackward {
         let n_groups = cin.div_ceil(4);
         for (c, &row0) in chunks.iter().enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
-            let fp = FillParams {
-                row0: row0 as u32,
-                rows: rows as u32,
-                cin: cin as u32,
-                n_groups: n_groups as u32,
-                feat_stride: fv.stride,
-                feat_offset: fv.offset,
-                col_len: l as u32,
-                kw,
-                kh,
-                kd,
-                interp: interp_code(o.interpolation),
-                flags: fill_flags,
-                _pad: [0; 2],
-            };
+            let fp = FillParams::for_chunk(o, &fv, row0, rows, fill_flags);
             let kp = KernelParams {
                 row0: row0 as u32,
                 rows: rows as u32,
@@ -368,7 +346,7 @@ impl CConvBackward {
                 n_in: n_in as u32,
                 cin: cin as u32,
                 cout: cout as u32,
-                interp: interp_code(o.interpolation),
+                interp: o.interpolation.code(),
                 kw,
                 kh,
                 kd,

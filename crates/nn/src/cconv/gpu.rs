@@ -6,9 +6,9 @@
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
+use super::CConvOptions;
 use super::geometry::{CConvGeometry, GeometryInputs};
 use super::transform::{Transform, chunk_channels};
-use super::{CConvOptions, Interpolation};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, GemmVariant, Rows};
 
@@ -89,6 +89,35 @@ pub(crate) struct FillParams {
     pub interp: u32,
     pub flags: u32,
     pub _pad: [u32; 2],
+}
+
+impl FillParams {
+    /// The fill of output rows `row0..row0 + rows` of `opts` from features `fv`.
+    pub(crate) fn for_chunk(
+        opts: &CConvOptions,
+        fv: &MatView<'_>,
+        row0: usize,
+        rows: usize,
+        flags: u32,
+    ) -> Self {
+        let [kd, kh, kw] = opts.kernel_size.map(|k| k as u32);
+        let cin = opts.in_channels;
+        FillParams {
+            row0: row0 as u32,
+            rows: rows as u32,
+            cin: cin as u32,
+            n_groups: cin.div_ceil(GROUP) as u32,
+            feat_stride: fv.stride,
+            feat_offset: fv.offset,
+            col_len: opts.column_len() as u32,
+            kw,
+            kh,
+            kd,
+            interp: opts.interpolation.code(),
+            flags,
+            _pad: [0; 2],
+        }
+    }
 }
 
 /// One continuous-convolution layer with its kernel and bias resident on the GPU and
@@ -242,7 +271,6 @@ impl CConvLayer {
             t.record(gpu, pass, o, inp, n_in, oc, geometry, out, epi);
             return;
         }
-        let [kd, kh, kw] = o.kernel_size.map(|k| k as u32);
         let flags = (o.window.is_some() as u32)
             | (o.align_corners as u32) << 1
             | (o.normalize as u32) << 2
@@ -254,25 +282,7 @@ impl CConvLayer {
         };
         for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
-            let params = FillParams {
-                row0: row0 as u32,
-                rows: rows as u32,
-                cin: cin as u32,
-                n_groups: n_groups as u32,
-                feat_stride: fv.stride,
-                feat_offset: fv.offset,
-                col_len: l as u32,
-                kw,
-                kh,
-                kd,
-                interp: match o.interpolation {
-                    Interpolation::Linear => 0,
-                    Interpolation::LinearBorder => 1,
-                    Interpolation::NearestNeighbor => 2,
-                },
-                flags,
-                _pad: [0; 2],
-            };
+            let params = FillParams::for_chunk(o, &fv, row0, rows, flags);
             while self.slots.len() <= c {
                 self.slots.push(ParamSlot::new(gpu, "cconv.params", params));
             }

@@ -35,6 +35,17 @@ pub enum Interpolation {
     NearestNeighbor,
 }
 
+impl Interpolation {
+    /// The `interp` code the WGSL stages switch on.
+    pub(crate) fn code(self) -> u32 {
+        match self {
+            Interpolation::Linear => 0,
+            Interpolation::LinearBorder => 1,
+            Interpolation::NearestNeighbor => 2,
+        }
+    }
+}
+
 /// Window (neighbour importance) from the normalised squared distance (§5.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Window {

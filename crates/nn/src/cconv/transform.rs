@@ -9,7 +9,7 @@ use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 
 use super::geometry::CConvGeometry;
-use super::{CConvInputs, CConvOptions, Interpolation};
+use super::{CConvInputs, CConvOptions};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue};
 
@@ -130,11 +130,7 @@ impl Transform {
                 kw,
                 kh,
                 kd,
-                interp: match opts.interpolation {
-                    Interpolation::Linear => 0,
-                    Interpolation::LinearBorder => 1,
-                    Interpolation::NearestNeighbor => 2,
-                },
+                interp: opts.interpolation.code(),
                 flags: (opts.window.is_some() as u32)
                     | (epi.accumulate as u32) << 1
                     | (epi.residual.is_some() as u32) << 2
