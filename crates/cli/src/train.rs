@@ -17,9 +17,15 @@ use crate::{CliResult, open_gpu};
 #[derive(clap::Args)]
 pub struct TrainArgs {
     /// Dataset directory: `train/` and `valid/` inside (the `generate` layout), or one
-    /// directory of scene files (then no validation).
+    /// directory of scene files (then no validation). Repeat to train on several; their
+    /// scenes are pooled in the order given.
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
+    /// Start a new run from these weights (a model or checkpoint file of the same
+    /// network) instead of a random init; a fresh optimiser and LR schedule. Ignored when
+    /// the run directory already has a checkpoint (that run is resumed).
     #[arg(long)]
-    data: PathBuf,
+    init: Option<PathBuf>,
     /// Run directory: checkpoint.safetensors, metrics.jsonl, model.safetensors. An existing
     /// checkpoint there is resumed.
     #[arg(long, default_value = "out/train")]
@@ -106,6 +112,20 @@ pub fn network_config(
     Ok(c)
 }
 
+/// The weights of `path` (model or checkpoint), which must be of network `config`.
+fn init_from(path: &Path, config: &NetworkConfig) -> Result<Weights, String> {
+    let w = Weights::load_described(path).map_err(|e| format!("--init: {e}"))?;
+    if w.config != *config {
+        return Err(format!(
+            "--init {}: weights of another network ({}), this run asks for {}",
+            path.display(),
+            w.config.to_json(),
+            config.to_json()
+        ));
+    }
+    Ok(w)
+}
+
 fn splits(data: &Path) -> Result<(Vec<Scene>, Vec<Scene>), String> {
     let train_dir = data.join("train");
     if train_dir.is_dir() {
@@ -170,7 +190,12 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     if a.batch == 0 {
         return Err("--batch: must be at least 1".into());
     }
-    let (train, valid) = splits(&a.data)?;
+    let (mut train, mut valid) = (Vec::new(), Vec::new());
+    for d in &a.data {
+        let (t, v) = splits(d)?;
+        train.extend(t);
+        valid.extend(v);
+    }
     let gpu = open_gpu(adapter)?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     let ckpt = a.out.join("checkpoint.safetensors");
@@ -178,11 +203,18 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     let mut trainer = if ckpt.exists() {
         let t = Trainer::load(&gpu, &ckpt, Some(&config))?;
         eprintln!("resuming {} at iteration {}", ckpt.display(), t.iteration);
+        if let Some(init) = &a.init {
+            eprintln!("--init {}: ignored, the run resumes", init.display());
+        }
         trim_log(&log_path, t.iteration)?;
         t
     } else {
+        let weights = match &a.init {
+            Some(path) => init_from(path, &config)?,
+            None => init_weights(&config, a.seed),
+        };
         let _ = std::fs::remove_file(&log_path);
-        Trainer::new(&gpu, init_weights(&config, a.seed), a.batch, a.seed)
+        Trainer::new(&gpu, weights, a.batch, a.seed)
     };
     if let Some(n) = a.schedule_iterations {
         if n == 0 {

@@ -185,6 +185,49 @@ fn resume_is_exact_and_eval_reports_metrics() {
         serde_json::json!([8, 16, 16, 3])
     );
 
+    // `--init` starts a new run from a model: with no iterations it writes that model
+    // back unchanged. Repeated `--data` pools the datasets' scenes.
+    let init = dir.join("init");
+    let (d, m, o) = (
+        data.to_str().unwrap(),
+        model.to_str().unwrap(),
+        init.to_str().unwrap(),
+    );
+    let run = lf(&[
+        "train",
+        "--data",
+        d,
+        "--data",
+        d,
+        "--out",
+        o,
+        "--preset",
+        "tiny",
+        "--init",
+        m,
+        "--iterations",
+        "0",
+    ]);
+    assert!(
+        String::from_utf8_lossy(&run.stderr).contains("4 scenes"),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    ok(run);
+    assert_eq!(read(&init.join("model.safetensors")), read(&model));
+    let e = error_line(&lf(&[
+        "train",
+        "--data",
+        d,
+        "--out",
+        dir.join("init_small").to_str().unwrap(),
+        "--preset",
+        "small",
+        "--init",
+        m,
+    ]));
+    assert!(e.contains("--init") && e.contains("another network"), "{e}");
+
     // A checkpoint of another preset is refused and left as it is.
     let before = read(&whole.join("checkpoint.safetensors"));
     let run = lf(&[

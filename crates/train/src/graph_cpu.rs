@@ -5,12 +5,8 @@
 
 use std::collections::BTreeMap;
 
-use lf_grid::{Csr, neighbors_cpu};
-use lf_nn::{
-    CpuView, cconv_backward_cpu, cconv_forward_cpu, dense_cpu, dense_grad_input_cpu,
-    dense_grad_params_cpu,
-};
-use lf_sim::integrate::{correct_cpu, integrate_cpu};
+use lf_nn::{CpuView, cconv_backward_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
+pub use lf_sim::cpu::{StepTrace, forward_step_cpu, forward_step_frozen_cpu};
 use lf_sim::loss::{
     STEP_UPSTREAM, combine_sample_loss, counts_from_row_splits, step_loss_cpu, step_loss_grad_cpu,
 };
@@ -18,20 +14,6 @@ use lf_sim::{NetworkConfig, Weights, conv_options};
 
 use crate::chain::{relu_mask_cpu, unroll_cpu};
 use crate::{Sample, SampleGrads};
-
-/// One step's forward with what its backward needs.
-pub struct StepTrace {
-    /// The positions the convolutions and neighbour lists saw (x*, or a frozen x*).
-    pub x_star: Vec<[f32; 3]>,
-    /// `F0 = [1, v*]`, `[n, 4]`.
-    pub feat0: Vec<f32>,
-    pub ff: Csr,
-    pub bf: Csr,
-    /// `h0 [n, 3·C0]`, then every later layer's output; the last is `h3 [n, 3]`.
-    pub h: Vec<Vec<f32>>,
-    pub x_new: Vec<[f32; 3]>,
-    pub v_new: Vec<[f32; 3]>,
-}
 
 fn view(data: &[f32], stride: usize, offset: usize) -> CpuView<'_> {
     CpuView {
@@ -50,105 +32,6 @@ fn columns(m: &[f32], w: usize, off: usize, c: usize) -> Vec<f32> {
     m.chunks_exact(w)
         .flat_map(|r| r[off..off + c].iter().copied())
         .collect()
-}
-
-/// The network's forward for one step, as `lf_sim::cpu::step_cpu`, keeping activations.
-pub fn forward_step_cpu(
-    w: &Weights,
-    box_pos: &[[f32; 3]],
-    box_normals: &[[f32; 3]],
-    x: &[[f32; 3]],
-    v: &[[f32; 3]],
-) -> StepTrace {
-    forward_step_frozen_cpu(w, box_pos, box_normals, x, v, None)
-}
-
-/// As [`forward_step_cpu`], but with `frozen`, the convolutions see `frozen`'s positions
-/// and neighbour lists instead of this step's own x*: the function whose exact derivative
-/// the paper's gradient is (none through the geometry), for finite-difference checks.
-pub fn forward_step_frozen_cpu(
-    w: &Weights,
-    box_pos: &[[f32; 3]],
-    box_normals: &[[f32; 3]],
-    x: &[[f32; 3]],
-    v: &[[f32; 3]],
-    frozen: Option<&StepTrace>,
-) -> StepTrace {
-    let cfg = &w.config;
-    let ch = &cfg.layer_channels;
-    let n = x.len();
-    let (x_moved, v_star) = integrate_cpu(x, v, cfg.dt, cfg.gravity);
-    let radius = cfg.radius();
-    let (x_star, ff, bf) = match frozen {
-        Some(f) => (f.x_star.clone(), f.ff.clone(), f.bf.clone()),
-        None => {
-            let ff = neighbors_cpu(&x_moved, &x_moved, radius, true);
-            let bf = neighbors_cpu(box_pos, &x_moved, radius, true);
-            (x_moved.clone(), ff, bf)
-        }
-    };
-    let feat0: Vec<f32> = v_star
-        .iter()
-        .flat_map(|v| [1.0, v[0], v[1], v[2]])
-        .collect();
-    let normals: Vec<f32> = box_normals.iter().flatten().copied().collect();
-    let conv = |name: &str, cin, cout, inp_pos: &[[f32; 3]], feat: &[f32], csr| {
-        cconv_forward_cpu(
-            &conv_options(cfg, cin, cout),
-            inp_pos,
-            feat,
-            &x_star,
-            csr,
-            w.get(&format!("{name}.kernel")),
-            w.get(&format!("{name}.bias")),
-        )
-    };
-    let dense = |name: &str, cin, cout, feat: &[f32]| {
-        dense_cpu(
-            feat,
-            n,
-            w.get(&format!("{name}.weight")),
-            w.get(&format!("{name}.bias")),
-            cin,
-            cout,
-            false,
-        )
-    };
-    let c0 = ch[0];
-    let obstacle = conv("conv0_obstacle", 3, c0, box_pos, &normals, &bf);
-    let fluid = conv("conv0_fluid", 4, c0, &x_star, &feat0, &ff);
-    let d0 = dense("dense0_fluid", 4, c0, &feat0);
-    let h0: Vec<f32> = (0..n)
-        .flat_map(|i| {
-            [&obstacle, &fluid, &d0]
-                .into_iter()
-                .flat_map(move |b| b[i * c0..(i + 1) * c0].iter().copied())
-        })
-        .collect();
-    let mut h = vec![h0];
-    let mut cin = 3 * c0;
-    for (i, &cout) in ch.iter().enumerate().skip(1) {
-        let prev = h.last().expect("h0");
-        let r = relu(prev);
-        let c = conv(&format!("conv{i}"), cin, cout, &x_star, &r, &ff);
-        let d = dense(&format!("dense{i}"), cin, cout, &r);
-        let mut next: Vec<f32> = c.iter().zip(&d).map(|(a, b)| a + b).collect();
-        if cin == cout {
-            next.iter_mut().zip(prev).for_each(|(y, x)| *y += x);
-        }
-        h.push(next);
-        cin = cout;
-    }
-    let (x_new, v_new) = correct_cpu(x, &x_moved, h.last().expect("h3"), cfg.dt);
-    StepTrace {
-        x_star,
-        feat0,
-        ff,
-        bf,
-        h,
-        x_new,
-        v_new,
-    }
 }
 
 /// Backward of one step from `dh3 = ∂L/∂h3 [n, 3]`: adds every parameter's gradient into
