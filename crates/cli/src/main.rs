@@ -1,6 +1,7 @@
 //! `lf`: the command-line face of the engine. Every command prints the adapter it runs on.
 
 mod bench;
+mod chart;
 mod compare;
 mod fixture;
 mod generate;
@@ -59,6 +60,9 @@ enum Command {
     Validate(validate::Args),
     /// Wall seconds per simulated second of our DFSPH and SPlisHSPlasH's on a scene.
     BenchSph(validate::BenchArgs),
+    /// Speed against accuracy of DFSPH settings and networks on one scene, charted
+    /// (chart.json, chart.csv, chart.svg).
+    Chart(chart::Args),
     /// List the adapters wgpu can see.
     Adapters,
 }
@@ -85,6 +89,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => train::eval(adapter, a),
         Command::Validate(a) => validate::run(adapter, a),
         Command::BenchSph(a) => validate::bench(adapter, a),
+        Command::Chart(a) => chart::run(adapter, a),
         Command::Adapters => list_adapters(),
     };
     match result {

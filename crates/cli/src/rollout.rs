@@ -38,6 +38,18 @@ fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
         .collect()
 }
 
+/// Particles beyond each face of the box `lo..hi`: x−, x+, y−, y+, z−, z+.
+fn crossed_faces(x: &[[f32; 3]], lo: [f32; 3], hi: [f32; 3]) -> [usize; 6] {
+    let mut c = [0; 6];
+    for p in x {
+        for a in 0..3 {
+            c[2 * a] += (p[a] < lo[a]) as usize;
+            c[2 * a + 1] += (p[a] > hi[a]) as usize;
+        }
+    }
+    c
+}
+
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let scene = Scene::load(&a.scene).map_err(|e| e.to_string())?;
     let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
@@ -128,7 +140,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     .map_err(|e| e.to_string())?;
     // Stability: particles outside the boundary's bounding box (the container), per frame.
     let (lo, hi) = crate::compare::bounds(&boundary.positions);
-    let mut worst_outside = (0usize, 0u32);
+    let mut worst_outside = (0usize, 0u32, [0usize; 6]);
+    let mut first_outside: Option<(u32, usize)> = None;
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -166,7 +179,10 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             .filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]))
             .count();
         if outside > worst_outside.0 {
-            worst_outside = (outside, frame);
+            worst_outside = (outside, frame, crossed_faces(&fluid.positions, lo, hi));
+        }
+        if outside > 0 && first_outside.is_none() {
+            first_outside = Some((frame, outside));
         }
         out.write_frame(
             FLUID_TOPIC,
@@ -181,9 +197,22 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     bar.finish();
     out.finish().map_err(|e| e.to_string())?;
     match worst_outside {
-        (0, _) => eprintln!("stable: every frame finite, every particle inside the container"),
-        (k, f) => {
-            eprintln!("{k} particles outside the container at frame {f} (the most of any frame)")
+        (0, _, _) => {
+            eprintln!("stable: every frame finite, every particle inside the container")
+        }
+        (k, f, faces) => {
+            let (f0, k0) = first_outside.expect("some frame had particles outside");
+            let sides: Vec<String> = ["x-", "x+", "y-", "y+", "z-", "z+"]
+                .iter()
+                .zip(faces)
+                .filter(|(_, c)| *c > 0)
+                .map(|(s, c)| format!("{c} beyond {s}"))
+                .collect();
+            eprintln!(
+                "{k} particles outside the container at frame {f} (the most of any frame: {}); \
+                 the first left at frame {f0} ({k0})",
+                sides.join(", ")
+            )
         }
     }
     eprintln!("wrote {}", a.out.display());

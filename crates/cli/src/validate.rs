@@ -130,7 +130,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
 // Solvers
 
 /// The CPU or GPU DFSPH behind one interface.
-enum Dfsph<'g> {
+pub(crate) enum Dfsph<'g> {
     Cpu(Box<Solver>),
     Gpu(Box<GpuSolver<'g>>),
     /// The CPU stages with another fluid particle volume ([`VolumeSolver`]).
@@ -140,7 +140,7 @@ enum Dfsph<'g> {
 impl<'g> Dfsph<'g> {
     /// `volume_factor`: the fluid particle volume over (2r)³; anything but 0.8 (the
     /// solver's, `DfsphConfig::volume`) runs [`VolumeSolver`] (CPU only).
-    fn new(
+    pub(crate) fn new(
         gpu: Option<&'g Gpu>,
         cfg: DfsphConfig,
         volume_factor: f32,
@@ -170,7 +170,7 @@ impl<'g> Dfsph<'g> {
         })
     }
 
-    fn step(&mut self) -> Result<StepStats, String> {
+    pub(crate) fn step(&mut self) -> Result<StepStats, String> {
         match self {
             Dfsph::Cpu(s) => Ok(s.step()),
             Dfsph::Gpu(s) => s.step().map_err(|e| e.to_string()),
@@ -178,7 +178,7 @@ impl<'g> Dfsph<'g> {
         }
     }
 
-    fn state(&self) -> (Vec<Vec3>, Vec<Vec3>) {
+    pub(crate) fn state(&self) -> (Vec<Vec3>, Vec<Vec3>) {
         match self {
             Dfsph::Cpu(s) => (s.positions().to_vec(), s.velocities().to_vec()),
             Dfsph::Gpu(s) => (s.positions(), s.velocities()),
@@ -190,7 +190,7 @@ impl<'g> Dfsph<'g> {
 /// Fluid particle volume over (2r)³ in `lf_sph` (`DfsphConfig::volume`, SPlisHSPlasH
 /// 2.4.0's `FluidModel::initMasses`, which made the paper's data): a 2r lattice starts
 /// at 0.8 ρ0 and compacts.
-const PAPER_VOLUME_FACTOR: f32 = 0.8;
+pub(crate) const PAPER_VOLUME_FACTOR: f32 = 0.8;
 
 /// SPlisHSPlasH 2.19 (pysplishsplash) reports `FluidModel::getVolume` = (2r)³ (1.25e-4 m³
 /// at r = 0.025, mass 0.125 kg): its 2r lattice is at ρ0 from the start.
@@ -200,7 +200,7 @@ const SPLISHSPLASH_219_VOLUME_FACTOR: f32 = 1.0;
 /// stages, with the fluid particle volume `factor·(2r)³` instead of 0.8·(2r)³: SPlisHSPlasH
 /// 2.19's convention, for a like-for-like comparison with it. The stages are the
 /// solver's; only this driver loop is a copy.
-struct VolumeSolver {
+pub(crate) struct VolumeSolver {
     cfg: DfsphConfig,
     kernel: CubicKernel,
     volume: f32,
@@ -871,7 +871,7 @@ fn to_arrays(x: &[Vec3]) -> Vec<[f32; 3]> {
 /// Boundary positions, fluid positions, fluid velocities.
 type SceneParticles = (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>);
 
-fn example_particles(scene: &Path) -> Result<SceneParticles, String> {
+pub(crate) fn example_particles(scene: &Path) -> Result<SceneParticles, String> {
     let s = Scene::load(scene).map_err(|e| e.to_string())?;
     if s.has_emitters() {
         return Err(format!(
