@@ -67,7 +67,7 @@ pub struct Args {
     #[arg(long, default_value = "out/chart")]
     out: PathBuf,
     /// Network weight files (safetensors), comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_os_t = [default_model()])]
+    #[arg(long, value_delimiter = ',', default_values_os_t = [crate::fixture::pretrained()])]
     models: Vec<PathBuf>,
     /// CPU DFSPH settings as DT:MAXERR pairs (s, % of ρ0), comma-separated: the paper's
     /// first, then cheaper ones that may fail. maxErrorV stays the paper's 0.1 %.
@@ -76,11 +76,6 @@ pub struct Args {
     /// Also run the GPU DFSPH at the paper's setting on the adapter.
     #[arg(long)]
     gpu: bool,
-}
-
-/// As `lf rollout`: the paper's pretrained weights from the shared fixtures.
-fn default_model() -> PathBuf {
-    workspace_path("../shared/fixtures/dlf/dlf_pretrained.safetensors")
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -876,8 +876,17 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let run_one = |j: &Job| -> Result<(), String> {
         bar.set_message(format!("{} (seed {})", j.name(), j.seed));
         let start = Instant::now();
-        let scene = generate_scene(&gen_cfg, j.seed)
-            .map_err(|e| format!("{} (seed {}): {e}", j.name(), j.seed))?;
+        let scene = match generate_scene(&gen_cfg, j.seed) {
+            Ok(scene) => scene,
+            // An unplaceable draw is one scene's failure: with --keep-going, go on.
+            Err(e) if a.keep_going => {
+                failed_now.lock().expect("no panics").push(j.name());
+                bar.suspend(|| eprintln!("failed: {} (seed {}): {e}", j.name(), j.seed));
+                bar.inc(frames);
+                return Ok(());
+            }
+            Err(e) => return Err(format!("{} (seed {}): {e}", j.name(), j.seed)),
+        };
         check_scene(&scene, a.particles_max)
             .map_err(|e| format!("{} (seed {}): {e}", j.name(), j.seed))?;
         scene

@@ -29,7 +29,7 @@ pub struct Args {
 /// Until the project ships a model of its own, the paper's pretrained weights from the
 /// shared fixtures beside the checkout.
 fn default_model() -> PathBuf {
-    workspace_path("../shared/fixtures/dlf/dlf_pretrained.safetensors")
+    crate::fixture::pretrained()
 }
 
 fn speeds(v: &[[f32; 3]]) -> Vec<f32> {

@@ -393,6 +393,26 @@ fn a_solver_that_does_not_converge_stops_and_keeps_its_frames() {
     assert!(out.join("failed/scene_00001.mcap").exists());
 }
 
+/// A draw that cannot be placed stops the run, or with --keep-going is one failed scene
+/// among the others.
+#[test]
+fn unplaceable_scenes_stop_or_are_skipped() {
+    let s = Scratch::new("crowded");
+    let crowded = ["--bodies", "3,3", "--scale", "0.8,0.8"];
+    let out = s.dir.join("strict");
+    assert_error(
+        &generate(&out, &crowded),
+        &["scene_00000 (seed 0)", "no free place"],
+    );
+    let out = s.dir.join("keep-going");
+    let mut args = crowded.to_vec();
+    args.push("--keep-going");
+    let run = generate(&out, &args);
+    let err = stderr(&run);
+    assert_eq!(err.matches("no free place").count(), 2, "{err}");
+    assert_error(&run, &["2 scenes failed", "scene_00000, scene_00001"]);
+}
+
 /// `--solver gpu` on whatever adapter there is (lavapipe here): the same dataset as the
 /// CPU reference up to rounding. Skipped without an adapter.
 #[test]
