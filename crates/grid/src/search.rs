@@ -1,7 +1,10 @@
 //! The query side (`shaders/grid_query.wgsl`): CSR neighbour lists of query points over a
 //! built [`Grid`], in two passes. `count` + scan give `row_splits`; the total (the last
 //! row split) is read back to size `index`, which is the one readback a search needs;
-//! then `fill` writes the lists. The CPU twin of the whole search is [`crate::neighbors_cpu`].
+//! then `fill` writes the lists. The count pass also keeps each row's first
+//! [`NeighborSearch::row_capacity`] neighbours in a scratch buffer, so `fill` copies those
+//! rows and searches again only the longer ones: one search per query instead of two,
+//! with the same lists. The CPU twin of the whole search is [`crate::neighbors_cpu`].
 //!
 //! Buffer layouts (u32): `row_splits[0..=n_queries]`, an exclusive prefix sum with the
 //! total last; `index[row_splits[i]..row_splits[i + 1]]` are the data-point indices of
@@ -33,7 +36,7 @@ struct QueryParams {
     reach: f32,
     ignore_query_points: u32,
     zero: u32,
-    _pad: u32,
+    row_cap: u32,
 }
 
 /// Where a search stands between its two passes.
@@ -50,6 +53,11 @@ enum Stage {
     Filled,
 }
 
+/// Row capacity of the first search, before any total is known.
+const FIRST_ROW_CAPACITY: u32 = 32;
+/// Bounds of the adaptive row capacity (twice the last mean row, rounded up to 8).
+const ROW_CAPACITY_RANGE: (u32, u32) = (16, 256);
+
 /// The neighbour lists of one (query set, data grid) pair, e.g. fluid→fluid or
 /// boundary→fluid, and the buffers that make them. Reuse it every step: `row_splits` and
 /// `index` grow (×1.5) only when exceeded, so steady-state steps allocate nothing.
@@ -58,6 +66,13 @@ pub struct NeighborSearch {
     total: u32,
     row_splits: GpuBuf<u32>,
     index: GpuBuf<u32>,
+    /// The count pass's first `row_cap` neighbours of each row (stride `row_cap`).
+    scratch: GpuBuf<u32>,
+    /// Row capacity of the search in flight (after the memory limit).
+    row_cap: u32,
+    /// Row capacity for the next search: fixed by `set_row_capacity`, else adaptive.
+    next_row_cap: u32,
+    fixed_row_cap: bool,
     params: wgpu::Buffer,
     staging: wgpu::Buffer,
     scan: Scan,
@@ -72,6 +87,10 @@ impl NeighborSearch {
             total: 0,
             row_splits: gpu.zeros("neighbors row_splits", 1),
             index: gpu.zeros("neighbors index", 1),
+            scratch: gpu.zeros("neighbors scratch", 1),
+            row_cap: 0,
+            next_row_cap: FIRST_ROW_CAPACITY,
+            fixed_row_cap: false,
             params: gpu.uniform("neighbors params", &QueryParams::zeroed()),
             staging: gpu.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("neighbors total"),
@@ -114,6 +133,16 @@ impl NeighborSearch {
             n_queries + 1,
             "neighbors row_splits",
         );
+        // Scratch rows within one storage binding; a row capacity of 0 keeps none.
+        let limit = (gpu.max_binding_bytes() / 4) as usize;
+        self.row_cap = (self.next_row_cap as usize).min(limit / n_queries.max(1)) as u32;
+        let needed = (n_queries * self.row_cap as usize).max(1);
+        if self.scratch.len < needed {
+            let len = needed
+                .max(self.scratch.len + self.scratch.len / 2)
+                .min(limit);
+            self.scratch = gpu.zeros("neighbors scratch", len);
+        }
         let params = QueryParams {
             n_queries: n_queries as u32,
             table_mask: (grid.table_size() - 1) as u32,
@@ -122,7 +151,7 @@ impl NeighborSearch {
             reach: reach_for(radius),
             ignore_query_points: ignore_query_points as u32,
             zero: 0,
-            _pad: 0,
+            row_cap: self.row_cap,
         };
         write_uniform(gpu, &self.params, &params);
         let count = gpu.pipeline(&SHADER, "count");
@@ -222,8 +251,10 @@ impl NeighborSearch {
             &grid.cell_start().buffer,
             &self.row_splits.buffer,
             &self.index.buffer,
+            &self.scratch.buffer,
         ];
-        let (row_splits, index, params) = (&self.row_splits, &self.index, &self.params);
+        let (row_splits, index, scratch, params) =
+            (&self.row_splits, &self.index, &self.scratch, &self.params);
         self.binds.get(&key, || {
             let entries = || {
                 [
@@ -234,6 +265,7 @@ impl NeighborSearch {
                     (4, row_splits.binding()),
                     (5, index.binding()),
                     (6, params.as_entire_binding()),
+                    (7, scratch.binding()),
                 ]
             };
             vec![
@@ -245,6 +277,18 @@ impl NeighborSearch {
 
     pub fn n_queries(&self) -> usize {
         self.n_queries
+    }
+    /// Neighbours per row the next count pass keeps for the fill to copy; longer rows are
+    /// searched a second time. Adapts to twice the last search's mean row (16–256) unless
+    /// set. The lists do not depend on it.
+    pub fn row_capacity(&self) -> u32 {
+        self.next_row_cap
+    }
+    /// Fixes the row capacity (0: every non-empty row is searched twice, the plain
+    /// count-then-fill search).
+    pub fn set_row_capacity(&mut self, cap: u32) {
+        self.next_row_cap = cap;
+        self.fixed_row_cap = true;
     }
     /// Total neighbours of the last search (valid after `read_total`).
     pub fn total(&self) -> u32 {
@@ -314,6 +358,12 @@ pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<()
         };
         s.staging.unmap();
         s.total = total;
+        if !s.fixed_row_cap {
+            let mean = total as f64 / s.n_queries.max(1) as f64;
+            let cap = ((2.0 * mean / 8.0).ceil() as u32 * 8)
+                .clamp(ROW_CAPACITY_RANGE.0, ROW_CAPACITY_RANGE.1);
+            s.next_row_cap = cap;
+        }
         ensure_len(gpu, &mut s.index, total as usize, "neighbors index");
         s.stage = Stage::Sized { queries };
     }

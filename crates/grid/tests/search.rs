@@ -335,3 +335,46 @@ fn misuse_is_an_error_not_a_panic() {
             .is_err()
     );
 }
+
+/// The count pass keeps up to `row_capacity` neighbours per row for the fill to copy and
+/// the fill searches the longer rows again: the lists must not depend on the capacity,
+/// whether every row fits, some do, or none is kept.
+#[test]
+fn lists_do_not_depend_on_the_row_capacity() {
+    let gpu = gpu();
+    let mut rng = Rng::new(11);
+    let pts = fluid_block(&mut rng, [12, 12, 12], [0.0; 3]);
+    let buf = gpu.upload("points", &to_vec4(&pts));
+    let mut grid = Grid::new(gpu);
+    grid.build(gpu, &buf, pts.len(), RADIUS).expect("build");
+    let lists = |cap: Option<u32>| {
+        let mut search = NeighborSearch::new(gpu);
+        if let Some(cap) = cap {
+            search.set_row_capacity(cap);
+        }
+        search
+            .search(gpu, &grid, &buf, pts.len(), true)
+            .expect("search");
+        (search.read_csr(gpu), search.row_capacity())
+    };
+    let (reference, _) = lists(Some(0));
+    assert_same_sets(&reference, &neighbors_cpu(&pts, &pts, RADIUS, true));
+    let longest = (0..reference.rows())
+        .map(|i| reference.neighbors(i).len())
+        .max()
+        .unwrap() as u32;
+    let shortest = (0..reference.rows())
+        .map(|i| reference.neighbors(i).len())
+        .min()
+        .unwrap() as u32;
+    assert!(shortest < longest, "rows of one length test nothing");
+    for cap in [1, shortest, (shortest + longest) / 2, longest, longest + 9] {
+        assert_eq!(lists(Some(cap)).0, reference, "row capacity {cap}");
+        assert_eq!(lists(Some(cap)).1, cap, "a set capacity stays");
+    }
+    // Adaptive: twice the mean row, rounded up to 8, after the first search.
+    let (adaptive, cap) = lists(None);
+    assert_eq!(adaptive, reference, "adaptive row capacity");
+    let mean = reference.index.len() as f64 / pts.len() as f64;
+    assert_eq!(cap, ((2.0 * mean / 8.0).ceil() as u32 * 8).clamp(16, 256));
+}

@@ -1,7 +1,8 @@
 //! Step timings of `GpuSolver` (and `Solver` for reference) on the CConv paper's example
 //! scenes: the 0.5 m and 1 m fluid cubes (1,000 / 8,000 particles) in the 2×4×2 m box
-//! (≈ 38,700 boundary particles). Ignored by default (slow on lavapipe):
-//! `cargo test -p lf-sph --test gpu_timing -- --ignored --nocapture`.
+//! (≈ 38,700 boundary particles), the stages and the neighbour search alone. Ignored by
+//! default (slow on lavapipe); one at a time, so that they do not share the cores:
+//! `cargo test --release -p lf-sph --test gpu_timing -- --ignored --nocapture --test-threads 1`.
 
 use glam::Vec3;
 use lf_gpu::{AdapterChoice, Gpu};
@@ -103,5 +104,62 @@ fn example_scene_stage_times() {
             s.run_stage(st).unwrap();
         }
         eprintln!("{st:?} {:.3} ms", t.elapsed().as_secs_f64() * 1e3 / 10.0);
+    }
+}
+
+/// The neighbour search alone on the example scene's first frame (the cube in mid-air:
+/// no boundary neighbours yet), with the count pass keeping no rows (each row searched
+/// twice, the plain count-then-fill search) and with the adaptive row capacity.
+#[test]
+#[ignore]
+fn example_scene_search_parts() {
+    use lf_grid::{Grid, NeighborSearch, read_totals};
+    let gpu = Gpu::new(&AdapterChoice::resolve(None)).unwrap();
+    let (walls, fluid, _v) = scene("cube_1m.obj");
+    let radius = 4.0 * 0.025; // the cubic spline's support, 4r
+    let vec4 = |p: &[Vec3]| p.iter().map(|p| [p.x, p.y, p.z, 0.0]).collect::<Vec<_>>();
+    let (x, xb) = (
+        gpu.upload("x", &vec4(&fluid)),
+        gpu.upload("xb", &vec4(&walls)),
+    );
+    let n = fluid.len();
+    let mut boundary_grid = Grid::new(&gpu);
+    boundary_grid.build(&gpu, &xb, walls.len(), radius).unwrap();
+    let mut fluid_grid = Grid::new(&gpu);
+    let time = |name: &str, f: &mut dyn FnMut()| {
+        f();
+        gpu.wait();
+        let t = std::time::Instant::now();
+        for _ in 0..40 {
+            f();
+            gpu.wait();
+        }
+        eprintln!("{name}: {:.3} ms", t.elapsed().as_secs_f64() * 1e3 / 40.0);
+    };
+    time("fluid grid build", &mut || {
+        fluid_grid.build(&gpu, &x, n, radius).unwrap()
+    });
+    for (name, cap) in [("row capacity 0", Some(0)), ("adaptive row capacity", None)] {
+        for (grid, fluid_to_fluid) in [(&fluid_grid, true), (&boundary_grid, false)] {
+            let mut lists = NeighborSearch::new(&gpu);
+            if let Some(c) = cap {
+                lists.set_row_capacity(c);
+            }
+            let what = if fluid_to_fluid { "fluid" } else { "boundary" };
+            time(
+                &format!("{what} lists (count, total, fill), {name}"),
+                &mut || {
+                    let mut e = gpu.encoder();
+                    lists
+                        .record_count(&gpu, &mut e, grid, &x, n, fluid_to_fluid)
+                        .unwrap();
+                    gpu.submit(e);
+                    read_totals(&gpu, &mut [&mut lists]).unwrap();
+                    let mut e = gpu.encoder();
+                    lists.record_fill(&gpu, &mut e, grid, &x).unwrap();
+                    gpu.submit(e);
+                },
+            );
+        }
     }
 }

@@ -26,7 +26,8 @@
 //! particle: ≈ 600k particles in 128 MiB).
 //!
 //! Host synchronisation per step: one readback for the neighbour-list totals, one per
-//! solver iteration (the error sum, with the step size). The step size lives on the GPU
+//! solver iteration whose error decides whether the solve goes on (the error sum, with
+//! the step size; pressure iterations below `min_iterations` skip it when h is known). The step size lives on the GPU
 //! (`state`: h, 1/h, h², 1/h²), so the CFL stage needs no readback of its own.
 
 mod reduce;
@@ -878,11 +879,16 @@ impl<'g> GpuSolver<'g> {
         while (!chk || pressure.iterations < cfg.min_iterations)
             && pressure.iterations < cfg.max_iterations
         {
-            let (avg_error, h_device) = iterate(
-                self,
-                &mut enc,
-                &[Stage::PressureAccel, Stage::PressureUpdate, Stage::ErrorSum],
-            )?;
+            let stages = [Stage::PressureAccel, Stage::PressureUpdate, Stage::ErrorSum];
+            // An iteration the loop continues after whatever its error (below
+            // min_iterations) needs no readback when h is known: record it and go on.
+            let next = pressure.iterations + 1;
+            if n > 0 && h_known && next < cfg.min_iterations && next < cfg.max_iterations {
+                self.record(&mut enc, &stages[..2]);
+                pressure.iterations = next;
+                continue;
+            }
+            let (avg_error, h_device) = iterate(self, &mut enc, &stages)?;
             pressure.avg_error = avg_error;
             chk = pressure.avg_error <= pressure.eta;
             pressure.iterations += 1;
