@@ -53,8 +53,9 @@ enum Stage {
     Filled,
 }
 
-/// Row capacity of the first search, before any total is known.
-const FIRST_ROW_CAPACITY: u32 = 32;
+/// Row capacity of the first search, before any total is known: above the mean rows of
+/// the network's radius (about 48 at rest) and of DFSPH's (about 27).
+const FIRST_ROW_CAPACITY: u32 = 64;
 /// Bounds of the adaptive row capacity (twice the last mean row, rounded up to 8).
 const ROW_CAPACITY_RANGE: (u32, u32) = (16, 256);
 

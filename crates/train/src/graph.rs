@@ -137,7 +137,10 @@ struct Step {
 }
 
 impl Step {
-    fn new(gpu: &Gpu, config: &NetworkConfig, n: usize) -> Self {
+    /// A step for `n` particles; `reuse` hands over a previous step's grid, searches and
+    /// geometry, whose buffers are capacities (and whose search remembers its row
+    /// capacity), so a batch of scenes of different sizes does not rebuild them.
+    fn new(gpu: &Gpu, config: &NetworkConfig, n: usize, reuse: Option<Step>) -> Self {
         let ch = &config.layer_channels;
         let x = gpu.zeros("train x", n);
         let v = gpu.zeros("train v", n);
@@ -153,6 +156,15 @@ impl Step {
             h: h.last().expect("layers"),
         };
         let integrator = Integrator::new(gpu, &buffers, n, config.dt, config.gravity);
+        let (grid, ff, bf, geometry) = match reuse {
+            Some(s) => (s.grid, s.ff, s.bf, s.geometry),
+            None => (
+                Grid::new(gpu),
+                NeighborSearch::new(gpu),
+                NeighborSearch::new(gpu),
+                CConvGeometry::new(gpu),
+            ),
+        };
         Self {
             x,
             v,
@@ -160,10 +172,10 @@ impl Step {
             feat0,
             h,
             integrator,
-            grid: Grid::new(gpu),
-            ff: NeighborSearch::new(gpu),
-            bf: NeighborSearch::new(gpu),
-            geometry: CConvGeometry::new(gpu),
+            grid,
+            ff,
+            bf,
+            geometry,
         }
     }
 }
@@ -320,7 +332,8 @@ impl<'g> TrainGraph<'g> {
         }
         let gpu = self.gpu;
         let cfg = &self.config;
-        self.steps = (0..2).map(|_| Step::new(gpu, cfg, n)).collect();
+        let mut old = std::mem::take(&mut self.steps).into_iter();
+        self.steps = (0..2).map(|_| Step::new(gpu, cfg, n, old.next())).collect();
         let c0 = cfg.layer_channels[0];
         self.bufs = Some(GradBufs {
             g: [gpu.zeros("train g1", 3 * n), gpu.zeros("train g2", 3 * n)],

@@ -194,6 +194,13 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
         let mean: Vec<f32> = a.iter().zip(b).map(|(a, b)| 0.5 * a + 0.5 * b).collect();
         assert!(rel_l2(&m, &mean) <= 1e-6);
     }
+    // A sample of another size in between (the graph resizes, keeping its grids and
+    // neighbour searches): the first sample again gives the same bits as a fresh graph.
+    let other = sample(5, 6);
+    assert_ne!(other.n_fluid(), s.n_fluid());
+    graph.accumulate(&boundary, &other, 1.0, true).unwrap();
+    graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    assert_eq!(bits(&graph.read_grads()), bits(&grads), "after a resize");
 }
 
 fn bits(v: &[Vec<f32>]) -> Vec<u32> {
