@@ -34,7 +34,7 @@ pub struct Args {
     /// Also time a block of about this many fluid particles (e.g. 100000 on a GPU).
     #[arg(long)]
     large: Option<usize>,
-    /// Print where one step's time goes (each stage submitted and waited for alone).
+    /// Print where one step's (or, with --train, one sample's) time goes, each stage submitted and waited for alone.
     #[arg(long)]
     profile: bool,
     /// Time the training step instead (`--steps` timed samples after one warm-up).
@@ -189,6 +189,16 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
         "engine: {it_s:.4} iterations/s at batch {BATCH} ({update_ms:.0} ms per iteration for \
          the Adam step and weight update)"
     );
+    if a.profile {
+        graph.set_profiling(true);
+        graph
+            .accumulate(&boundary, &s, 1.0 / BATCH as f32, false)
+            .map_err(|e| e.to_string())?;
+        println!("profile of one training sample (ms):");
+        for (name, ms) in graph.profile() {
+            println!("  {name:<40} {ms:>8.1}");
+        }
+    }
     if let Some(py) = &a.peer_python {
         let peer_ms = peer_train(py, &path, a.steps.max(1))?;
         println!("pytorch+open3d: {peer_ms:.0} ms per training sample (CPU, 2 threads)");

@@ -21,6 +21,57 @@ use lf_sim::{LayerInputs, NetworkConfig, NetworkLayers, SimError, Weights, conv_
 use crate::Sample;
 use crate::chain::{Block, GradOps};
 
+/// Wall times of a sample's phases when profiling ([`TrainGraph::set_profiling`]).
+struct Laps {
+    times: Vec<(&'static str, f64)>,
+    since: std::time::Instant,
+}
+
+/// When profiling, submits `enc` (replacing it with a fresh encoder), waits for the GPU
+/// and records the time since the last lap as `name`.
+fn lap(laps: &mut Option<Laps>, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, name: &'static str) {
+    if let Some(l) = laps {
+        gpu.submit(std::mem::replace(enc, gpu.encoder()));
+        gpu.wait();
+        l.times.push((name, l.since.elapsed().as_secs_f64() * 1e3));
+        l.since = std::time::Instant::now();
+    }
+}
+
+/// Phase names per unrolled step (`[k]`), for the profile.
+const SEARCH: [&str; 2] = [
+    "step 1: integrate + neighbour search",
+    "step 2: integrate + neighbour search",
+];
+const LAYERS: [[&str; 4]; 2] = [
+    [
+        "step 1: layer 0",
+        "step 1: layer 1",
+        "step 1: layer 2",
+        "step 1: layer 3",
+    ],
+    [
+        "step 2: layer 0",
+        "step 2: layer 1",
+        "step 2: layer 2",
+        "step 2: layer 3",
+    ],
+];
+const BACKWARD: [[&str; 4]; 2] = [
+    [
+        "step 1 backward: layer 0",
+        "step 1 backward: layer 1",
+        "step 1 backward: layer 2",
+        "step 1 backward: layer 3",
+    ],
+    [
+        "step 2 backward: layer 0",
+        "step 2 backward: layer 1",
+        "step 2 backward: layer 2",
+        "step 2 backward: layer 3",
+    ],
+];
+
 fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
 }
@@ -224,6 +275,8 @@ pub struct TrainGraph<'g> {
     n: usize,
     steps: Vec<Step>,
     bufs: Option<GradBufs>,
+    laps: Option<Laps>,
+    profile: Vec<(&'static str, f64)>,
 }
 
 impl<'g> TrainGraph<'g> {
@@ -263,6 +316,8 @@ impl<'g> TrainGraph<'g> {
             n: 0,
             steps: Vec::new(),
             bufs: None,
+            laps: None,
+            profile: Vec::new(),
             config,
         }
     }
@@ -287,6 +342,21 @@ impl<'g> TrainGraph<'g> {
             l.dense_bwd
                 .set_weight(gpu, weights.get(&format!("dense{}.weight", i + 1)));
         }
+    }
+
+    /// With `on`, every phase of a sample (each step's search and layers, the loss, each
+    /// layer's backward) is submitted and waited for on its own (slower), and
+    /// [`TrainGraph::profile`] returns their wall times in ms. The results are the same.
+    pub fn set_profiling(&mut self, on: bool) {
+        self.laps = on.then(|| Laps {
+            times: Vec::new(),
+            since: std::time::Instant::now(),
+        });
+    }
+
+    /// Phase names and wall times (ms) of the last sample, when profiling.
+    pub fn profile(&self) -> &[(&'static str, f64)] {
+        &self.profile
     }
 
     /// Number of parameters (the flat gradient's length).
@@ -371,6 +441,10 @@ impl<'g> TrainGraph<'g> {
         }
         self.resize(n);
         let gpu = self.gpu;
+        if let Some(l) = &mut self.laps {
+            l.times.clear();
+            l.since = std::time::Instant::now();
+        }
         {
             let st = &self.steps[0];
             gpu.write(&st.x, &vec4s(&s.x0));
@@ -416,6 +490,7 @@ impl<'g> TrainGraph<'g> {
         gpu.submit(enc);
         self.ops.submitted();
         let (l1, l2) = (bufs.loss[0].read_loss(gpu), bufs.loss[1].read_loss(gpu));
+        lap(&mut self.laps, gpu, &mut gpu.encoder(), "loss");
 
         self.backward(boundary, 1, first)?;
         {
@@ -433,8 +508,12 @@ impl<'g> TrainGraph<'g> {
             );
             gpu.submit(enc);
             self.ops.submitted();
+            lap(&mut self.laps, gpu, &mut gpu.encoder(), "unroll");
         }
         self.backward(boundary, 0, false)?;
+        if let Some(l) = &self.laps {
+            self.profile = l.times.clone();
+        }
         Ok(SampleLoss {
             loss: combine_sample_loss(l1, l2),
             l1,
@@ -473,35 +552,43 @@ impl<'g> TrainGraph<'g> {
         st.ff.record_fill(gpu, &mut enc, &st.grid, &st.x_star)?;
         st.bf
             .record_fill(gpu, &mut enc, &boundary.grid, &st.x_star)?;
+        let gi = GeometryInputs {
+            inp_positions: &st.x_star,
+            out_positions: &st.x_star,
+            n_out: n,
+            row_splits: st.ff.row_splits(),
+            index: st.ff.index(),
+        };
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            let gi = GeometryInputs {
-                inp_positions: &st.x_star,
-                out_positions: &st.x_star,
-                n_out: n,
-                row_splits: st.ff.row_splits(),
-                index: st.ff.index(),
-            };
             st.geometry
                 .record(gpu, &mut pass, self.forward.fluid_options(), &gi);
-            let h: Vec<&GpuBuf<f32>> = st.h.iter().collect();
-            let inputs = LayerInputs {
-                n,
-                x_star: &st.x_star,
-                feat0: &st.feat0,
-                ff_row_splits: st.ff.row_splits(),
-                ff_index: st.ff.index(),
-                ff_geometry: &st.geometry,
-                boundary_positions: &boundary.positions,
-                boundary_normals: &boundary.normals,
-                bf_row_splits: st.bf.row_splits(),
-                bf_index: st.bf.index(),
-                h: &h,
-            };
-            for i in 0..self.forward.count() {
+        }
+        lap(&mut self.laps, gpu, &mut enc, SEARCH[k]);
+        let h: Vec<&GpuBuf<f32>> = st.h.iter().collect();
+        let inputs = LayerInputs {
+            n,
+            x_star: &st.x_star,
+            feat0: &st.feat0,
+            ff_row_splits: st.ff.row_splits(),
+            ff_index: st.ff.index(),
+            ff_geometry: &st.geometry,
+            boundary_positions: &boundary.positions,
+            boundary_normals: &boundary.normals,
+            bf_row_splits: st.bf.row_splits(),
+            bf_index: st.bf.index(),
+            h: &h,
+        };
+        let count = self.forward.count();
+        for i in 0..count {
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
                 self.forward.record(gpu, &mut pass, i, &inputs);
+                if i + 1 == count {
+                    st.integrator.record_correct(&mut pass);
+                }
             }
-            st.integrator.record_correct(&mut pass);
+            lap(&mut self.laps, gpu, &mut enc, LAYERS[k][i.min(3)]);
         }
         gpu.submit(enc);
         Ok(())
@@ -562,11 +649,12 @@ impl<'g> TrainGraph<'g> {
                     accumulate: true,
                 },
             );
-            let [k, b, w, wb] = l.slots;
-            add(ops, &mut enc, k, &l.conv_bwd.grad_kernel);
+            let [kernel, b, w, wb] = l.slots;
+            add(ops, &mut enc, kernel, &l.conv_bwd.grad_kernel);
             add(ops, &mut enc, b, &l.conv_bwd.grad_bias);
             add(ops, &mut enc, w, &l.dense_bwd.grad_weight);
             add(ops, &mut enc, wb, &l.dense_bwd.grad_bias);
+            lap(&mut self.laps, gpu, &mut enc, BACKWARD[k][(i + 1).min(3)]);
         }
         // First layer: h0 = concat(obstacle conv, fluid conv, dense).
         let c0 = self.config.layer_channels[0];
@@ -649,6 +737,7 @@ impl<'g> TrainGraph<'g> {
         );
         add(ops, &mut enc, dslots[0], &db.grad_weight);
         add(ops, &mut enc, dslots[1], &db.grad_bias);
+        lap(&mut self.laps, gpu, &mut enc, BACKWARD[k][0]);
         gpu.submit(enc);
         ops.submitted();
         Ok(())

@@ -201,6 +201,14 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
     graph.accumulate(&boundary, &other, 1.0, true).unwrap();
     graph.accumulate(&boundary, &s, 1.0, true).unwrap();
     assert_eq!(bits(&graph.read_grads()), bits(&grads), "after a resize");
+    // Profiling submits each phase alone: the same bits, and a time per phase (per step
+    // its search and 4 layers; the loss; per step 4 layer backwards; the unroll).
+    graph.set_profiling(true);
+    graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    assert_eq!(bits(&graph.read_grads()), bits(&grads), "profiling");
+    let profile = graph.profile();
+    assert_eq!(profile.len(), 2 * 5 + 1 + 2 * 4 + 1, "{profile:?}");
+    assert!(profile.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0));
 }
 
 fn bits(v: &[Vec<f32>]) -> Vec<u32> {
