@@ -34,7 +34,8 @@ pub struct Args {
     /// Also time a block of about this many fluid particles (e.g. 100000 on a GPU).
     #[arg(long)]
     large: Option<usize>,
-    /// Print where one step's (or, with --train, one sample's) time goes, each stage submitted and waited for alone.
+    /// Print where one step's (with --train, one sample's) time goes, each stage
+    /// submitted and waited for alone.
     #[arg(long)]
     profile: bool,
     /// Time the training step instead (`--steps` timed samples after one warm-up).

@@ -23,54 +23,26 @@ use crate::chain::{Block, GradOps};
 
 /// Wall times of a sample's phases when profiling ([`TrainGraph::set_profiling`]).
 struct Laps {
-    times: Vec<(&'static str, f64)>,
+    times: Vec<(String, f64)>,
     since: std::time::Instant,
 }
 
 /// When profiling, submits `enc` (replacing it with a fresh encoder), waits for the GPU
-/// and records the time since the last lap as `name`.
-fn lap(laps: &mut Option<Laps>, gpu: &Gpu, enc: &mut wgpu::CommandEncoder, name: &'static str) {
+/// and records the time since the last lap under `name()`.
+fn lap(
+    laps: &mut Option<Laps>,
+    gpu: &Gpu,
+    enc: &mut wgpu::CommandEncoder,
+    name: impl FnOnce() -> String,
+) {
     if let Some(l) = laps {
         gpu.submit(std::mem::replace(enc, gpu.encoder()));
         gpu.wait();
-        l.times.push((name, l.since.elapsed().as_secs_f64() * 1e3));
+        l.times
+            .push((name(), l.since.elapsed().as_secs_f64() * 1e3));
         l.since = std::time::Instant::now();
     }
 }
-
-/// Phase names per unrolled step (`[k]`), for the profile.
-const SEARCH: [&str; 2] = [
-    "step 1: integrate + neighbour search",
-    "step 2: integrate + neighbour search",
-];
-const LAYERS: [[&str; 4]; 2] = [
-    [
-        "step 1: layer 0",
-        "step 1: layer 1",
-        "step 1: layer 2",
-        "step 1: layer 3",
-    ],
-    [
-        "step 2: layer 0",
-        "step 2: layer 1",
-        "step 2: layer 2",
-        "step 2: layer 3",
-    ],
-];
-const BACKWARD: [[&str; 4]; 2] = [
-    [
-        "step 1 backward: layer 0",
-        "step 1 backward: layer 1",
-        "step 1 backward: layer 2",
-        "step 1 backward: layer 3",
-    ],
-    [
-        "step 2 backward: layer 0",
-        "step 2 backward: layer 1",
-        "step 2 backward: layer 2",
-        "step 2 backward: layer 3",
-    ],
-];
 
 fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
@@ -276,7 +248,7 @@ pub struct TrainGraph<'g> {
     steps: Vec<Step>,
     bufs: Option<GradBufs>,
     laps: Option<Laps>,
-    profile: Vec<(&'static str, f64)>,
+    profile: Vec<(String, f64)>,
 }
 
 impl<'g> TrainGraph<'g> {
@@ -355,7 +327,7 @@ impl<'g> TrainGraph<'g> {
     }
 
     /// Phase names and wall times (ms) of the last sample, when profiling.
-    pub fn profile(&self) -> &[(&'static str, f64)] {
+    pub fn profile(&self) -> &[(String, f64)] {
         &self.profile
     }
 
@@ -490,7 +462,7 @@ impl<'g> TrainGraph<'g> {
         gpu.submit(enc);
         self.ops.submitted();
         let (l1, l2) = (bufs.loss[0].read_loss(gpu), bufs.loss[1].read_loss(gpu));
-        lap(&mut self.laps, gpu, &mut gpu.encoder(), "loss");
+        lap(&mut self.laps, gpu, &mut gpu.encoder(), || "loss".into());
 
         self.backward(boundary, 1, first)?;
         {
@@ -508,7 +480,7 @@ impl<'g> TrainGraph<'g> {
             );
             gpu.submit(enc);
             self.ops.submitted();
-            lap(&mut self.laps, gpu, &mut gpu.encoder(), "unroll");
+            lap(&mut self.laps, gpu, &mut gpu.encoder(), || "unroll".into());
         }
         self.backward(boundary, 0, false)?;
         if let Some(l) = &self.laps {
@@ -564,7 +536,9 @@ impl<'g> TrainGraph<'g> {
             st.geometry
                 .record(gpu, &mut pass, self.forward.fluid_options(), &gi);
         }
-        lap(&mut self.laps, gpu, &mut enc, SEARCH[k]);
+        lap(&mut self.laps, gpu, &mut enc, || {
+            format!("step {}: integrate + neighbour search", k + 1)
+        });
         let h: Vec<&GpuBuf<f32>> = st.h.iter().collect();
         let inputs = LayerInputs {
             n,
@@ -588,7 +562,9 @@ impl<'g> TrainGraph<'g> {
                     st.integrator.record_correct(&mut pass);
                 }
             }
-            lap(&mut self.laps, gpu, &mut enc, LAYERS[k][i.min(3)]);
+            lap(&mut self.laps, gpu, &mut enc, || {
+                format!("step {}: layer {i}", k + 1)
+            });
         }
         gpu.submit(enc);
         Ok(())
@@ -654,7 +630,9 @@ impl<'g> TrainGraph<'g> {
             add(ops, &mut enc, b, &l.conv_bwd.grad_bias);
             add(ops, &mut enc, w, &l.dense_bwd.grad_weight);
             add(ops, &mut enc, wb, &l.dense_bwd.grad_bias);
-            lap(&mut self.laps, gpu, &mut enc, BACKWARD[k][(i + 1).min(3)]);
+            lap(&mut self.laps, gpu, &mut enc, || {
+                format!("step {} backward: layer {}", k + 1, i + 1)
+            });
         }
         // First layer: h0 = concat(obstacle conv, fluid conv, dense).
         let c0 = self.config.layer_channels[0];
@@ -737,7 +715,9 @@ impl<'g> TrainGraph<'g> {
         );
         add(ops, &mut enc, dslots[0], &db.grad_weight);
         add(ops, &mut enc, dslots[1], &db.grad_bias);
-        lap(&mut self.laps, gpu, &mut enc, BACKWARD[k][0]);
+        lap(&mut self.laps, gpu, &mut enc, || {
+            format!("step {} backward: layer 0", k + 1)
+        });
         gpu.submit(enc);
         ops.submitted();
         Ok(())

@@ -27,8 +27,9 @@
 //!
 //! Host synchronisation per step: one readback for the neighbour-list totals, one per
 //! solver iteration whose error decides whether the solve goes on (the error sum, with
-//! the step size; pressure iterations below `min_iterations` skip it when h is known). The step size lives on the GPU
-//! (`state`: h, 1/h, h², 1/h²), so the CFL stage needs no readback of its own.
+//! the step size; pressure iterations below `min_iterations` skip it when h is known).
+//! The step size lives on the GPU (`state`: h, 1/h, h², 1/h²), so the CFL stage needs no
+//! readback of its own.
 
 mod reduce;
 mod shaders;
