@@ -30,7 +30,6 @@ struct QueryParams {
 @group(0) @binding(6) var<uniform> params: QueryParams;
 @group(0) @binding(7) var<storage, read_write> scratch: array<u32>;
 
-const COUNT_ONLY: u32 = 0u;
 const TO_SCRATCH: u32 = 1u; // the first row_cap neighbours to scratch[base..]
 const TO_INDEX: u32 = 2u;   // every neighbour to index[base..]
 
@@ -40,8 +39,8 @@ fn square(x: f32) -> f32 {
 
 // Visits every cell in [cell_of(q - reach), cell_of(q + reach)] (3 per axis, rarely 4), so
 // every point passing the f32 test is seen; the own-cell check drops hash-collision
-// candidates and keeps a point from being seen twice. One flat loop over the cells: lavapipe
-// runs it faster than three nested ones.
+// candidates and keeps a point from being seen twice. The cells are walked in one flat
+// loop, in the same (z, y, x) order as three nested ones.
 fn search_row(i: u32, mode: u32, base: u32) -> u32 {
     let q = queries[i].xyz;
     let lo = cell_of(q - vec3<f32>(params.reach), params.inv_cell);
