@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
 use lf_train::metrics::{WindowErrors, pool, sequence_distance, window_errors};
-use lf_train::{Trainer, atomic_write, init_weights};
+use lf_train::{Trainer, TrainingNoise, atomic_write, init_weights};
 
 use crate::{CliResult, open_gpu};
 
@@ -62,6 +62,14 @@ pub struct TrainArgs {
     /// mean distance from each ground-truth particle to the nearest predicted one.
     #[arg(long, default_value_t = 50)]
     valid_frames: usize,
+    /// Training noise (Sanchez-Gonzalez et al. 2020): the standard deviation in m of
+    /// Gaussian noise added to each input position, the targets left clean. Default 0
+    /// (the paper), or the checkpoint's when resuming.
+    #[arg(long)]
+    noise_position: Option<f32>,
+    /// The same on each input velocity, in m/s.
+    #[arg(long)]
+    noise_velocity: Option<f32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
@@ -190,6 +198,16 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     if a.batch == 0 {
         return Err("--batch: must be at least 1".into());
     }
+    for (flag, s) in [
+        ("--noise-position", a.noise_position),
+        ("--noise-velocity", a.noise_velocity),
+    ] {
+        if let Some(s) = s
+            && !(s.is_finite() && s >= 0.0)
+        {
+            return Err(format!("{flag}: {s} is not a finite, non-negative deviation").into());
+        }
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -228,6 +246,17 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         }
         trainer.set_schedule_iterations(n);
     }
+    let noise = TrainingNoise {
+        position: a.noise_position.unwrap_or(trainer.noise.position),
+        velocity: a.noise_velocity.unwrap_or(trainer.noise.velocity),
+    };
+    if noise != trainer.noise {
+        eprintln!(
+            "training noise: position σ {} m, velocity σ {} m/s (was {}, {})",
+            noise.position, noise.velocity, trainer.noise.position, trainer.noise.velocity
+        );
+    }
+    trainer.noise = noise;
     let windows: usize = train.iter().map(|s| s.windows()).sum();
     eprintln!(
         "training {} → {} iterations, batch {}, {} scenes / {windows} windows ({} validation scenes), network {}",

@@ -66,7 +66,12 @@ fn dataset(dir: &Path) -> PathBuf {
 }
 
 fn train(data: &Path, out: &Path, iterations: u32) -> Output {
-    lf(&[
+    train_with(data, out, iterations, &[])
+}
+
+fn train_with(data: &Path, out: &Path, iterations: u32, extra: &[&str]) -> Output {
+    let iterations = iterations.to_string();
+    let mut args = vec![
         "train",
         "--data",
         data.to_str().unwrap(),
@@ -75,7 +80,7 @@ fn train(data: &Path, out: &Path, iterations: u32) -> Output {
         "--preset",
         "tiny",
         "--iterations",
-        &iterations.to_string(),
+        &iterations,
         "--batch",
         "2",
         "--seed",
@@ -86,7 +91,9 @@ fn train(data: &Path, out: &Path, iterations: u32) -> Output {
         "3",
         "--valid-stride",
         "4",
-    ])
+    ];
+    args.extend_from_slice(extra);
+    lf(&args)
 }
 
 #[test]
@@ -247,6 +254,39 @@ fn resume_is_exact_and_eval_reports_metrics() {
         "{e}"
     );
     assert_eq!(read(&whole.join("checkpoint.safetensors")), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Training noise: a noisy run differs from a clean one, and resuming it without the
+/// flags keeps the checkpoint's noise and ends with the same bits as an uninterrupted run.
+#[test]
+fn noisy_training_resumes_exactly() {
+    let dir = scratch("noise");
+    let data = dataset(&dir);
+    let noise = ["--noise-position", "0.002", "--noise-velocity", "0.05"];
+    let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
+    ok(train(&data, &clean, 3));
+    ok(train_with(&data, &whole, 3, &noise));
+    ok(train_with(&data, &split, 2, &noise));
+    let resumed = train(&data, &split, 3);
+    assert!(String::from_utf8_lossy(&resumed.stderr).contains("resuming"));
+    ok(resumed);
+    let read = |p: &Path| std::fs::read(p).unwrap();
+    let model = |d: &Path| read(&d.join("model.safetensors"));
+    assert_eq!(model(&whole), model(&split));
+    assert_ne!(model(&whole), model(&clean), "the noise changed nothing");
+
+    let e = error_line(&train_with(
+        &data,
+        &dir.join("bad"),
+        1,
+        &["--noise-velocity=-1"],
+    ));
+    assert!(e.contains("--noise-velocity"), "{e}");
+    assert!(
+        !dir.join("bad").exists(),
+        "a refused run made its directory"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

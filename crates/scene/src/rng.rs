@@ -29,6 +29,14 @@ impl SplitMix64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
+    /// Standard normal (Box–Muller, two uniform draws; the second variate is dropped so
+    /// every call advances the stream by exactly two steps).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.next_f64(); // (0, 1]: ln stays finite
+        let u2 = self.next_f64();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
     /// Uniform in [lo, hi], computed in f64 and rounded once to f32 (the rounding can
     /// reach `hi`).
     pub fn uniform_f32(&mut self, lo: f32, hi: f32) -> f32 {
@@ -53,5 +61,18 @@ mod tests {
         assert_eq!(r.next_u64(), 0x6E78_9E6A_A1B9_65F4);
         let x = SplitMix64::new(7).next_f64();
         assert!((0.0..1.0).contains(&x));
+    }
+
+    #[test]
+    fn normal_has_unit_moments() {
+        let mut r = SplitMix64::new(3);
+        let n = 200_000;
+        let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        // Standard errors: 1/√n ≈ 0.0022 for the mean, √(2/n) ≈ 0.0032 for the variance.
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.015, "variance {var}");
+        assert!(xs.iter().all(|x| x.is_finite()));
     }
 }

@@ -9,6 +9,7 @@ mod graph;
 pub mod graph_cpu;
 mod init;
 pub mod metrics;
+mod noise;
 mod sample;
 mod schedule;
 mod trainer;
@@ -18,6 +19,7 @@ pub use graph::{SampleLoss, SceneBoundary, TrainGraph};
 pub use init::init_weights;
 /// The project's seeded generator (shared with scene sampling).
 pub use lf_scene::rng::SplitMix64;
+pub use noise::TrainingNoise;
 pub use sample::{Sample, SampleGrads};
 pub use schedule::LrSchedule;
 pub use trainer::{IterationStats, TrainError, Trainer, atomic_write};

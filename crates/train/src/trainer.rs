@@ -4,10 +4,12 @@
 //!
 //! A checkpoint is one safetensors file: every parameter by name, `adam.m`, `adam.v`
 //! (flat, `parameter_shapes` order), `checkpoint.state` (u64: iteration, Adam step,
-//! generator state, batch size, seed, and the schedule's length, see
-//! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k) and metadata `lfluids.config` (the network; the one
-//! metadata entry, so the bytes do not depend on a hash map's order). It is written to a
-//! temporary name and renamed, so a kill leaves the previous one intact.
+//! generator state, batch size, seed, the schedule's length (see
+//! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k), and the
+//! training noise's two deviations as f64 bits (absent in older checkpoints: none)) and
+//! metadata `lfluids.config` (the network; the one metadata entry, so the bytes do not
+//! depend on a hash map's order). It is written to a temporary name and renamed, so a
+//! kill leaves the previous one intact.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -17,7 +19,9 @@ use lf_sim::CONFIG_KEY;
 use lf_sim::{NetworkConfig, Weights};
 
 use crate::dataset::{Scene, rotate_y};
-use crate::{Adam, AdamConfig, AdamState, LrSchedule, SceneBoundary, SplitMix64, TrainGraph};
+use crate::{
+    Adam, AdamConfig, AdamState, LrSchedule, SceneBoundary, SplitMix64, TrainGraph, TrainingNoise,
+};
 
 const STATE: &str = "checkpoint.state";
 
@@ -68,6 +72,8 @@ pub struct Trainer<'g> {
     pub seed: u64,
     /// Iterations done.
     pub iteration: u64,
+    /// Input noise per sample ([`TrainingNoise`]); none by default, as the paper.
+    pub noise: TrainingNoise,
     rng: SplitMix64,
 }
 
@@ -146,6 +152,7 @@ impl<'g> Trainer<'g> {
             batch,
             seed,
             iteration,
+            noise: TrainingNoise::default(),
             rng,
         }
     }
@@ -157,7 +164,8 @@ impl<'g> Trainer<'g> {
     }
 
     /// One iteration: `batch` windows drawn uniformly over all scenes' windows, each
-    /// rotated by a random angle about y; the summed gradient; one Adam step.
+    /// rotated by a random angle about y (then noised, when `noise` is on); the summed
+    /// gradient; one Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
         let total: usize = scenes.iter().map(|s| s.windows()).sum();
         if total == 0 {
@@ -178,7 +186,8 @@ impl<'g> Trainer<'g> {
             });
             let scene = scene.expect("pick < total");
             let angle = (self.rng.next_f64() * std::f64::consts::TAU) as f32;
-            let sample = rotate_y(&scene.sample(pick), angle);
+            let mut sample = rotate_y(&scene.sample(pick), angle);
+            self.noise.apply(&mut sample, &mut self.rng);
             let boundary = SceneBoundary::new(
                 self.gpu,
                 &self.weights.config,
@@ -224,13 +233,15 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 6] = [
+        let state: [u64; 8] = [
             self.iteration,
             adam.step,
             self.rng.state(),
             self.batch as u64,
             self.seed,
             self.schedule_iterations,
+            (self.noise.position as f64).to_bits(),
+            (self.noise.velocity as f64).to_bits(),
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -243,7 +254,7 @@ impl<'g> Trainer<'g> {
         views.push(f32s("adam.v", vec![adam.v.len()], &adam.v));
         let sv = safetensors::tensor::TensorView::new(
             safetensors::Dtype::U64,
-            vec![6],
+            vec![state.len()],
             bytemuck::cast_slice(&state),
         )
         .expect("shape matches data");
@@ -273,7 +284,7 @@ impl<'g> Trainer<'g> {
         let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        // `lens`: the accepted lengths (the state has 5 entries in older checkpoints).
+        // `lens`: the accepted lengths (the state has 5 or 6 entries in older checkpoints).
         let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
             let t = st.tensor(name).map_err(|_| {
                 format!(
@@ -301,7 +312,7 @@ impl<'g> Trainer<'g> {
         };
         let (m, v) = (f32s_of("adam.m")?, f32s_of("adam.v")?);
         let s: Vec<u64> =
-            bytemuck::pod_collect_to_vec(tensor(STATE, safetensors::Dtype::U64, &[6, 5])?);
+            bytemuck::pod_collect_to_vec(tensor(STATE, safetensors::Dtype::U64, &[8, 6, 5])?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
             gpu,
@@ -313,6 +324,14 @@ impl<'g> Trainer<'g> {
             SplitMix64::new(s[2]),
         );
         t.set_schedule_iterations(s.get(5).copied().unwrap_or(LrSchedule::PAPER_ITERATIONS));
+        let sigma = |k: usize| s.get(k).map_or(0.0, |&b| f64::from_bits(b) as f32);
+        t.noise = TrainingNoise {
+            position: sigma(6),
+            velocity: sigma(7),
+        };
+        t.noise
+            .validate()
+            .map_err(|e| format!("{}: tensor `{STATE}`: {e}", path.display()))?;
         Ok(t)
     }
 }
