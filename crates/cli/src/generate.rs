@@ -127,7 +127,7 @@ pub struct Args {
     /// means the solve has broken down).
     #[arg(long, default_value_t = 20)]
     max_unconverged_steps: u32,
-    /// Scenes simulated at once (each on one thread with the CPU solver).
+    /// Scenes simulated at once (the CPU solver splits the cores between them).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
     /// After a scene fails, go on with the next one (and exit 1 at the end) instead of
@@ -731,16 +731,22 @@ impl GroundTruth for GpuGroundTruth<'_> {
     }
 }
 
-/// The solver `--solver` names; `gpu` is the adapter opened for `--solver gpu`.
+/// The solver `--solver` names; `gpu` is the adapter opened for `--solver gpu`. The CPU
+/// solver gets `threads` (the same bits on any count).
 fn make_solver<'g>(
     gpu: Option<&'g Gpu>,
     cfg: DfsphConfig,
     boundary: Vec<Vec3>,
     x: Vec<Vec3>,
     v: Vec<Vec3>,
+    threads: usize,
 ) -> Result<Box<dyn GroundTruth + 'g>, String> {
     Ok(match gpu {
-        None => Box::new(CpuSolver(Solver::new(cfg, boundary, x, v))),
+        None => {
+            let mut s = Solver::new(cfg, boundary, x, v);
+            s.set_threads(threads);
+            Box::new(CpuSolver(s))
+        }
         Some(g) => Box::new(GpuGroundTruth(
             GpuSolver::new(g, cfg, &boundary, &x, &v).map_err(|e| e.to_string())?,
             g,
@@ -1036,6 +1042,8 @@ fn simulate(
         solver_boundary,
         v3(&fluid.positions),
         v3(&fluid.velocities),
+        // --jobs scenes at once share the cores.
+        (lf_sph::par::default_threads() / a.jobs).max(1),
     )?;
     let source = DatasetSource {
         format: "lfluids-generate".into(),

@@ -261,7 +261,8 @@ impl VolumeSolver {
             error,
         } = self;
         let (rho0, h) = (cfg.density0, cfg.time_step);
-        let nb = find_neighborhoods(x, &boundary.positions, grid, kernel.radius);
+        let threads = lf_sph::par::default_threads();
+        let nb = find_neighborhoods(x, &boundary.positions, grid, kernel.radius, threads);
         let p = Particles {
             kernel,
             volume: *volume,
@@ -269,6 +270,7 @@ impl VolumeSolver {
             xb: &boundary.positions,
             vb: &boundary.volumes,
             nb: &nb,
+            threads,
         };
         compute_densities(&p, rho0, density);
         compute_dfsph_factor(&p, factor);
@@ -840,7 +842,14 @@ impl DensityProbe {
     }
 
     fn mean(&self, x: &[Vec3]) -> f64 {
-        let nb = find_neighborhoods(x, &self.boundary.positions, &self.grid, self.kernel.radius);
+        let threads = lf_sph::par::default_threads();
+        let nb = find_neighborhoods(
+            x,
+            &self.boundary.positions,
+            &self.grid,
+            self.kernel.radius,
+            threads,
+        );
         let p = Particles {
             kernel: &self.kernel,
             volume: self.volume,
@@ -848,6 +857,7 @@ impl DensityProbe {
             xb: &self.boundary.positions,
             vb: &self.boundary.volumes,
             nb: &nb,
+            threads,
         };
         let mut rho = vec![0.0; x.len()];
         compute_densities(&p, self.density0, &mut rho);
@@ -1122,7 +1132,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
         let secs = t0.elapsed().as_secs_f64() / a.seconds;
         let name = match (kind, g) {
             (SolverKind::Gpu, Some(g)) => format!("gpu on {}", g.describe()),
-            _ => "cpu (1 thread)".to_string(),
+            _ => format!("cpu ({} threads)", lf_sph::par::default_threads()),
         };
         println!(
             "ours {name}: {secs:.2} s per simulated s ({:.1} ms/step; {})",

@@ -12,6 +12,7 @@ use glam::Vec3;
 
 use crate::kernel::CubicKernel;
 use crate::neighbors::Neighborhoods;
+use crate::par::par_rows;
 
 /// SPlisHSPlasH's `m_eps` in `TimeStepDFSPH`.
 pub const EPS: f32 = 1.0e-5;
@@ -32,6 +33,8 @@ pub struct Particles<'a> {
     /// Akinci boundary volumes `V_b`.
     pub vb: &'a [f32],
     pub nb: &'a Neighborhoods,
+    /// Threads for the per-particle loops (the results do not depend on it).
+    pub threads: usize,
 }
 
 impl Particles<'_> {
@@ -47,7 +50,7 @@ impl Particles<'_> {
 /// `ρ_i = ρ0 (V W(0) + Σ_f V W_ij + Σ_b V_b W_ib)`.
 pub fn compute_densities(p: &Particles, density0: f32, density: &mut [f32]) {
     let k = p.kernel;
-    for (i, rho) in density.iter_mut().enumerate() {
+    par_rows(p.threads, density, |i, rho| {
         let xi = p.x[i];
         let mut d = p.volume * k.w_zero();
         for &j in p.nb.fluid.neighbors(i) {
@@ -57,13 +60,13 @@ pub fn compute_densities(p: &Particles, density0: f32, density: &mut [f32]) {
             d += p.vb[b as usize] * k.w(xi - p.xb[b as usize]);
         }
         *rho = d * density0;
-    }
+    });
 }
 
 /// `α_i = 1/(Σ_f |V∇W_ij|² + |Σ_f V∇W_ij + Σ_b V_b∇W_ib|²)`, 0 if the sum is ≤ [`EPS`].
 pub fn compute_dfsph_factor(p: &Particles, factor: &mut [f32]) {
     let k = p.kernel;
-    for (i, f) in factor.iter_mut().enumerate() {
+    par_rows(p.threads, factor, |i, f| {
         let xi = p.x[i];
         let mut sum_grad_p_k = 0.0f32;
         let mut grad_p_i = Vec3::ZERO;
@@ -82,7 +85,7 @@ pub fn compute_dfsph_factor(p: &Particles, factor: &mut [f32]) {
         } else {
             0.0
         };
-    }
+    });
 }
 
 /// `V Σ_f (v_i − v_j)·∇W_ij + Σ_b V_b v_i·∇W_ib` (boundary at rest).
@@ -104,9 +107,9 @@ fn velocity_divergence(p: &Particles, v: &[Vec3], i: usize) -> f32 {
 
 /// Divergence source: `densityAdv_i = Dρ_i/Dt / ρ0` (stored unclamped).
 pub fn compute_density_change(p: &Particles, v: &[Vec3], density_adv: &mut [f32]) {
-    for (i, d) in density_adv.iter_mut().enumerate() {
-        *d = velocity_divergence(p, v, i);
-    }
+    par_rows(p.threads, density_adv, |i, d| {
+        *d = velocity_divergence(p, v, i)
+    });
 }
 
 /// Pressure source: `densityAdv_i = ρ_i/ρ0 + h·(Dρ_i/Dt)/ρ0`.
@@ -118,16 +121,16 @@ pub fn compute_density_adv(
     h: f32,
     density_adv: &mut [f32],
 ) {
-    for (i, d) in density_adv.iter_mut().enumerate() {
+    par_rows(p.threads, density_adv, |i, d| {
         *d = density[i] / density0 + h * velocity_divergence(p, v, i);
-    }
+    });
 }
 
 /// `a_i = Σ_f (p̃_i + p̃_j)(−V∇W_ij) + Σ_b p̃_i (−V_b∇W_ib)`, terms with
 /// `|p̃_i + p̃_j| ≤ EPS` (fluid) or `|p̃_i| ≤ EPS` (all boundary terms) skipped.
 pub fn compute_pressure_accel(p: &Particles, p_rho2: &[f32], accel: &mut [Vec3]) {
     let k = p.kernel;
-    for (i, ai) in accel.iter_mut().enumerate() {
+    par_rows(p.threads, accel, |i, ai| {
         let xi = p.x[i];
         let p_i = p_rho2[i];
         let mut a = Vec3::ZERO;
@@ -148,7 +151,7 @@ pub fn compute_pressure_accel(p: &Particles, p_rho2: &[f32], accel: &mut [Vec3])
             }
         }
         *ai = a;
-    }
+    });
 }
 
 /// `(A p)_i / h^s = V Σ_f (a_i − a_j)·∇W_ij + Σ_b V_b a_i·∇W_ib` (unscaled).
@@ -215,8 +218,10 @@ pub fn divergence_solve_update(
     p_rho2_v: &mut [f32],
     error: &mut [f32],
 ) {
+    // The neighbour sums on all threads (parked in `error`), then the Jacobi step.
+    par_rows(p.threads, error, |i, e| *e = compute_aij_pj(p, accel, i));
     for i in 0..p.len() {
-        let aij_pj = compute_aij_pj(p, accel, i) * h;
+        let aij_pj = error[i] * h;
         let s_i = -density_adv[i];
         let mut residuum = jacobi_update(&mut p_rho2_v[i], s_i, aij_pj, factor[i]);
         if p.nb.count(i) < MIN_NEIGHBORS_DIVERGENCE {
@@ -291,8 +296,9 @@ pub fn pressure_solve_update(
     p_rho2: &mut [f32],
     error: &mut [f32],
 ) {
+    par_rows(p.threads, error, |i, e| *e = compute_aij_pj(p, accel, i));
     for i in 0..p.len() {
-        let aij_pj = compute_aij_pj(p, accel, i) * (h * h);
+        let aij_pj = error[i] * (h * h);
         let s_i = 1.0 - density_adv[i];
         let residuum = jacobi_update(&mut p_rho2[i], s_i, aij_pj, factor[i]);
         error[i] = -(density0 * residuum);
@@ -381,7 +387,7 @@ pub fn surface_tension_becker2007(
     let diameter2 = diameter * diameter;
     let w_diameter = k.w_scalar(diameter);
     let mass = p.volume * density0;
-    for (i, ai) in accel.iter_mut().enumerate() {
+    par_rows(p.threads, accel, |i, ai| {
         let xi = p.x[i];
         for &j in p.nb.fluid.neighbors(i) {
             let xixj = xi - p.x[j as usize];
@@ -404,7 +410,7 @@ pub fn surface_tension_becker2007(
                 *ai += (-surface_tension_boundary / mass * density0 * p.vb[b] * xixj) * w;
             }
         }
-    }
+    });
 }
 
 /// Standard viscosity (`Viscosity_Standard.cpp`, SPlisHSPlasH's "Standard" method),
@@ -427,7 +433,7 @@ pub fn viscosity_standard(
     let d = VISCOSITY_D;
     let eps = 0.01 * (k.radius * k.radius);
     let mass = p.volume * density0;
-    for (i, ai) in accel.iter_mut().enumerate() {
+    par_rows(p.threads, accel, |i, ai| {
         let (xi, vi) = (p.x[i], v[i]);
         for &j in p.nb.fluid.neighbors(i) {
             let j = j as usize;
@@ -445,7 +451,7 @@ pub fn viscosity_standard(
                 *ai += s * k.grad_w(xixj);
             }
         }
-    }
+    });
 }
 
 /// The dimension factor of [`viscosity_standard`] (10 in 3D, 8 in 2D).
@@ -467,7 +473,7 @@ pub fn xsph(
     let k = p.kernel;
     let inv_h = 1.0 / h;
     let mass = p.volume * density0;
-    for (i, ai) in accel.iter_mut().enumerate() {
+    par_rows(p.threads, accel, |i, ai| {
         let (xi, vi) = (p.x[i], v[i]);
         for &j in p.nb.fluid.neighbors(i) {
             let j = j as usize;
@@ -481,7 +487,7 @@ pub fn xsph(
                 *ai -= (s * (vi - Vec3::ZERO)) * k.w(xi - p.xb[b]);
             }
         }
-    }
+    });
 }
 
 /// `v += h·a`.
@@ -543,7 +549,7 @@ mod tests {
         let x: Vec<Vec3> = (0..125)
             .map(|i| Vec3::new((i % 5) as f32, (i / 5 % 5) as f32, (i / 25) as f32) * 0.05)
             .collect();
-        let nb = find_neighborhoods(&x, &[], &UniformGrid::new(&[], 0.1), 0.1);
+        let nb = find_neighborhoods(&x, &[], &UniformGrid::new(&[], 0.1), 0.1, 1);
         (x, nb)
     }
 
@@ -558,6 +564,7 @@ mod tests {
             xb: &[],
             vb: &[],
             nb: &nb,
+            threads: 2,
         };
         let mut a = vec![Vec3::ZERO; x.len()];
         surface_tension_becker2007(&p, 1000.0, 0.025, 0.1, 0.0, &mut a);
@@ -578,6 +585,7 @@ mod tests {
             xb: &[],
             vb: &[],
             nb: &nb,
+            threads: 2,
         };
         let rho = vec![1000.0; x.len()];
         let mut a = vec![Vec3::ZERO; x.len()];

@@ -32,6 +32,7 @@ pub mod dfsph;
 pub mod gpu;
 pub mod kernel;
 pub mod neighbors;
+pub mod par;
 pub mod solver;
 
 pub use boundary::{StaticBoundary, boundary_volumes, box_lattice, sample_boundary};

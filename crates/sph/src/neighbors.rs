@@ -11,6 +11,8 @@ use std::collections::HashMap;
 use glam::Vec3;
 pub use lf_grid::Csr;
 
+use crate::par::par_ranges;
+
 /// Points bucketed into cubic cells of edge `cell`.
 pub struct UniformGrid {
     inv_cell: f32,
@@ -40,46 +42,71 @@ impl UniformGrid {
         radius: f32,
         exclude_self: bool,
     ) -> Csr {
+        self.search_threads(points, queries, radius, exclude_self, 1)
+    }
+
+    /// [`Self::search`] with the queries split over `threads` (the same lists).
+    pub fn search_threads(
+        &self,
+        points: &[Vec3],
+        queries: &[Vec3],
+        radius: f32,
+        exclude_self: bool,
+        threads: usize,
+    ) -> Csr {
         assert!(
             radius * self.inv_cell <= 1.0 + 1e-6,
             "radius exceeds the cell"
         );
         let r2 = radius * radius;
-        let mut csr = Csr {
-            row_splits: Vec::with_capacity(queries.len() + 1),
-            index: Vec::new(),
-        };
-        csr.row_splits.push(0);
-        let mut row: Vec<u32> = Vec::with_capacity(64);
-        for (i, &q) in queries.iter().enumerate() {
-            row.clear();
-            let c = cell_of(q, self.inv_cell);
-            for dz in -1..=1 {
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
-                            continue;
-                        };
-                        for &j in list {
-                            if exclude_self && j as usize == i {
+        let parts = par_ranges(threads, queries.len(), |range| {
+            let mut counts = Vec::with_capacity(range.len());
+            let mut index = Vec::new();
+            let mut row: Vec<u32> = Vec::with_capacity(64);
+            for i in range {
+                let q = queries[i];
+                row.clear();
+                let c = cell_of(q, self.inv_cell);
+                for dz in -1..=1 {
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
+                            else {
                                 continue;
-                            }
-                            if dist2(points[j as usize], q) <= r2 {
-                                row.push(j);
+                            };
+                            for &j in list {
+                                if exclude_self && j as usize == i {
+                                    continue;
+                                }
+                                if dist2(points[j as usize], q) <= r2 {
+                                    row.push(j);
+                                }
                             }
                         }
                     }
                 }
+                row.sort_unstable();
+                index.extend_from_slice(&row);
+                counts.push(row.len() as u32);
             }
-            row.sort_unstable();
-            csr.index.extend_from_slice(&row);
-            csr.row_splits.push(csr.index.len() as u32);
+            (counts, index)
+        });
+        let mut csr = Csr {
+            row_splits: Vec::with_capacity(queries.len() + 1),
+            index: Vec::with_capacity(parts.iter().map(|p| p.1.len()).sum()),
+        };
+        csr.row_splits.push(0);
+        for (counts, index) in parts {
+            for c in counts {
+                let last = *csr.row_splits.last().expect("starts with 0");
+                csr.row_splits.push(last + c);
+            }
+            csr.index.extend_from_slice(&index);
         }
         csr
     }
 }
 
-/// Squared distance in `lf_grid`'s order: `(dx² + dy²) + dz²`.
 pub fn dist2(a: Vec3, b: Vec3) -> f32 {
     let d = a - b;
     (d.x * d.x + d.y * d.y) + d.z * d.z
@@ -107,17 +134,18 @@ impl Neighborhoods {
     }
 }
 
-/// Fluid→fluid and fluid→boundary lists within `radius`.
+/// Fluid→fluid and fluid→boundary lists within `radius`, the queries on `threads`.
 pub fn find_neighborhoods(
     fluid: &[Vec3],
     boundary: &[Vec3],
     boundary_grid: &UniformGrid,
     radius: f32,
+    threads: usize,
 ) -> Neighborhoods {
     let fluid_grid = UniformGrid::new(fluid, radius);
     Neighborhoods {
-        fluid: fluid_grid.search(fluid, fluid, radius, true),
-        boundary: boundary_grid.search(boundary, fluid, radius, false),
+        fluid: fluid_grid.search_threads(fluid, fluid, radius, true, threads),
+        boundary: boundary_grid.search_threads(boundary, fluid, radius, false, threads),
     }
 }
 
@@ -134,10 +162,11 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (s >> 40) as f32 / (1u64 << 24) as f32
         };
-        let pts: Vec<Vec3> = (0..800)
+        // More points and queries than a loop keeps on one thread.
+        let pts: Vec<Vec3> = (0..2500)
             .map(|_| Vec3::new(rnd(), rnd(), rnd()) * 0.5 - 0.1)
             .collect();
-        let qs: Vec<Vec3> = (0..300)
+        let qs: Vec<Vec3> = (0..1500)
             .map(|_| Vec3::new(rnd(), rnd(), rnd()) * 0.5 - 0.1)
             .collect();
         let r = 0.1;
@@ -146,6 +175,11 @@ mod tests {
         let got = grid.search(&pts, &qs, r, false);
         assert_eq!(got, lf_grid::neighbors_cpu(&arr(&pts), &arr(&qs), r, false));
         let own = grid.search(&pts, &pts, r, true);
+        // Split over threads: the same lists.
+        for threads in [2, 3] {
+            assert_eq!(grid.search_threads(&pts, &qs, r, false, threads), got);
+            assert_eq!(grid.search_threads(&pts, &pts, r, true, threads), own);
+        }
         let brute = lf_grid::neighbors_cpu(&arr(&pts), &arr(&pts), r, true);
         assert_eq!(
             own, brute,

@@ -171,6 +171,7 @@ pub struct Solver {
     time: f32,
     time_step: f32,
     steps: u64,
+    threads: usize,
 }
 
 impl Solver {
@@ -193,7 +194,14 @@ impl Solver {
             neighborhoods: Neighborhoods::default(),
             time: 0.0,
             steps: 0,
+            threads: crate::par::default_threads(),
         }
+    }
+
+    /// Threads for the neighbour search and the per-particle loops (default: all the
+    /// machine offers). The results are the same bits for any count.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
     }
 
     pub fn positions(&self) -> &[Vec3] {
@@ -251,6 +259,7 @@ impl Solver {
             &self.boundary.positions,
             &self.boundary.grid,
             self.kernel.radius,
+            self.threads,
         );
         let p = Particles {
             kernel: &self.kernel,
@@ -259,6 +268,7 @@ impl Solver {
             xb: &self.boundary.positions,
             vb: &self.boundary.volumes,
             nb: &self.neighborhoods,
+            threads: self.threads,
         };
 
         compute_densities(&p, rho0, &mut f.density);

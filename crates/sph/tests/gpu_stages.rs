@@ -225,6 +225,7 @@ impl Bench {
             xb: &self.scene.boundary,
             vb: &vb,
             nb: &nb,
+            threads: 2,
         };
         let mut want = f.clone();
         cpu(&p, &mut want);
@@ -249,6 +250,7 @@ fn neighbour_lists_and_boundary_volumes() {
         &s.boundary,
         &UniformGrid::new(&s.boundary, kernel.radius),
         kernel.radius,
+        1,
     );
     let sorted = |c: &Csr| {
         (0..c.rows())
