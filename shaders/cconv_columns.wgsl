@@ -1,4 +1,4 @@
-// CConv "columns" fill (spec §5.4 step 1), one output point × one group of 4 input
+// CConv "columns" fill (spec §5.4 step 1), one output point × one group of GW input
 // channels per invocation. The invocation zeroes its slice of the column, then walks the
 // point's CSR neighbours in order and accumulates Col_i[s_k·C_in + c] += w_k·(f_j[c]·a_ij).
 // Every column entry has exactly one writer, summed in the reference order (neighbours,
@@ -8,11 +8,13 @@
 //!include index
 //!include cconv_interp
 
+const GW: u32 = 4u; // channels per invocation (the host's private-column variants set it)
+
 struct Params {
     row0: u32,        // first output point of this chunk
     rows: u32,        // output points in this chunk
     cin: u32,
-    n_groups: u32,    // ceil(cin / 4)
+    n_groups: u32,    // ceil(cin / GW)
     feat_stride: u32,
     feat_offset: u32,
     col_len: u32,     // L = K_d·K_h·K_w·C_in
@@ -30,14 +32,23 @@ struct Params {
 @group(0) @binding(2) var<storage, read> inp_feat: array<f32>;
 @group(0) @binding(3) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(4) var<storage, read> nbr_index: array<u32>;
-//COL_BEGIN scalar column access (any C_in); the vec4 variant (C_in % 4 == 0) replaces it
+//COL_BEGIN scalar column access (any C_in); the private-column variants replace it
 @group(0) @binding(5) var<storage, read_write> columns: array<f32>;
+var<private> f: vec4<f32>; // this neighbour's f_j[c]·a_ij, channels c0 + e
+fn feat_load(fb: u32, nc: u32, relu: bool, imp: f32) {
+    f = vec4<f32>(0.0);
+    for (var e = 0u; e < nc; e++) {
+        var v = inp_feat[fb + e];
+        if (relu) { v = max(v, 0.0); }
+        f[e] = v * imp;
+    }
+}
 fn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {
     for (var s = 0u; s < kk; s++) {
         for (var e = 0u; e < nc; e++) { columns[cbase + s * cin + e] = 0.0; }
     }
 }
-fn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32, f: vec4<f32>) {
+fn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32) {
     let ci = cbase + s * cin;
     for (var e = 0u; e < nc; e++) { columns[ci + e] = columns[ci + e] + w * f[e]; }
 }
@@ -52,8 +63,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let g = id % P.n_groups;
     if (i >= P.rows) { return; }
     let gi = P.row0 + i;
-    let c0 = g * 4u;
-    let nc = min(4u, P.cin - c0);
+    let c0 = g * GW;
+    let nc = min(GW, P.cin - c0);
     let cin = P.cin;
     let kk = P.kw * P.kh * P.kd;
     let cbase = i * P.col_len + c0;
@@ -73,16 +84,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         psum = psum + imp;
 
         // f_j[c]·imp for this invocation's channels.
-        var f = vec4<f32>(0.0);
-        let fb = j * P.feat_stride + P.feat_offset + c0;
-        for (var e = 0u; e < nc; e++) {
-            var v = inp_feat[fb + e];
-            if (relu) { v = max(v, 0.0); }
-            f[e] = v * imp;
-        }
+        feat_load(j * P.feat_stride + P.feat_offset + c0, nc, relu, imp);
 
         if (P.interp == 2u) {
-            col_add(cbase, nearest_cell(u, kx), cin, nc, 1.0, f);
+            col_add(cbase, nearest_cell(u, kx), cin, nc, 1.0);
             continue;
         }
         let border = P.interp == 1u;
@@ -90,7 +95,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var k = 0u; k < 8u; k++) {
             let c = trilinear_corner(t, k, border, kx);
             // Coincident clamped corners are accumulated separately, as in the op.
-            col_add(cbase, c.s, cin, nc, c.w, f);
+            col_add(cbase, c.s, cin, nc, c.w);
         }
     }
 

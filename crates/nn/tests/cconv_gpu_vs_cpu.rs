@@ -102,6 +102,9 @@ fn non_cubic_kernels_and_odd_channels() {
         ([5, 3, 4], 1, 3),
         ([1, 4, 2], 7, 4),
         ([3, 4, 2], 8, 17),
+        // The private-column fills: 4 channels per invocation (C_in 12), and 8 (C_in 16).
+        ([4, 4, 4], 12, 5),
+        ([4, 4, 4], 16, 6),
     ] {
         for interpolation in [
             Interpolation::Linear,

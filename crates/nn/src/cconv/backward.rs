@@ -26,7 +26,7 @@ use super::CConvOptions;
 use super::backward_cpu::transposed_kernel;
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
-use super::gpu::{COLUMNS_CAP_BYTES, FillParams, GROUP, columns_shader};
+use super::gpu::{COLUMNS_CAP_BYTES, FillParams, columns_shader};
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, Rows};
@@ -135,10 +135,7 @@ fn transposed_opts(o: &CConvOptions) -> CConvOptions {
 }
 
 fn fill_pipeline(gpu: &Gpu, o: &CConvOptions) -> wgpu::ComputePipeline {
-    gpu.pipeline(
-        &columns_shader(o.in_channels.is_multiple_of(4) && o.cells() <= 64),
-        "main",
-    )
+    gpu.pipeline(&columns_shader(o), "main")
 }
 
 impl CConvBackward {
@@ -175,7 +172,7 @@ impl CConvBackward {
             psi_unused: gpu.zeros("cconv.bwd.psi", 1),
             chunk_rows: ((cap / (4 * l as u64)) as usize).max(1),
             pipes: [
-                // The forward's own fill variant (private vec4 columns where C_in % 4 == 0:
+                // The forward's own fill variant (private columns where C_in % 4 == 0:
                 // the same sums, about 2× faster on lavapipe than the scalar one).
                 fill_pipeline(gpu, &opts),
                 fill_pipeline(gpu, &ot),
@@ -338,7 +335,6 @@ impl CConvBackward {
         // grad_kernel: column fill then the running sums, chunk by chunk.
         // Window, alignment and ReLU as the forward; no ψ write.
         let fill_flags = window | (o.align_corners as u32) << 1 | (inp.relu as u32) << 3;
-        let n_groups = cin.div_ceil(4);
         for (c, &row0) in chunks.iter().enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let fp = FillParams::for_chunk(o, &fv, row0, rows, fill_flags);
@@ -360,7 +356,7 @@ impl CConvBackward {
                     self.psi_unused.binding(),
                 ],
             );
-            dispatch(&mut pass, p_fill, b, (rows * n_groups) as u32);
+            dispatch(&mut pass, p_fill, b, rows as u32 * fp.n_groups);
             let chunk = KernelGradChunk {
                 columns: &self.columns,
                 g_scaled: &self.g_scaled,
@@ -424,7 +420,7 @@ impl CConvBackward {
                         self.psi_unused.binding(),
                     ],
                 );
-                dispatch(&mut pass, p_fill_t, b, (rows * cout.div_ceil(GROUP)) as u32);
+                dispatch(&mut pass, p_fill_t, b, rows as u32 * fp.n_groups);
                 let r = Rows {
                     a: MatView {
                         buf: &self.columns_t,

@@ -17,40 +17,90 @@ const COLUMNS: Shader = lf_gpu::shader!("cconv_columns");
 /// Upper bound for one chunk's columns buffer, so memory stays bounded on any adapter.
 pub const COLUMNS_CAP_BYTES: u64 = 64 << 20;
 
-/// Channels per column-fill invocation (the shader's group size).
-pub(crate) const GROUP: usize = 4;
-
-/// Column access when C_in % 4 == 0 and the kernel has ≤ 64 cells: the invocation sums its
-/// 4-channel slice of the column in private memory (one vec4 per cell, same per-channel
-/// arithmetic and order) and writes it out once; lavapipe's scattered storage-buffer
-/// read-modify-writes measured about 2× slower.
-const COL_VEC4: &str = "
-@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;
-var<private> col: array<vec4<f32>, 64>;
-fn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {
-    for (var s = 0u; s < kk; s++) { col[s] = vec4<f32>(0.0); }
+/// Channels per column-fill invocation for `o`: 8 where the private-column variant fits
+/// two vec4 groups, else 4.
+pub(crate) fn fill_channels(o: &CConvOptions) -> usize {
+    if private_columns(o) && o.in_channels.is_multiple_of(8) {
+        8
+    } else {
+        4
+    }
 }
-fn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32, f: vec4<f32>) { col[s] = col[s] + w * f; }
-fn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {
-    for (var s = 0u; s < kk; s++) { columns[(cbase + s * cin) >> 2u] = col[s]; }
-}
-";
 
-pub(crate) fn columns_shader(vec4: bool) -> Shader {
+/// The private-column fill applies: C_in % 4 == 0 and a kernel of at most 64 cells.
+fn private_columns(o: &CConvOptions) -> bool {
+    o.in_channels.is_multiple_of(4) && o.cells() <= 64
+}
+
+/// Column access of the private-column variants, `w` vec4 groups (4·w channels) per
+/// invocation: the invocation sums its slice of the column in private memory (one vec4
+/// per cell and group, the same per-channel arithmetic and order as the scalar template)
+/// and writes it out once. On lavapipe the scattered storage read-modify-writes of the
+/// scalar template measured about 2× slower than one group, and two groups take another
+/// 8–9 % off conv1 (535 against 588 ms, `bench_conv1`): the neighbour's geometry and
+/// weights are shared by twice the channels. Four groups were slower again (615 ms).
+fn private_columns_block(w: usize) -> String {
+    use std::fmt::Write;
+    let mut s =
+        String::from("@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;\n");
+    for q in 0..w {
+        let _ = writeln!(
+            s,
+            "var<private> col{q}: array<vec4<f32>, 64>;\nvar<private> f{q}: vec4<f32>;"
+        );
+    }
+    s.push_str("fn feat_load(fb: u32, nc: u32, relu: bool, imp: f32) {\n    for (var e = 0u; e < 4u; e++) {\n");
+    for q in 0..w {
+        let _ = writeln!(
+            s,
+            "        var v{q} = inp_feat[fb + {}u + e];\n        if (relu) {{ v{q} = max(v{q}, 0.0); }}\n        f{q}[e] = v{q} * imp;",
+            4 * q
+        );
+    }
+    s.push_str("    }\n}\nfn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
+    for q in 0..w {
+        let _ = writeln!(s, "        col{q}[s] = vec4<f32>(0.0);");
+    }
+    s.push_str("    }\n}\nfn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32) {\n");
+    for q in 0..w {
+        let _ = writeln!(s, "    col{q}[s] = col{q}[s] + w * f{q};");
+    }
+    s.push_str("}\nfn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
+    for q in 0..w {
+        let _ = writeln!(
+            s,
+            "        columns[(cbase + s * cin + {}u) >> 2u] = col{q}[s];",
+            4 * q
+        );
+    }
+    s.push_str("    }\n}\n");
+    s
+}
+
+/// The column-fill shader for `o`: the scalar template, or a private-column variant of
+/// [`fill_channels`] channels.
+pub(crate) fn columns_shader(o: &CConvOptions) -> Shader {
     use std::sync::OnceLock;
-    static VEC4: OnceLock<Shader> = OnceLock::new();
-    if !vec4 {
+    static VARIANTS: [OnceLock<Shader>; 2] = [OnceLock::new(), OnceLock::new()];
+    if !private_columns(o) {
         return COLUMNS;
     }
-    *VEC4.get_or_init(|| {
-        let mut src = COLUMNS.source.to_string();
+    let gw = fill_channels(o);
+    *VARIANTS[gw / 4 - 1].get_or_init(|| {
+        let mut src = COLUMNS
+            .source
+            .replace("const GW: u32 = 4u;", &format!("const GW: u32 = {gw}u;"));
         let (b, e) = (
             src.find("//COL_BEGIN").unwrap(),
             src.find("//COL_END").unwrap(),
         );
-        src.replace_range(b..e, COL_VEC4);
+        src.replace_range(b..e, &private_columns_block(gw / 4));
         Shader {
-            name: "cconv_columns_vec4",
+            name: if gw == 8 {
+                "cconv_columns_private8"
+            } else {
+                "cconv_columns_private4"
+            },
             source: Box::leak(src.into_boxed_str()),
         }
     })
@@ -106,7 +156,7 @@ impl FillParams {
             row0: row0 as u32,
             rows: rows as u32,
             cin: cin as u32,
-            n_groups: cin.div_ceil(GROUP) as u32,
+            n_groups: cin.div_ceil(fill_channels(opts)) as u32,
             feat_stride: fv.stride,
             feat_offset: fv.offset,
             col_len: opts.column_len() as u32,
@@ -175,11 +225,7 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        // The private-column variant holds one column slice (≤ 64 cells) per invocation.
-        let fill = gpu.pipeline(
-            &columns_shader(opts.in_channels.is_multiple_of(4) && opts.cells() <= 64),
-            "main",
-        );
+        let fill = gpu.pipeline(&columns_shader(&opts), "main");
         Self {
             gemm,
             fill,
@@ -282,7 +328,6 @@ impl CConvLayer {
             | (o.align_corners as u32) << 1
             | (o.normalize as u32) << 2
             | (epi.relu_a as u32) << 3;
-        let n_groups = cin.div_ceil(GROUP);
         let gemm_epi = GemmEpilogue {
             relu_a: false,
             ..*epi
@@ -307,7 +352,7 @@ impl CConvLayer {
                     psi.binding(),
                 ],
             );
-            dispatch(pass, &self.fill, bind, (rows * n_groups) as u32);
+            dispatch(pass, &self.fill, bind, rows as u32 * params.n_groups);
             let r = Rows {
                 a: MatView {
                     buf: columns,
