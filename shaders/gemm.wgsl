@@ -3,7 +3,10 @@
 // Barrier-free register tiling for software adapters (lavapipe runs invocations as SIMD
 // lanes and pays heavily for barriers): each invocation owns TM rows × TNV·4 columns.
 // The column tile comes from the workgroup id, so B and bias loads are uniform across
-// lanes (one scalar load, broadcast); lanes differ only in their A rows.
+// lanes; lanes differ only in their A rows. B is read as texels (vec4 i of the padded B at
+// texel (i % 1024, i / 1024)): lavapipe (Mesa 22.3) loads a storage buffer lane by lane
+// even at a uniform offset, and B's loads, one per TM FMAs, bound the kernel on hosts
+// where that loop is slow (see gemm.rs).
 // No split-K: each output is one sequential sum over ascending t, like the reference.
 
 const TM: u32 = 4u;
@@ -34,7 +37,8 @@ struct Params {
 fn load_a4(i: u32) -> vec4<f32> { return vec4<f32>(a[i], a[i + 1u], a[i + 2u], a[i + 3u]); }
 fn load_a1(i: u32) -> f32 { return a[i]; }
 //A_END
-@group(0) @binding(2) var<storage, read> b: array<vec4<f32>>;
+@group(0) @binding(2) var b_tex: texture_2d<f32>;
+fn load_b(i: u32) -> vec4<f32> { return textureLoad(b_tex, vec2<u32>(i & 1023u, i >> 10u), 0); }
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;
@@ -68,7 +72,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
         for (var u = 0u; u < 4u; u++) {
             let brow = (t + u) * P.nv4 + bcol;
             var bv: array<vec4<f32>, TNV>;
-            for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
+            for (var v = 0u; v < TNV; v++) { bv[v] = load_b(brow + v); }
             for (var r = 0u; r < TM; r++) {
                 for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av[r][u] * bv[v]; }
             }
@@ -77,7 +81,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     for (; t < P.k; t++) {
         let brow = t * P.nv4 + bcol;
         var bv: array<vec4<f32>, TNV>;
-        for (var v = 0u; v < TNV; v++) { bv[v] = b[brow + v]; }
+        for (var v = 0u; v < TNV; v++) { bv[v] = load_b(brow + v); }
         for (var r = 0u; r < TM; r++) {
             let av = max(load_a1(abase[r] + t), lo);
             for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }

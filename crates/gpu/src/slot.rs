@@ -6,8 +6,12 @@ use bytemuck::Pod;
 
 use crate::Gpu;
 
-/// A bound buffer range: what a bind group depends on.
-type BindKey = (wgpu::Buffer, u64, Option<wgpu::BufferSize>);
+/// A bound buffer range or texture view: what a bind group depends on.
+#[derive(PartialEq)]
+enum BindKey {
+    Buffer(wgpu::Buffer, u64, Option<wgpu::BufferSize>),
+    View(wgpu::TextureView),
+}
 
 pub struct ParamSlot<P: Pod + PartialEq> {
     uniform: wgpu::Buffer,
@@ -34,7 +38,7 @@ impl<P: Pod + PartialEq> ParamSlot<P> {
     }
 
     /// The bind group of `pipeline` with the uniform at binding 0 and `resources` (whole
-    /// or offset buffer bindings) at bindings 1, 2, ...
+    /// or offset buffer bindings, texture views) at bindings 1, 2, ...
     pub fn bind(
         &mut self,
         gpu: &Gpu,
@@ -44,8 +48,11 @@ impl<P: Pod + PartialEq> ParamSlot<P> {
         let key: Vec<BindKey> = resources
             .iter()
             .map(|r| match r {
-                wgpu::BindingResource::Buffer(b) => (b.buffer.clone(), b.offset, b.size),
-                _ => panic!("ParamSlot binds storage buffers only"),
+                wgpu::BindingResource::Buffer(b) => {
+                    BindKey::Buffer(b.buffer.clone(), b.offset, b.size)
+                }
+                wgpu::BindingResource::TextureView(v) => BindKey::View((*v).clone()),
+                _ => panic!("ParamSlot binds buffers and texture views only"),
             })
             .collect();
         // Bind groups of automatic layouts belong to their pipeline.

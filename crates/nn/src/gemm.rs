@@ -49,7 +49,7 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
         for v in cols.clone() {
             let _ = writeln!(
                 s,
-                "        let b{u}_{v} = b[(t + {u}u) * P.nv4 + bcol + {v}u];"
+                "        let b{u}_{v} = load_b((t + {u}u) * P.nv4 + bcol + {v}u);"
             );
         }
         for r in rows.clone() {
@@ -60,7 +60,7 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
     }
     s.push_str("    }\n    for (; t < P.k; t++) {\n");
     for v in cols.clone() {
-        let _ = writeln!(s, "        let b{v} = b[t * P.nv4 + bcol + {v}u];");
+        let _ = writeln!(s, "        let b{v} = load_b(t * P.nv4 + bcol + {v}u);");
     }
     for r in rows.clone() {
         let _ = writeln!(s, "        let a{r} = max(load_a1(ab{r} + t), lo);");
@@ -201,13 +201,84 @@ struct Params {
     _pad: u32,
 }
 
+/// Texels per row of the register kernels' B texture (`gemm.wgsl`'s `load_b`).
+const B_TEXTURE_WIDTH: u32 = 1024;
+
+/// The padded B as the kernel reads it: a storage buffer for the workgroup-tiled kernel,
+/// vec4 texels in rows of [`B_TEXTURE_WIDTH`] for the register kernels. On lavapipe a
+/// storage-buffer load loops over the SIMD lanes even at a lane-uniform offset; a texel
+/// fetch does not. Measured on a 2-core AMD EPYC host (`bench_conv1`, conv1's
+/// 2,730 × 6,144 × 64): 2.26–2.82 GFLOP/s with B in a storage buffer, where the rate
+/// grew with the FMAs per B load (8×8 tiles 2.3, 4×8 1.6, 2×8 1.0).
+enum BOperand {
+    Buffer(GpuBuf<f32>),
+    Texture(wgpu::Texture),
+}
+
+impl BOperand {
+    fn new(gpu: &Gpu, variant: GemmVariant, bp: &[f32]) -> Self {
+        if variant.tiled {
+            return BOperand::Buffer(gpu.upload("gemm.b", bp));
+        }
+        let texels = (bp.len() / 4) as u32;
+        let height = texels.div_ceil(B_TEXTURE_WIDTH).max(1);
+        let limit = gpu.device.limits().max_texture_dimension_2d;
+        assert!(
+            height <= limit,
+            "GEMM B of {} floats exceeds the device's texture limit ({limit} rows of {B_TEXTURE_WIDTH} texels)",
+            bp.len()
+        );
+        let texture = gpu.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("gemm.b"),
+            size: wgpu::Extent3d {
+                width: B_TEXTURE_WIDTH,
+                height,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Rgba32Float,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        let b = BOperand::Texture(texture);
+        b.write(gpu, bp);
+        b
+    }
+
+    fn write(&self, gpu: &Gpu, bp: &[f32]) {
+        match self {
+            BOperand::Buffer(buf) => gpu.write(buf, bp),
+            BOperand::Texture(texture) => {
+                // Whole texel rows: the tail past B is zeros and never read.
+                let size = texture.size();
+                let mut rows = vec![0.0f32; (4 * size.width * size.height) as usize];
+                rows[..bp.len()].copy_from_slice(bp);
+                gpu.queue.write_texture(
+                    texture.as_image_copy(),
+                    bytemuck::cast_slice(&rows),
+                    wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(16 * size.width),
+                        rows_per_image: Some(size.height),
+                    },
+                    size,
+                );
+            }
+        }
+    }
+}
+
 /// A GEMM with a fixed `B [k, n]` and `bias [n]`, uploaded once.
 pub struct Gemm {
     pub k: usize,
     pub n: usize,
     variant: GemmVariant,
     nv4: usize,
-    b: GpuBuf<f32>,
+    b: BOperand,
+    /// The B texture's view (register kernels; bind groups key on it).
+    b_view: Option<wgpu::TextureView>,
     bias: GpuBuf<f32>,
     dummy: GpuBuf<f32>,
     /// Scalar-A and vec4-A pipelines; the latter when A's rows are 4-aligned.
@@ -255,12 +326,18 @@ impl Gemm {
         biasp[..n].copy_from_slice(bias);
         let pipeline = gpu.pipeline(&variant.shader(false), "main");
         let pipeline_a4 = gpu.pipeline(&variant.shader(true), "main");
+        let b = BOperand::new(gpu, variant, &bp);
+        let b_view = match &b {
+            BOperand::Texture(t) => Some(t.create_view(&Default::default())),
+            BOperand::Buffer(_) => None,
+        };
         Self {
             k,
             n,
             variant,
             nv4: np / 4,
-            b: gpu.upload("gemm.b", &bp),
+            b,
+            b_view,
             bias: gpu.upload("gemm.bias", &biasp),
             dummy: gpu.zeros("gemm.dummy", 4),
             pipeline,
@@ -285,7 +362,7 @@ impl Gemm {
         }
         let mut biasp = vec![0.0f32; np];
         biasp[..n].copy_from_slice(bias);
-        gpu.write(&self.b, &bp);
+        self.b.write(gpu, &bp);
         gpu.write(&self.bias, &biasp);
     }
 
@@ -385,6 +462,11 @@ impl Gemm {
         } else {
             &self.pipeline
         };
+        let b = match (&self.b, &self.b_view) {
+            (BOperand::Buffer(buf), _) => buf.binding(),
+            (BOperand::Texture(_), Some(view)) => wgpu::BindingResource::TextureView(view),
+            (BOperand::Texture(_), None) => unreachable!("a B texture has its view"),
+        };
         let s = &mut self.slots[slot];
         s.set(gpu, params);
         let bind = s.bind(
@@ -392,7 +474,7 @@ impl Gemm {
             pipeline,
             &[
                 r.a.buf.binding(),
-                self.b.binding(),
+                b,
                 self.bias.binding(),
                 r.out.buf.binding(),
                 res.buf.binding(),
