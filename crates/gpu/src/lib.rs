@@ -7,11 +7,13 @@ mod buffer;
 mod context;
 mod shader;
 mod slot;
+mod texels;
 
 pub use buffer::GpuBuf;
 pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch, list_adapters};
 pub use shader::{Shader, preprocess};
 pub use slot::ParamSlot;
+pub use texels::{TEXEL_ROW, TexelRows};
 pub use wgpu;
 
 /// Threads per workgroup of every 1-D kernel; shaders declare the same number.

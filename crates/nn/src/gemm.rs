@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, wgpu};
 
 use crate::MatView;
 
@@ -108,11 +108,15 @@ impl GemmVariant {
 
     /// The tile for an adapter and output width `n`: 8 rows × up to 32 columns per
     /// invocation, every index unrolled into named registers. Measured on lavapipe for the
-    /// conv1 shape (`cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`):
-    /// 8×32 20.6 GFLOP/s, 8×16 18.3, 10×32 19.6, 16×16 18.1, 8×64 15.8, 4×32 16.0. B and
-    /// bias loads are uniform across lanes (the column tile comes from the workgroup id),
-    /// so only A rows are gathered. Real GPUs take the tiled kernel, whose loads coalesce;
-    /// it is tested on lavapipe but has not been timed on a GPU (none was available).
+    /// conv1 shape (`cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`), B
+    /// in a storage buffer, on an earlier session's host: 8×32 20.6 GFLOP/s, 8×16 18.3,
+    /// 10×32 19.6, 16×16 18.1, 8×64 15.8, 4×32 16.0. With B as texels, on a 2-core AMD
+    /// EPYC host (2026-12-18): 8×32 5.9, 4×32 6.8, 4×64 8.5 (best of a noisy run), 2×64
+    /// 7.7, 8×16 5.5 (8×32 with B in a storage buffer: 2.3 there). The tile is kept at
+    /// 8×32 until it is measured on both kinds of host. B and bias loads are uniform
+    /// across lanes (the column tile comes from the workgroup id), so only A rows are
+    /// gathered. Real GPUs take the tiled kernel, whose loads coalesce; it is tested on
+    /// lavapipe but has not been timed on a GPU (none was available).
     pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
         if gpu.is_software() {
             Self::registers(8, n.div_ceil(4).clamp(1, 8) as u32)
@@ -201,18 +205,16 @@ struct Params {
     _pad: u32,
 }
 
-/// Texels per row of the register kernels' B texture (`gemm.wgsl`'s `load_b`).
-const B_TEXTURE_WIDTH: u32 = 1024;
-
 /// The padded B as the kernel reads it: a storage buffer for the workgroup-tiled kernel,
-/// vec4 texels in rows of [`B_TEXTURE_WIDTH`] for the register kernels. On lavapipe a
-/// storage-buffer load loops over the SIMD lanes even at a lane-uniform offset; a texel
-/// fetch does not. Measured on a 2-core AMD EPYC host (`bench_conv1`, conv1's
-/// 2,730 × 6,144 × 64): 2.26–2.82 GFLOP/s with B in a storage buffer, where the rate
-/// grew with the FMAs per B load (8×8 tiles 2.3, 4×8 1.6, 2×8 1.0).
+/// vec4 texels ([`TexelRows`]) for the register kernels. On lavapipe a storage-buffer
+/// load loops over the SIMD lanes even at a lane-uniform offset; a texel fetch does not.
+/// Measured on a 2-core AMD EPYC host (`bench_conv1`, conv1's 2,730 × 6,144 × 64):
+/// 2.26–2.82 GFLOP/s with B in a storage buffer, where the rate grew with the FMAs per B
+/// load (tiles of 8, 4 and 2 rows × 32 columns: 2.3, 1.6 and 1.0), and 5.9–7.6 GFLOP/s
+/// with B as texels (8 × 32), the same bits.
 enum BOperand {
     Buffer(GpuBuf<f32>),
-    Texture(wgpu::Texture),
+    Texels(TexelRows),
 }
 
 impl BOperand {
@@ -220,52 +222,22 @@ impl BOperand {
         if variant.tiled {
             return BOperand::Buffer(gpu.upload("gemm.b", bp));
         }
-        let texels = (bp.len() / 4) as u32;
-        let height = texels.div_ceil(B_TEXTURE_WIDTH).max(1);
-        let limit = gpu.device.limits().max_texture_dimension_2d;
-        assert!(
-            height <= limit,
-            "GEMM B of {} floats exceeds the device's texture limit ({limit} rows of {B_TEXTURE_WIDTH} texels)",
-            bp.len()
-        );
-        let texture = gpu.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("gemm.b"),
-            size: wgpu::Extent3d {
-                width: B_TEXTURE_WIDTH,
-                height,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        let b = BOperand::Texture(texture);
+        let b = TexelRows::new(gpu, "gemm.b", bp.len() / 4);
         b.write(gpu, bp);
-        b
+        BOperand::Texels(b)
     }
 
     fn write(&self, gpu: &Gpu, bp: &[f32]) {
         match self {
             BOperand::Buffer(buf) => gpu.write(buf, bp),
-            BOperand::Texture(texture) => {
-                // Whole texel rows: the tail past B is zeros and never read.
-                let size = texture.size();
-                let mut rows = vec![0.0f32; (4 * size.width * size.height) as usize];
-                rows[..bp.len()].copy_from_slice(bp);
-                gpu.queue.write_texture(
-                    texture.as_image_copy(),
-                    bytemuck::cast_slice(&rows),
-                    wgpu::TexelCopyBufferLayout {
-                        offset: 0,
-                        bytes_per_row: Some(16 * size.width),
-                        rows_per_image: Some(size.height),
-                    },
-                    size,
-                );
-            }
+            BOperand::Texels(t) => t.write(gpu, bp),
+        }
+    }
+
+    fn binding(&self) -> wgpu::BindingResource<'_> {
+        match self {
+            BOperand::Buffer(buf) => buf.binding(),
+            BOperand::Texels(t) => wgpu::BindingResource::TextureView(t.view()),
         }
     }
 }
@@ -277,8 +249,6 @@ pub struct Gemm {
     variant: GemmVariant,
     nv4: usize,
     b: BOperand,
-    /// The B texture's view (register kernels; bind groups key on it).
-    b_view: Option<wgpu::TextureView>,
     bias: GpuBuf<f32>,
     dummy: GpuBuf<f32>,
     /// Scalar-A and vec4-A pipelines; the latter when A's rows are 4-aligned.
@@ -327,17 +297,12 @@ impl Gemm {
         let pipeline = gpu.pipeline(&variant.shader(false), "main");
         let pipeline_a4 = gpu.pipeline(&variant.shader(true), "main");
         let b = BOperand::new(gpu, variant, &bp);
-        let b_view = match &b {
-            BOperand::Texture(t) => Some(t.create_view(&Default::default())),
-            BOperand::Buffer(_) => None,
-        };
         Self {
             k,
             n,
             variant,
             nv4: np / 4,
             b,
-            b_view,
             bias: gpu.upload("gemm.bias", &biasp),
             dummy: gpu.zeros("gemm.dummy", 4),
             pipeline,
@@ -462,11 +427,7 @@ impl Gemm {
         } else {
             &self.pipeline
         };
-        let b = match (&self.b, &self.b_view) {
-            (BOperand::Buffer(buf), _) => buf.binding(),
-            (BOperand::Texture(_), Some(view)) => wgpu::BindingResource::TextureView(view),
-            (BOperand::Texture(_), None) => unreachable!("a B texture has its view"),
-        };
+        let b = self.b.binding();
         let s = &mut self.slots[slot];
         s.set(gpu, params);
         let bind = s.bind(

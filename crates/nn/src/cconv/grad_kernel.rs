@@ -7,14 +7,19 @@ use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, wgpu};
 
 const TEMPLATE: Shader = lf_gpu::shader!("cconv_backward_kernel");
 
-/// G' read as vec4 rows (C_out % 4 == 0): one uniform 16-byte load per 4 channels.
+/// G' read as vec4 rows (C_out % 4 == 0), as texels of a [`TexelRows`] copy: one
+/// lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel on
+/// lavapipe, as B's did the forward GEMM's (`gemm.rs`).
 const G_VEC4: &str = "
-@group(0) @binding(2) var<storage, read> g_scaled: array<vec4<f32>>;
-fn load_g(i: u32, v: u32) -> vec4<f32> { return g_scaled[i * P.gv4 + min(v, P.gv4 - 1u)]; }
+@group(0) @binding(2) var g_tex: texture_2d<f32>;
+fn load_g(i: u32, v: u32) -> vec4<f32> {
+    let t = i * P.gv4 + min(v, P.gv4 - 1u);
+    return textureLoad(g_tex, vec2<u32>(t & 1023u, t >> 10u), 0);
+}
 ";
 
 /// Register tile of one invocation: `tm` kernel rows (`t = base + lane + 64·r`) ×
@@ -197,6 +202,8 @@ pub struct KernelGrad {
     tile: KernelGradTile,
     pipelines: [wgpu::ComputePipeline; 2],
     slots: Vec<ParamSlot<Params>>,
+    /// G' as texels for the vec4 pipeline, each chunk's rows packed before its dispatch.
+    g_texels: TexelRows,
 }
 
 impl KernelGrad {
@@ -210,6 +217,7 @@ impl KernelGrad {
                 gpu.pipeline(&tile.shader(true), "main"),
             ],
             slots: Vec::new(),
+            g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
         }
     }
 
@@ -249,16 +257,23 @@ impl KernelGrad {
                 .push(ParamSlot::new(gpu, "cconv.bwd.kernel", params));
         }
         let pipeline = &self.pipelines[g_vec4 as usize];
+        let g = if g_vec4 {
+            let gv4 = cout / 4;
+            let label = "cconv.bwd.g_texels";
+            self.g_texels.ensure(gpu, label, c.g_scaled.len / 4);
+            let (first, count) = (c.row0 * gv4, c.rows * gv4);
+            self.g_texels
+                .record_pack(gpu, pass, slot, c.g_scaled, first, count);
+            wgpu::BindingResource::TextureView(self.g_texels.view())
+        } else {
+            c.g_scaled.binding()
+        };
         let s = &mut self.slots[slot];
         s.set(gpu, params);
         let bind = s.bind(
             gpu,
             pipeline,
-            &[
-                c.columns.binding(),
-                c.g_scaled.binding(),
-                c.grad_kernel.binding(),
-            ],
+            &[c.columns.binding(), g, c.grad_kernel.binding()],
         );
         let groups = col_tiles * l.div_ceil(64 * t.tm as usize) as u32;
         let (x, y) = if groups <= 65535 {
