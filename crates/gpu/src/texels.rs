@@ -41,6 +41,12 @@ impl TexelRows {
         }
     }
 
+    /// Whether the device's textures can hold `rows` rows
+    /// (`TEXEL_ROW · max_texture_dimension_2d`).
+    pub fn fits(gpu: &Gpu, rows: usize) -> bool {
+        rows as u64 <= TEXEL_ROW as u64 * gpu.device.limits().max_texture_dimension_2d as u64
+    }
+
     /// Rows the texture holds.
     pub fn capacity(&self) -> usize {
         let s = self.texture.size();

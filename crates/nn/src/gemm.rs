@@ -219,6 +219,8 @@ enum BOperand {
 
 impl BOperand {
     fn new(gpu: &Gpu, variant: GemmVariant, bp: &[f32]) -> Self {
+        // (B past the texture limit, 4·1024·8192 floats, also exceeds the 128 MiB storage
+        // binding every kernel is held to.)
         if variant.tiled {
             return BOperand::Buffer(gpu.upload("gemm.b", bp));
         }

@@ -2,10 +2,10 @@
 //! non-cubic kernels, C_in not a multiple of 4, chunking, determinism.
 mod common;
 
-use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_gpu_path, run_layer};
+use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_gpu_path, run_layer, vec4};
 use lf_nn::{
-    CConvLayer, CConvOptions, ConvPath, CoordinateMapping, GemmVariant, Interpolation, Window,
-    cconv_forward_cpu,
+    CConvInputs, CConvLayer, CConvOptions, ConvPath, CoordinateMapping, GemmEpilogue, GemmVariant,
+    Interpolation, MatView, Window, cconv_forward_cpu,
 };
 
 /// Random points in a box a few radii wide, half of the outputs on input points.
@@ -200,5 +200,53 @@ fn tiled_gemm_layer_matches_cpu() {
         layer.set_path(ConvPath::Columns);
         let e = rel_err(&run_layer(&gpu, &mut layer, &c), &cpu(&c));
         assert!(e <= 1e-5, "C_in {cin} C_out {cout}: rel err {e}");
+    }
+}
+
+/// The private-column fill reads 4-aligned features as texels (`lf_gpu::TexelRows`) and
+/// others from the storage buffer: both give the same bits. One float of padding makes
+/// the buffer's length odd, which forces the storage-buffer fill on the same rows.
+#[test]
+fn texel_and_storage_features_give_the_same_bits() {
+    let gpu = gpu();
+    let mut rng = Rng(11);
+    for cin in [12, 16] {
+        let c = case(&mut rng, base(cin, 8, [4, 4, 4]), 300, 257);
+        let run = |pad: usize| {
+            let mut feat = c.inp_feat.clone();
+            feat.extend(std::iter::repeat_n(0.0, pad));
+            let inp_pos = gpu.upload("inp_pos", &vec4(&c.inp_pos));
+            let out_pos = gpu.upload("out_pos", &vec4(&c.out_pos));
+            let feat = gpu.upload("feat", &feat);
+            let rs = gpu.upload("row_splits", &c.csr.row_splits);
+            let idx = gpu.upload("index", &c.csr.index);
+            let out = gpu.zeros::<f32>("out", c.out_pos.len() * 8);
+            let inputs = CConvInputs {
+                geometry: None,
+                inp_positions: &inp_pos,
+                inp_features: MatView::full(&feat, cin),
+                out_positions: &out_pos,
+                n_out: c.out_pos.len(),
+                row_splits: &rs,
+                index: &idx,
+            };
+            let mut layer = CConvLayer::new(&gpu, c.opts.clone(), &c.kernel, &c.bias);
+            layer.set_path(ConvPath::Columns);
+            let mut enc = gpu.encoder();
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                let epi = GemmEpilogue {
+                    relu_a: true,
+                    ..Default::default()
+                };
+                layer.record(&gpu, &mut pass, &inputs, MatView::full(&out, 8), &epi);
+            }
+            gpu.submit(enc);
+            gpu.read(&out)
+        };
+        let (texels, storage) = (run(0), run(1));
+        assert!(storage.iter().any(|v| *v != 0.0), "a vacuous output");
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&texels), bits(&storage), "C_in {cin}");
     }
 }

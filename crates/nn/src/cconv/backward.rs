@@ -19,14 +19,14 @@
 //! CPU twins: [`super::backward_cpu`].
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 use lf_grid::CsrTranspose;
 
 use super::CConvOptions;
 use super::backward_cpu::transposed_kernel;
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
-use super::gpu::{COLUMNS_CAP_BYTES, FillParams, columns_shader};
+use super::gpu::{COLUMNS_CAP_BYTES, FillParams, columns_shader, texel_features};
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, Rows};
@@ -117,6 +117,11 @@ pub struct CConvBackward {
     psi_unused: GpuBuf<f32>,
     chunk_rows: usize,
     pipes: [wgpu::ComputePipeline; 6],
+    /// The refill and the transposed fill reading their features as texels
+    /// ([`texel_features`]), and the texel copies of the features and of G'.
+    fill_texels: [wgpu::ComputePipeline; 2],
+    feat_texels: TexelRows,
+    g_texels: TexelRows,
     kernel_grad: KernelGrad,
     scale_slot: ParamSlot<ScaleParams>,
     bias_slots: [ParamSlot<BiasParams>; 2],
@@ -134,8 +139,8 @@ fn transposed_opts(o: &CConvOptions) -> CConvOptions {
     }
 }
 
-fn fill_pipeline(gpu: &Gpu, o: &CConvOptions) -> wgpu::ComputePipeline {
-    gpu.pipeline(&columns_shader(o), "main")
+fn fill_pipeline(gpu: &Gpu, o: &CConvOptions, texels: bool) -> wgpu::ComputePipeline {
+    gpu.pipeline(&columns_shader(o, texels), "main")
 }
 
 impl CConvBackward {
@@ -174,13 +179,19 @@ impl CConvBackward {
             pipes: [
                 // The forward's own fill variant (private columns where C_in % 4 == 0:
                 // the same sums, about 2× faster on lavapipe than the scalar one).
-                fill_pipeline(gpu, &opts),
-                fill_pipeline(gpu, &ot),
+                fill_pipeline(gpu, &opts, false),
+                fill_pipeline(gpu, &ot, false),
                 gpu.pipeline(&SCALE, "main"),
                 gpu.pipeline(&BIAS, "partial"),
                 gpu.pipeline(&BIAS, "total"),
                 gpu.pipeline(&PERMUTE, "main"),
             ],
+            fill_texels: [
+                fill_pipeline(gpu, &opts, true),
+                fill_pipeline(gpu, &ot, true),
+            ],
+            feat_texels: TexelRows::new(gpu, "cconv.bwd.feat_texels", 0),
+            g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
             kernel_grad: KernelGrad::new(gpu, l, cout, KernelGradTile::for_gpu(gpu, cout)),
             scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
             bias_slots: [
@@ -335,6 +346,21 @@ impl CConvBackward {
         // grad_kernel: column fill then the running sums, chunk by chunk.
         // Window, alignment and ReLU as the forward; no ψ write.
         let fill_flags = window | (o.align_corners as u32) << 1 | (inp.relu as u32) << 3;
+        let texels = texel_features(gpu, o, &fv);
+        if texels {
+            let rows = fv.buf.len / 4;
+            self.feat_texels.ensure(gpu, "cconv.bwd.feat_texels", rows);
+            self.feat_texels
+                .record_pack(gpu, &mut pass, 0, fv.buf, 0, rows);
+        }
+        let (p_fill, feat) = if texels {
+            (
+                &self.fill_texels[0],
+                wgpu::BindingResource::TextureView(self.feat_texels.view()),
+            )
+        } else {
+            (p_fill, fv.buf.binding())
+        };
         for (c, &row0) in chunks.iter().enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let fp = FillParams::for_chunk(o, &fv, row0, rows, fill_flags);
@@ -349,7 +375,7 @@ impl CConvBackward {
                 p_fill,
                 &[
                     geom.binding(),
-                    fv.buf.binding(),
+                    feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
                     self.columns.binding(),
@@ -398,6 +424,21 @@ impl CConvBackward {
                 "cconv.bwd.columns_t",
             );
             let gv = MatView::full(&self.g_scaled, cout);
+            let texels = texel_features(gpu, &ot, &gv);
+            if texels {
+                let rows = n_out * cout / 4;
+                self.g_texels.ensure(gpu, "cconv.bwd.g_texels", rows);
+                self.g_texels
+                    .record_pack(gpu, &mut pass, 0, &self.g_scaled, 0, rows);
+            }
+            let (p_fill_t, g) = if texels {
+                (
+                    &self.fill_texels[1],
+                    wgpu::BindingResource::TextureView(self.g_texels.view()),
+                )
+            } else {
+                (p_fill_t, self.g_scaled.binding())
+            };
             for (c, row0) in (0..n_in).step_by(self.chunk_rows_t).enumerate() {
                 let rows = self.chunk_rows_t.min(n_in - row0);
                 // No window/ψ or ReLU: a_ij is in the geometry, G' is already ψ-scaled.
@@ -413,7 +454,7 @@ impl CConvBackward {
                     p_fill_t,
                     &[
                         self.geom_t.binding(),
-                        self.g_scaled.binding(),
+                        g.clone(),
                         t.row_splits.binding(),
                         t.query.binding(),
                         self.columns_t.binding(),

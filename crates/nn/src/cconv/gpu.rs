@@ -4,7 +4,7 @@
 //! scratch (N_out × L floats is 197 MB for the paper's conv1) and has no numeric effect.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 
 use super::CConvOptions;
 use super::geometry::{CConvGeometry, GeometryInputs};
@@ -39,7 +39,7 @@ fn private_columns(o: &CConvOptions) -> bool {
 /// scalar template measured about 2× slower than one group, and two groups take another
 /// 8–9 % off conv1 (535 against 588 ms, `bench_conv1`): the neighbour's geometry and
 /// weights are shared by twice the channels. Four groups were slower again (615 ms).
-fn private_columns_block(w: usize) -> String {
+fn private_columns_block(w: usize, texels: bool) -> String {
     use std::fmt::Write;
     let mut s =
         String::from("@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;\n");
@@ -49,15 +49,28 @@ fn private_columns_block(w: usize) -> String {
             "var<private> col{q}: array<vec4<f32>, 64>;\nvar<private> f{q}: vec4<f32>;"
         );
     }
-    s.push_str("fn feat_load(fb: u32, nc: u32, relu: bool, imp: f32) {\n    for (var e = 0u; e < 4u; e++) {\n");
-    for q in 0..w {
-        let _ = writeln!(
-            s,
-            "        var v{q} = inp_feat[fb + {}u + e];\n        if (relu) {{ v{q} = max(v{q}, 0.0); }}\n        f{q}[e] = v{q} * imp;",
-            4 * q
-        );
+    s.push_str("fn feat_load(fb: u32, nc: u32, relu: bool, imp: f32) {\n");
+    if texels {
+        // The same per-channel max and product as the scalar loads, on vec4 texels.
+        for q in 0..w {
+            let _ = writeln!(
+                s,
+                "    let t{q} = (fb >> 2u) + {q}u;\n    var v{q} = textureLoad(feat_tex, vec2<u32>(t{q} & 1023u, t{q} >> 10u), 0);\n    if (relu) {{ v{q} = max(v{q}, vec4<f32>(0.0)); }}\n    f{q} = v{q} * imp;"
+            );
+        }
+        s.push_str("}\nfn col_init(");
+    } else {
+        s.push_str("    for (var e = 0u; e < 4u; e++) {\n");
+        for q in 0..w {
+            let _ = writeln!(
+                s,
+                "        var v{q} = inp_feat[fb + {}u + e];\n        if (relu) {{ v{q} = max(v{q}, 0.0); }}\n        f{q}[e] = v{q} * imp;",
+                4 * q
+            );
+        }
+        s.push_str("    }\n}\nfn col_init(");
     }
-    s.push_str("    }\n}\nfn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
+    s.push_str("cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
     for q in 0..w {
         let _ = writeln!(s, "        col{q}[s] = vec4<f32>(0.0);");
     }
@@ -78,32 +91,51 @@ fn private_columns_block(w: usize) -> String {
 }
 
 /// The column-fill shader for `o`: the scalar template, or a private-column variant of
-/// [`fill_channels`] channels.
-pub(crate) fn columns_shader(o: &CConvOptions) -> Shader {
+/// [`fill_channels`] channels. With `texels` (private variants only) the features are
+/// read as vec4 texels of a [`TexelRows`] copy instead of a storage buffer: the bindings
+/// and the sums are the same, binding 2 is a `texture_2d<f32>`.
+pub(crate) fn columns_shader(o: &CConvOptions, texels: bool) -> Shader {
     use std::sync::OnceLock;
-    static VARIANTS: [OnceLock<Shader>; 2] = [OnceLock::new(), OnceLock::new()];
+    static VARIANTS: [OnceLock<Shader>; 4] = [const { OnceLock::new() }; 4];
     if !private_columns(o) {
         return COLUMNS;
     }
     let gw = fill_channels(o);
-    *VARIANTS[gw / 4 - 1].get_or_init(|| {
+    *VARIANTS[gw / 4 - 1 + 2 * texels as usize].get_or_init(|| {
         let mut src = COLUMNS
             .source
             .replace("const GW: u32 = 4u;", &format!("const GW: u32 = {gw}u;"));
+        if texels {
+            src = src.replace(
+                "@group(0) @binding(2) var<storage, read> inp_feat: array<f32>;",
+                "@group(0) @binding(2) var feat_tex: texture_2d<f32>;",
+            );
+        }
         let (b, e) = (
             src.find("//COL_BEGIN").unwrap(),
             src.find("//COL_END").unwrap(),
         );
-        src.replace_range(b..e, &private_columns_block(gw / 4));
+        src.replace_range(b..e, &private_columns_block(gw / 4, texels));
         Shader {
-            name: if gw == 8 {
-                "cconv_columns_private8"
-            } else {
-                "cconv_columns_private4"
+            name: match (gw, texels) {
+                (8, false) => "cconv_columns_private8",
+                (8, true) => "cconv_columns_private8_texels",
+                (_, false) => "cconv_columns_private4",
+                (_, true) => "cconv_columns_private4_texels",
             },
             source: Box::leak(src.into_boxed_str()),
         }
     })
+}
+
+/// The features can be read as vec4 texels: a private-column fill, 4-aligned rows and a
+/// buffer within the device's texture size.
+pub(crate) fn texel_features(gpu: &Gpu, o: &CConvOptions, fv: &MatView<'_>) -> bool {
+    private_columns(o)
+        && TexelRows::fits(gpu, fv.buf.len / 4)
+        && fv.stride.is_multiple_of(4)
+        && fv.offset.is_multiple_of(4)
+        && fv.buf.len.is_multiple_of(4)
 }
 
 /// The GPU buffers one CConv call reads. Positions are `[x, y, z, unused]` rows; the
@@ -176,6 +208,9 @@ pub struct CConvLayer {
     pub opts: CConvOptions,
     gemm: Gemm,
     fill: wgpu::ComputePipeline,
+    /// The fill reading the features as texels ([`texel_features`]), and their copy.
+    fill_texels: wgpu::ComputePipeline,
+    feat_texels: TexelRows,
     chunk_rows: usize,
     columns: Option<GpuBuf<f32>>,
     psi: Option<GpuBuf<f32>>,
@@ -225,10 +260,13 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        let fill = gpu.pipeline(&columns_shader(&opts), "main");
+        let fill = gpu.pipeline(&columns_shader(&opts, false), "main");
+        let fill_texels = gpu.pipeline(&columns_shader(&opts, private_columns(&opts)), "main");
         Self {
             gemm,
             fill,
+            fill_texels,
+            feat_texels: TexelRows::new(gpu, "cconv.feat_texels", 0),
             chunk_rows,
             columns: None,
             psi: None,
@@ -332,6 +370,20 @@ impl CConvLayer {
             relu_a: false,
             ..*epi
         };
+        let texels = texel_features(gpu, o, &fv);
+        if texels {
+            let rows = fv.buf.len / 4;
+            self.feat_texels.ensure(gpu, "cconv.feat_texels", rows);
+            self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
+        }
+        let (fill, feat) = if texels {
+            (
+                &self.fill_texels,
+                wgpu::BindingResource::TextureView(self.feat_texels.view()),
+            )
+        } else {
+            (&self.fill, fv.buf.binding())
+        };
         for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let params = FillParams::for_chunk(o, &fv, row0, rows, flags);
@@ -342,17 +394,17 @@ impl CConvLayer {
             slot.set(gpu, params);
             let bind = slot.bind(
                 gpu,
-                &self.fill,
+                fill,
                 &[
                     geometry.geom.binding(),
-                    fv.buf.binding(),
+                    feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
                     columns.binding(),
                     psi.binding(),
                 ],
             );
-            dispatch(pass, &self.fill, bind, rows as u32 * params.n_groups);
+            dispatch(pass, fill, bind, rows as u32 * params.n_groups);
             let r = Rows {
                 a: MatView {
                     buf: columns,
