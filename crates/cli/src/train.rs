@@ -205,7 +205,9 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         if let Some(s) = s
             && !(s.is_finite() && s >= 0.0)
         {
-            return Err(format!("{flag}: {s} is not a finite, non-negative deviation"));
+            return Err(format!(
+                "{flag}: {s} is not a finite, non-negative deviation"
+            ));
         }
     }
     let (mut train, mut valid) = (Vec::new(), Vec::new());

@@ -39,6 +39,7 @@ fn private_columns(o: &CConvOptions) -> bool {
 /// scalar template measured about 2× slower than one group, and two groups take another
 /// 8–9 % off conv1 (535 against 588 ms, `bench_conv1`): the neighbour's geometry and
 /// weights are shared by twice the channels. Four groups were slower again (615 ms).
+/// With `texels`, `feat_load` reads each group as one texel of `feat_tex`.
 fn private_columns_block(w: usize, texels: bool) -> String {
     use std::fmt::Write;
     let mut s =
@@ -58,7 +59,7 @@ fn private_columns_block(w: usize, texels: bool) -> String {
                 "    let t{q} = (fb >> 2u) + {q}u;\n    var v{q} = textureLoad(feat_tex, vec2<u32>(t{q} & 1023u, t{q} >> 10u), 0);\n    if (relu) {{ v{q} = max(v{q}, vec4<f32>(0.0)); }}\n    f{q} = v{q} * imp;"
             );
         }
-        s.push_str("}\nfn col_init(");
+        s.push_str("}\n");
     } else {
         s.push_str("    for (var e = 0u; e < 4u; e++) {\n");
         for q in 0..w {
@@ -68,9 +69,9 @@ fn private_columns_block(w: usize, texels: bool) -> String {
                 4 * q
             );
         }
-        s.push_str("    }\n}\nfn col_init(");
+        s.push_str("    }\n}\n");
     }
-    s.push_str("cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
+    s.push_str("fn col_init(cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
     for q in 0..w {
         let _ = writeln!(s, "        col{q}[s] = vec4<f32>(0.0);");
     }
