@@ -9,7 +9,7 @@ mod common;
 
 use std::time::Instant;
 
-use lf_gpu::{ParamSlot, Shader};
+use lf_gpu::{ParamSlot, Shader, TexelRows};
 
 use common::{Rng, gpu, vec4};
 use lf_nn::{
@@ -158,14 +158,18 @@ fn conv1_timing() {
     // between two GEMM runs of the same FLOPs, so the load of a shared machine shows.
     let upstream = gpu.upload("g", &rng.vec(n * 64, -1.0, 1.0));
     let grad_kernel = gpu.zeros::<f32>("grad_kernel", opts.column_len() * 64);
-    let time_kgrad = |kg: &mut KernelGrad| {
+    // G' as texels, as `CConvBackward` hands it to the kernel gradient.
+    let mut g_texels = TexelRows::new(&gpu, "g texels", n * 64 / 4);
+    let mut time_kgrad = |kg: &mut KernelGrad| {
         let t = Instant::now();
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
+            g_texels.record_pack(&gpu, &mut pass, 0, &upstream, 0, rows * 64 / 4);
             let chunk = KernelGradChunk {
                 columns: &a,
                 g_scaled: &upstream,
+                g_texels: Some(&g_texels),
                 grad_kernel: &grad_kernel,
                 row0: 0,
                 rows,

@@ -118,7 +118,8 @@ pub struct CConvBackward {
     chunk_rows: usize,
     pipes: [wgpu::ComputePipeline; 6],
     /// The refill and the transposed fill reading their features as texels
-    /// ([`texel_features`]), and the texel copies of the features and of G'.
+    /// ([`texel_features`]), and the texel copies of the features and of G' (G' also
+    /// for the kernel gradient).
     fill_texels: [wgpu::ComputePipeline; 2],
     feat_texels: TexelRows,
     g_texels: TexelRows,
@@ -320,6 +321,14 @@ impl CConvBackward {
             ],
         );
         dispatch(&mut pass, p_scale, b, n_out as u32);
+        // G' as texels, once, for the kernel gradient and the transposed fill.
+        let g_rows = n_out * cout / 4;
+        let g_texels = cout.is_multiple_of(4) && TexelRows::fits(gpu, g_rows);
+        if g_texels {
+            self.g_texels.ensure(gpu, "cconv.bwd.g_texels", g_rows);
+            self.g_texels
+                .record_pack(gpu, &mut pass, 0, &self.g_scaled, 0, g_rows);
+        }
 
         // grad_bias: chunk sums, then their sum in order.
         let bp = BiasParams {
@@ -386,6 +395,7 @@ impl CConvBackward {
             let chunk = KernelGradChunk {
                 columns: &self.columns,
                 g_scaled: &self.g_scaled,
+                g_texels: g_texels.then_some(&self.g_texels),
                 grad_kernel: &self.grad_kernel,
                 row0,
                 rows,
@@ -424,14 +434,7 @@ impl CConvBackward {
                 "cconv.bwd.columns_t",
             );
             let gv = MatView::full(&self.g_scaled, cout);
-            let texels = texel_features(gpu, &ot, &gv);
-            if texels {
-                let rows = n_out * cout / 4;
-                self.g_texels.ensure(gpu, "cconv.bwd.g_texels", rows);
-                self.g_texels
-                    .record_pack(gpu, &mut pass, 0, &self.g_scaled, 0, rows);
-            }
-            let (p_fill_t, g) = if texels {
+            let (p_fill_t, g) = if g_texels && texel_features(gpu, &ot, &gv) {
                 (
                     &self.fill_texels[1],
                     wgpu::BindingResource::TextureView(self.g_texels.view()),

@@ -11,9 +11,9 @@ use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, wgpu};
 
 const TEMPLATE: Shader = lf_gpu::shader!("cconv_backward_kernel");
 
-/// G' read as vec4 rows (C_out % 4 == 0), as texels of a [`TexelRows`] copy: one
-/// lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel on
-/// lavapipe, as B's did the forward GEMM's (`gemm.rs`).
+/// G' read as vec4 rows (C_out % 4 == 0), as texels of the caller's [`TexelRows`] copy:
+/// one lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel
+/// on lavapipe, as B's did the forward GEMM's (`gemm.rs`).
 const G_VEC4: &str = "
 @group(0) @binding(2) var g_tex: texture_2d<f32>;
 fn load_g(i: u32, v: u32) -> vec4<f32> {
@@ -187,6 +187,9 @@ struct Params {
 pub struct KernelGradChunk<'a> {
     pub columns: &'a GpuBuf<f32>,
     pub g_scaled: &'a GpuBuf<f32>,
+    /// G' as texels (every row, packed in this submission before the chunk), read instead
+    /// of `g_scaled` when C_out % 4 == 0; `None` reads `g_scaled` (scalar loads).
+    pub g_texels: Option<&'a TexelRows>,
     pub grad_kernel: &'a GpuBuf<f32>,
     pub row0: usize,
     pub rows: usize,
@@ -202,8 +205,6 @@ pub struct KernelGrad {
     tile: KernelGradTile,
     pipelines: [wgpu::ComputePipeline; 2],
     slots: Vec<ParamSlot<Params>>,
-    /// G' as texels for the vec4 pipeline, each chunk's rows packed before its dispatch.
-    g_texels: TexelRows,
 }
 
 impl KernelGrad {
@@ -217,7 +218,6 @@ impl KernelGrad {
                 gpu.pipeline(&tile.shader(true), "main"),
             ],
             slots: Vec::new(),
-            g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
         }
     }
 
@@ -240,7 +240,14 @@ impl KernelGrad {
         assert!(c.columns.len >= c.rows * l, "columns hold the chunk");
         assert!(c.g_scaled.len >= (c.row0 + c.rows) * cout);
         assert!(c.grad_kernel.len >= l * cout);
-        let g_vec4 = cout.is_multiple_of(4) && c.g_scaled.len.is_multiple_of(4);
+        let g_texels = c.g_texels.filter(|_| cout.is_multiple_of(4));
+        let g_vec4 = g_texels.is_some();
+        if let Some(t) = g_texels {
+            assert!(
+                t.capacity() * 4 >= (c.row0 + c.rows) * cout,
+                "G' texels hold the chunk"
+            );
+        }
         let col_tiles = cout.div_ceil(4 * t.tnv as usize) as u32;
         let params = Params {
             row0: c.row0 as u32,
@@ -257,16 +264,9 @@ impl KernelGrad {
                 .push(ParamSlot::new(gpu, "cconv.bwd.kernel", params));
         }
         let pipeline = &self.pipelines[g_vec4 as usize];
-        let g = if g_vec4 {
-            let gv4 = cout / 4;
-            let label = "cconv.bwd.g_texels";
-            self.g_texels.ensure(gpu, label, c.g_scaled.len / 4);
-            let (first, count) = (c.row0 * gv4, c.rows * gv4);
-            self.g_texels
-                .record_pack(gpu, pass, slot, c.g_scaled, first, count);
-            wgpu::BindingResource::TextureView(self.g_texels.view())
-        } else {
-            c.g_scaled.binding()
+        let g = match g_texels {
+            Some(t) => wgpu::BindingResource::TextureView(t.view()),
+            None => c.g_scaled.binding(),
         };
         let s = &mut self.slots[slot];
         s.set(gpu, params);
