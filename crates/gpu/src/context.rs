@@ -177,6 +177,7 @@ impl Gpu {
         let limits = wgpu::Limits {
             max_storage_buffer_binding_size: have.max_storage_buffer_binding_size.min(1 << 30),
             max_buffer_size: have.max_buffer_size.min(1 << 32),
+            max_uniform_buffer_binding_size: have.max_uniform_buffer_binding_size.min(1 << 30),
             max_storage_buffers_per_shader_stage: have.max_storage_buffers_per_shader_stage.min(16),
             max_bind_groups: have.max_bind_groups.min(4),
             ..wgpu::Limits::default()

@@ -21,6 +21,30 @@ fn load_a4(i: u32) -> vec4<f32> { return a[i >> 2u]; }
 fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
 ";
 
+/// A operand as texels of a [`TexelRows`] (vec4 `i >> 2` at texel `(v % 1024, v / 1024)`),
+/// for the conv layers' columns, which the fill writes as texels: on lavapipe a texel
+/// fetch is one vector gather where a storage-buffer load loops over the SIMD lanes, and
+/// the A loads, one per row and 4 reduction steps, took half of conv1's GEMM time.
+const A_TEXELS: &str = "
+@group(0) @binding(1) var a_tex: texture_2d<f32>;
+fn load_a4(i: u32) -> vec4<f32> {
+    let v = i >> 2u;
+    return textureLoad(a_tex, vec2<u32>(v & 1023u, v >> 10u), 0);
+}
+fn load_a1(i: u32) -> f32 { return load_a4(i)[i & 3u]; }
+";
+
+/// How the GEMM reads A.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ALoad {
+    /// Scalar storage loads (any stride and offset).
+    Scalar,
+    /// `array<vec4<f32>>` storage loads (4-aligned rows).
+    Vec4,
+    /// Texels of a [`TexelRows`] holding the same floats (4-aligned rows).
+    Texels,
+}
+
 /// The template's accumulation loops with every tile index unrolled into named
 /// variables. Same products, same ascending-t sums, so the same bits; lavapipe keeps
 /// named vectors in registers but spills indexed arrays, which measured 2× slower.
@@ -130,15 +154,16 @@ impl GemmVariant {
         Self::for_gpu_and_width(gpu, 64)
     }
 
-    /// The WGSL of this variant: the template with its tile constants replaced, and with
-    /// `vec4_a` the A operand read as `array<vec4<f32>>` (needs 4-aligned rows).
-    pub fn shader(self, vec4_a: bool) -> Shader {
+    /// The WGSL of this variant: the template with its tile constants replaced and its
+    /// A loads as `a` says. The tiled kernel reads A from storage only.
+    pub fn shader(self, a: ALoad) -> Shader {
         if self.tiled {
+            assert!(a != ALoad::Texels, "the tiled GEMM reads A from a buffer");
             return GEMM_TILED;
         }
-        static CACHE: OnceLock<Mutex<HashMap<(GemmVariant, bool), Shader>>> = OnceLock::new();
+        static CACHE: OnceLock<Mutex<HashMap<(GemmVariant, ALoad), Shader>>> = OnceLock::new();
         let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry((self, vec4_a)).or_insert_with(|| {
+        *cache.entry((self, a)).or_insert_with(|| {
             let mut src = GEMM_TEMPLATE
                 .source
                 .replace(
@@ -149,9 +174,11 @@ impl GemmVariant {
                     "const TNV: u32 = 2u;",
                     &format!("const TNV: u32 = {}u;", self.tnv),
                 );
-            if vec4_a {
-                let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
-                src.replace_range(b..e, A_VEC4);
+            let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
+            match a {
+                ALoad::Scalar => {}
+                ALoad::Vec4 => src.replace_range(b..e, A_VEC4),
+                ALoad::Texels => src.replace_range(b..e, A_TEXELS),
             }
             let (b, e) = (
                 src.find("//ACC_BEGIN").unwrap(),
@@ -163,7 +190,11 @@ impl GemmVariant {
                 "gemm_tm{}_tnv{}{}",
                 self.tm,
                 self.tnv,
-                if vec4_a { "_a4" } else { "" }
+                match a {
+                    ALoad::Scalar => "",
+                    ALoad::Vec4 => "_a4",
+                    ALoad::Texels => "_atex",
+                }
             );
             Shader {
                 name: Box::leak(name.into_boxed_str()),
@@ -262,13 +293,33 @@ pub struct Gemm {
 
 /// Which part of A and out one dispatch covers (chunking over rows).
 pub(crate) struct Rows<'a> {
-    pub a: MatView<'a>,
+    pub a: AOperand<'a>,
     pub a_row0: usize,
     pub out: MatView<'a>,
     pub out_row0: usize,
     pub rows: usize,
     /// Per-row divisor ψ (indexed by the chunk-local row), for normalised convs.
     pub psi: Option<&'a GpuBuf<f32>>,
+}
+
+/// Where A's floats live: element `(r, c)` is float `r·stride + offset + c` of either.
+pub(crate) enum AOperand<'a> {
+    Buffer(MatView<'a>),
+    /// Floats `4i..4i + 4` in texel `i` ([`ALoad::Texels`]); stride and offset 4-aligned.
+    Texels {
+        texels: &'a TexelRows,
+        stride: u32,
+        offset: u32,
+    },
+}
+
+impl AOperand<'_> {
+    fn stride_offset(&self) -> (u32, u32) {
+        match self {
+            AOperand::Buffer(v) => (v.stride, v.offset),
+            AOperand::Texels { stride, offset, .. } => (*stride, *offset),
+        }
+    }
 }
 
 impl Gemm {
@@ -296,8 +347,8 @@ impl Gemm {
         }
         let mut biasp = vec![0.0f32; np];
         biasp[..n].copy_from_slice(bias);
-        let pipeline = gpu.pipeline(&variant.shader(false), "main");
-        let pipeline_a4 = gpu.pipeline(&variant.shader(true), "main");
+        let pipeline = gpu.pipeline(&variant.shader(ALoad::Scalar), "main");
+        let pipeline_a4 = gpu.pipeline(&variant.shader(ALoad::Vec4), "main");
         let b = BOperand::new(gpu, variant, &bp);
         Self {
             k,
@@ -344,7 +395,7 @@ impl Gemm {
         epi: &GemmEpilogue<'_>,
     ) {
         let r = Rows {
-            a,
+            a: AOperand::Buffer(a),
             a_row0: 0,
             out,
             out_row0: 0,
@@ -368,13 +419,40 @@ impl Gemm {
         if r.rows == 0 {
             return;
         }
-        let last = |v: &MatView<'_>, row0: usize, cols: usize| {
-            (row0 + r.rows - 1) * v.stride as usize + v.offset as usize + cols
+        let end = |(stride, offset): (u32, u32), row0: usize, cols: usize| {
+            (row0 + r.rows - 1) * stride as usize + offset as usize + cols
         };
-        assert!(
-            last(&r.a, r.a_row0, self.k) <= r.a.buf.len,
-            "A view exceeds its buffer"
-        );
+        let last =
+            |v: &MatView<'_>, row0: usize, cols: usize| end((v.stride, v.offset), row0, cols);
+        let (a_stride, a_offset) = r.a.stride_offset();
+        let a_end = end((a_stride, a_offset), r.a_row0, self.k);
+        let texel_pipeline;
+        let (pipeline, a) = match &r.a {
+            AOperand::Buffer(v) => {
+                assert!(a_end <= v.buf.len, "A view exceeds its buffer");
+                let a4 = v.stride.is_multiple_of(4)
+                    && v.offset.is_multiple_of(4)
+                    && v.buf.len.is_multiple_of(4);
+                let p = if a4 {
+                    &self.pipeline_a4
+                } else {
+                    &self.pipeline
+                };
+                (p, v.buf.binding())
+            }
+            AOperand::Texels { texels, .. } => {
+                assert!(
+                    a_stride.is_multiple_of(4) && a_offset.is_multiple_of(4),
+                    "A texels need 4-aligned rows"
+                );
+                assert!(a_end <= 4 * texels.capacity(), "A view exceeds its texels");
+                texel_pipeline = gpu.pipeline(&self.variant.shader(ALoad::Texels), "main");
+                (
+                    &texel_pipeline,
+                    wgpu::BindingResource::TextureView(texels.view()),
+                )
+            }
+        };
         assert!(
             last(&r.out, r.out_row0, self.n) <= r.out.buf.len,
             "out view exceeds its buffer"
@@ -404,8 +482,8 @@ impl Gemm {
             k: self.k as u32,
             n: self.n as u32,
             nv4: self.nv4 as u32,
-            a_stride: r.a.stride,
-            a_offset: r.a.offset,
+            a_stride,
+            a_offset,
             a_row0: r.a_row0 as u32,
             out_stride: r.out.stride,
             out_offset: r.out.offset,
@@ -421,14 +499,6 @@ impl Gemm {
             self.slots.push(ParamSlot::new(gpu, "gemm.params", params));
         }
         let psi = r.psi.unwrap_or(&self.dummy);
-        let a4 = r.a.stride.is_multiple_of(4)
-            && r.a.offset.is_multiple_of(4)
-            && r.a.buf.len.is_multiple_of(4);
-        let pipeline = if a4 {
-            &self.pipeline_a4
-        } else {
-            &self.pipeline
-        };
         let b = self.b.binding();
         let s = &mut self.slots[slot];
         s.set(gpu, params);
@@ -436,7 +506,7 @@ impl Gemm {
             gpu,
             pipeline,
             &[
-                r.a.buf.binding(),
+                a,
                 b,
                 self.bias.binding(),
                 r.out.buf.binding(),

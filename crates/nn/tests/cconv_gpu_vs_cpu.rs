@@ -250,3 +250,52 @@ fn texel_and_storage_features_give_the_same_bits() {
         assert_eq!(bits(&texels), bits(&storage), "C_in {cin}");
     }
 }
+
+/// The columns written as texels and read by the GEMM as texels, or through a storage
+/// buffer: the same sums, so the same bits, over several chunks.
+#[test]
+fn texel_and_storage_columns_give_the_same_bits() {
+    let gpu = gpu();
+    let mut rng = Rng(12);
+    for cin in [12, 16] {
+        let c = case(&mut rng, base(cin, 8, [4, 4, 4]), 300, 257);
+        let inp_pos = gpu.upload("inp_pos", &vec4(&c.inp_pos));
+        let out_pos = gpu.upload("out_pos", &vec4(&c.out_pos));
+        let feat = gpu.upload("feat", &c.inp_feat);
+        let rs = gpu.upload("row_splits", &c.csr.row_splits);
+        let idx = gpu.upload("index", &c.csr.index);
+        let inputs = CConvInputs {
+            geometry: None,
+            inp_positions: &inp_pos,
+            inp_features: MatView::full(&feat, cin),
+            out_positions: &out_pos,
+            n_out: c.out_pos.len(),
+            row_splits: &rs,
+            index: &idx,
+        };
+        let run = |texels: bool| {
+            let out = gpu.zeros::<f32>("out", c.out_pos.len() * 8);
+            let variant = lf_nn::GemmVariant::registers(4, 2);
+            let mut layer =
+                CConvLayer::with_gemm_variant(&gpu, c.opts.clone(), &c.kernel, &c.bias, variant);
+            layer.set_path(ConvPath::Columns);
+            layer.set_columns_as_texels(&gpu, texels);
+            layer.set_chunk_rows(120);
+            let mut enc = gpu.encoder();
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                let epi = GemmEpilogue {
+                    relu_a: true,
+                    ..Default::default()
+                };
+                layer.record(&gpu, &mut pass, &inputs, MatView::full(&out, 8), &epi);
+            }
+            gpu.submit(enc);
+            gpu.read(&out)
+        };
+        let (texels, storage) = (run(true), run(false));
+        assert!(storage.iter().any(|v| *v != 0.0), "a vacuous output");
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&texels), bits(&storage), "C_in {cin}");
+    }
+}

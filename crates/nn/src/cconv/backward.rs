@@ -29,7 +29,7 @@ use super::geometry::{CConvGeometry, GeometryInputs};
 use super::gpu::{COLUMNS_CAP_BYTES, FillParams, columns_shader, texel_features};
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
-use crate::gemm::{Gemm, GemmEpilogue, Rows};
+use crate::gemm::{AOperand, Gemm, GemmEpilogue, Rows};
 
 const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
 const BIAS: Shader = lf_gpu::shader!("cconv_backward_bias");
@@ -141,7 +141,7 @@ fn transposed_opts(o: &CConvOptions) -> CConvOptions {
 }
 
 fn fill_pipeline(gpu: &Gpu, o: &CConvOptions, texels: bool) -> wgpu::ComputePipeline {
-    gpu.pipeline(&columns_shader(o, texels), "main")
+    gpu.pipeline(&columns_shader(o, texels, false), "main")
 }
 
 impl CConvBackward {
@@ -466,11 +466,11 @@ impl CConvBackward {
                 );
                 dispatch(&mut pass, p_fill_t, b, rows as u32 * fp.n_groups);
                 let r = Rows {
-                    a: MatView {
+                    a: AOperand::Buffer(MatView {
                         buf: &self.columns_t,
                         stride: lt as u32,
                         offset: 0,
-                    },
+                    }),
                     a_row0: 0,
                     out: MatView::full(&self.grad_inp_features, cin),
                     out_row0: row0,

@@ -10,7 +10,7 @@ use super::CConvOptions;
 use super::geometry::{CConvGeometry, GeometryInputs};
 use super::transform::{Transform, chunk_channels};
 use crate::MatView;
-use crate::gemm::{Gemm, GemmEpilogue, GemmVariant, Rows};
+use crate::gemm::{AOperand, Gemm, GemmEpilogue, GemmVariant, Rows};
 
 const COLUMNS: Shader = lf_gpu::shader!("cconv_columns");
 
@@ -39,11 +39,16 @@ fn private_columns(o: &CConvOptions) -> bool {
 /// scalar template measured about 2× slower than one group, and two groups take another
 /// 8–9 % off conv1 (535 against 588 ms, `bench_conv1`): the neighbour's geometry and
 /// weights are shared by twice the channels. Four groups were slower again (615 ms).
-/// With `texels`, `feat_load` reads each group as one texel of `feat_tex`.
-fn private_columns_block(w: usize, texels: bool) -> String {
+/// With `texels`, `feat_load` reads each group as one texel of `feat_tex`; with
+/// `col_texels`, `col_finish` stores the column as texels of a storage texture (texel
+/// `i` holding floats `4i..4i + 4`), which the GEMM reads ([`crate::gemm::ALoad::Texels`]).
+fn private_columns_block(w: usize, texels: bool, col_texels: bool) -> String {
     use std::fmt::Write;
-    let mut s =
-        String::from("@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;\n");
+    let mut s = String::from(if col_texels {
+        "@group(0) @binding(5) var columns_tex: texture_storage_2d<rgba32float, write>;\n"
+    } else {
+        "@group(0) @binding(5) var<storage, read_write> columns: array<vec4<f32>>;\n"
+    });
     for q in 0..w {
         let _ = writeln!(
             s,
@@ -81,11 +86,19 @@ fn private_columns_block(w: usize, texels: bool) -> String {
     }
     s.push_str("}\nfn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {\n    for (var s = 0u; s < kk; s++) {\n");
     for q in 0..w {
-        let _ = writeln!(
-            s,
-            "        columns[(cbase + s * cin + {}u) >> 2u] = col{q}[s];",
-            4 * q
-        );
+        if col_texels {
+            let _ = writeln!(
+                s,
+                "        let v{q} = (cbase + s * cin + {}u) >> 2u;\n        textureStore(columns_tex, vec2<u32>(v{q} & 1023u, v{q} >> 10u), col{q}[s]);",
+                4 * q
+            );
+        } else {
+            let _ = writeln!(
+                s,
+                "        columns[(cbase + s * cin + {}u) >> 2u] = col{q}[s];",
+                4 * q
+            );
+        }
     }
     s.push_str("    }\n}\n");
     s
@@ -93,16 +106,19 @@ fn private_columns_block(w: usize, texels: bool) -> String {
 
 /// The column-fill shader for `o`: the scalar template, or a private-column variant of
 /// [`fill_channels`] channels. With `texels` (private variants only) the features are
-/// read as vec4 texels of a [`TexelRows`] copy instead of a storage buffer: the bindings
-/// and the sums are the same, binding 2 is a `texture_2d<f32>`.
-pub(crate) fn columns_shader(o: &CConvOptions, texels: bool) -> Shader {
+/// read as vec4 texels of a [`TexelRows`] copy instead of a storage buffer, binding 2
+/// being a `texture_2d<f32>`; with `col_texels` (private variants only) the columns are
+/// written to the storage texture of a [`TexelRows`] at binding 5. The sums are the same.
+pub(crate) fn columns_shader(o: &CConvOptions, texels: bool, col_texels: bool) -> Shader {
     use std::sync::OnceLock;
-    static VARIANTS: [OnceLock<Shader>; 4] = [const { OnceLock::new() }; 4];
+    static VARIANTS: [OnceLock<Shader>; 8] = [const { OnceLock::new() }; 8];
     if !private_columns(o) {
+        assert!(!col_texels, "only the private-column fills write texels");
         return COLUMNS;
     }
     let gw = fill_channels(o);
-    *VARIANTS[gw / 4 - 1 + 2 * texels as usize].get_or_init(|| {
+    let variant = gw / 4 - 1 + 2 * texels as usize + 4 * col_texels as usize;
+    *VARIANTS[variant].get_or_init(|| {
         let mut src = COLUMNS
             .source
             .replace("const GW: u32 = 4u;", &format!("const GW: u32 = {gw}u;"));
@@ -116,14 +132,15 @@ pub(crate) fn columns_shader(o: &CConvOptions, texels: bool) -> Shader {
             src.find("//COL_BEGIN").unwrap(),
             src.find("//COL_END").unwrap(),
         );
-        src.replace_range(b..e, &private_columns_block(gw / 4, texels));
+        src.replace_range(b..e, &private_columns_block(gw / 4, texels, col_texels));
+        let name = format!(
+            "cconv_columns_private{gw}{}{}",
+            if texels { "_texels" } else { "" },
+            if col_texels { "_to_texels" } else { "" }
+        );
+        // Leaked once per variant: the pipeline cache keys on `'static` names.
         Shader {
-            name: match (gw, texels) {
-                (8, false) => "cconv_columns_private8",
-                (8, true) => "cconv_columns_private8_texels",
-                (_, false) => "cconv_columns_private4",
-                (_, true) => "cconv_columns_private4_texels",
-            },
+            name: Box::leak(name.into_boxed_str()),
             source: Box::leak(src.into_boxed_str()),
         }
     })
@@ -213,7 +230,9 @@ pub struct CConvLayer {
     fill_texels: wgpu::ComputePipeline,
     feat_texels: TexelRows,
     chunk_rows: usize,
-    columns: Option<GpuBuf<f32>>,
+    /// The columns of one chunk: texels where the fill is a private-column variant and
+    /// the GEMM a register kernel (the A loads of lavapipe's GEMM), else a buffer.
+    columns: Columns,
     psi: Option<GpuBuf<f32>>,
     slots: Vec<ParamSlot<FillParams>>,
     /// Own geometry for calls that bring none.
@@ -221,6 +240,30 @@ pub struct CConvLayer {
     /// The transform-then-gather path, for layers whose C_out is small against C_in.
     transform: Option<Transform>,
     path: ConvPath,
+}
+
+/// A chunk's columns scratch.
+enum Columns {
+    Buffer(Option<GpuBuf<f32>>),
+    Texels(TexelRows),
+}
+
+impl Columns {
+    fn new(gpu: &Gpu, texels: bool) -> Self {
+        if texels {
+            Columns::Texels(TexelRows::new(gpu, "cconv.columns", 0))
+        } else {
+            Columns::Buffer(None)
+        }
+    }
+}
+
+/// The layer's fills reading storage and texel features, writing `col_texels` columns.
+fn fill_pipelines(gpu: &Gpu, o: &CConvOptions, col_texels: bool) -> [wgpu::ComputePipeline; 2] {
+    [
+        gpu.pipeline(&columns_shader(o, false, col_texels), "main"),
+        gpu.pipeline(&columns_shader(o, private_columns(o), col_texels), "main"),
+    ]
 }
 
 /// Which formulation a layer runs; both compute the op's sum, in different orders.
@@ -261,15 +304,16 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        let fill = gpu.pipeline(&columns_shader(&opts, false), "main");
-        let fill_texels = gpu.pipeline(&columns_shader(&opts, private_columns(&opts)), "main");
+        let col_texels =
+            private_columns(&opts) && !variant.tiled && TexelRows::fits(gpu, chunk_rows * l / 4);
+        let [fill, fill_texels] = fill_pipelines(gpu, &opts, col_texels);
         Self {
             gemm,
             fill,
             fill_texels,
             feat_texels: TexelRows::new(gpu, "cconv.feat_texels", 0),
             chunk_rows,
-            columns: None,
+            columns: Columns::new(gpu, col_texels),
             psi: None,
             slots: Vec::new(),
             geometry: None,
@@ -289,6 +333,17 @@ impl CConvLayer {
     /// Forces a formulation (tests compare both); the default is [`ConvPath::Auto`].
     pub fn set_path(&mut self, path: ConvPath) {
         self.path = path;
+    }
+
+    /// Writes the columns as texels or to a buffer (tests compare both; the default is
+    /// texels where the fill has a private-column variant and the GEMM a register tile).
+    pub fn set_columns_as_texels(&mut self, gpu: &Gpu, on: bool) {
+        assert!(
+            !on || (private_columns(&self.opts) && !self.gemm.variant().tiled),
+            "texel columns need a private-column fill and a register GEMM"
+        );
+        [self.fill, self.fill_texels] = fill_pipelines(gpu, &self.opts, on);
+        self.columns = Columns::new(gpu, on);
     }
 
     /// Output points per chunk (tests force small chunks; numerics do not change).
@@ -328,11 +383,17 @@ impl CConvLayer {
                     <= fv.buf.len
         );
         let rows_cap = self.chunk_rows.min(n_out);
-        if self.columns.as_ref().is_none_or(|c| c.len < rows_cap * l) {
-            self.columns = Some(gpu.zeros("cconv.columns", rows_cap * l));
+        match &mut self.columns {
+            Columns::Buffer(c) => {
+                if c.as_ref().is_none_or(|c| c.len < rows_cap * l) {
+                    *c = Some(gpu.zeros("cconv.columns", rows_cap * l));
+                }
+            }
+            Columns::Texels(t) => t.ensure(gpu, "cconv.columns", rows_cap * l / 4),
+        }
+        if self.psi.as_ref().is_none_or(|p| p.len < rows_cap) {
             self.psi = Some(gpu.zeros("cconv.psi", rows_cap));
         }
-        let columns = self.columns.as_ref().unwrap();
         let psi = self.psi.as_ref().unwrap();
         let geometry = match inp.geometry {
             Some(g) => g,
@@ -401,16 +462,26 @@ impl CConvLayer {
                     feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
-                    columns.binding(),
+                    match &self.columns {
+                        Columns::Buffer(c) => c.as_ref().unwrap().binding(),
+                        Columns::Texels(t) => wgpu::BindingResource::TextureView(t.view()),
+                    },
                     psi.binding(),
                 ],
             );
             dispatch(pass, fill, bind, rows as u32 * params.n_groups);
             let r = Rows {
-                a: MatView {
-                    buf: columns,
-                    stride: l as u32,
-                    offset: 0,
+                a: match &self.columns {
+                    Columns::Buffer(c) => AOperand::Buffer(MatView {
+                        buf: c.as_ref().unwrap(),
+                        stride: l as u32,
+                        offset: 0,
+                    }),
+                    Columns::Texels(t) => AOperand::Texels {
+                        texels: t,
+                        stride: l as u32,
+                        offset: 0,
+                    },
                 },
                 a_row0: 0,
                 out,
