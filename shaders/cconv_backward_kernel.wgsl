@@ -45,10 +45,14 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     if (rb * 64u * TM >= P.col_len) { return; }
     let t_base = rb * 64u * TM + lane;
     let vb = ct * TNV;
+    var tt: array<u32, TM>; // the kernel row t of each tile row
 
     //ACC_BEGIN reference loop form; the host replaces it with the same sums unrolled
     var tc: array<u32, TM>;
-    for (var r = 0u; r < TM; r++) { tc[r] = min(t_base + r * 64u, P.col_len - 1u); }
+    for (var r = 0u; r < TM; r++) {
+        tt[r] = t_base + r * 64u;
+        tc[r] = min(tt[r], P.col_len - 1u);
+    }
     var acc: array<vec4<f32>, TM * TNV>;
     for (var r = 0u; r < TM; r++) {
         for (var v = 0u; v < TNV; v++) {
@@ -73,7 +77,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     //ACC_END
 
     for (var r = 0u; r < TM; r++) {
-        let t = t_base + r * 64u;
+        let t = tt[r];
         if (t >= P.col_len) { continue; }
         for (var v = 0u; v < TNV; v++) {
             for (var e = 0u; e < 4u; e++) {

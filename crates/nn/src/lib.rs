@@ -10,8 +10,8 @@ mod view;
 
 pub use cconv::{
     CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvInputs, CConvLayer,
-    CConvOptions, ConvPath, CoordinateMapping, GeometryInputs, Interpolation, KernelGrad,
-    KernelGradChunk, KernelGradTile, Window, cconv_backward_cpu, cconv_forward_cpu,
+    CConvOptions, ColumnsRef, ConvPath, CoordinateMapping, GeometryInputs, Interpolation,
+    KernelGrad, KernelGradChunk, KernelGradTile, Window, cconv_backward_cpu, cconv_forward_cpu,
     cconv_forward_transform_cpu,
 };
 pub use dense::{Dense, dense_cpu};

@@ -300,7 +300,7 @@ fn kernel_grad_tiles_agree() {
         let whole = run_new(&gpu, &c, None);
         let e = errs(&whole, &cpu(&c));
         assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
-        for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (8, 8, 4)] {
+        for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (4, 3, 2), (8, 8, 4)] {
             for rows in [None, Some(37)] {
                 let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
                 bwd.set_kernel_grad_tile(&gpu, KernelGradTile { tm, tnv, unroll });
@@ -315,5 +315,36 @@ fn kernel_grad_tiles_agree() {
                 );
             }
         }
+    }
+}
+
+/// Both fills' columns as texels or in buffers: the same sums, so the same bits, for
+/// all three gradients, whole and in chunks.
+#[test]
+fn texel_and_buffer_columns_give_the_same_bits() {
+    let gpu = gpu();
+    let mut rng = Rng(26);
+    let c = random_case(&mut rng, CConvOptions::dlf(8, 12), 250, 301);
+    for rows in [None, Some(37)] {
+        let grads = |texels: bool| {
+            let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
+            bwd.set_columns_as_texels(&gpu, texels);
+            if let Some(r) = rows {
+                bwd.set_chunk_rows(r);
+            }
+            run(&gpu, &mut bwd, &c, None)
+        };
+        let (t, b) = (grads(true), grads(false));
+        assert!(
+            b.inp_features.iter().any(|v| *v != 0.0),
+            "a vacuous gradient"
+        );
+        assert_eq!(bits(&t.kernel), bits(&b.kernel), "kernel, chunk {rows:?}");
+        assert_eq!(bits(&t.bias), bits(&b.bias), "bias, chunk {rows:?}");
+        assert_eq!(
+            bits(&t.inp_features),
+            bits(&b.inp_features),
+            "features, chunk {rows:?}"
+        );
     }
 }

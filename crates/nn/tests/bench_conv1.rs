@@ -13,8 +13,8 @@ use lf_gpu::{ParamSlot, Shader, TexelRows};
 
 use common::{Rng, gpu, vec4};
 use lf_nn::{
-    CConvBackward, CConvBackwardInputs, CConvInputs, CConvLayer, CConvOptions, Gemm, GemmEpilogue,
-    GemmVariant, KernelGrad, KernelGradChunk, KernelGradTile, MatView,
+    CConvBackward, CConvBackwardInputs, CConvInputs, CConvLayer, CConvOptions, ColumnsRef, Gemm,
+    GemmEpilogue, GemmVariant, KernelGrad, KernelGradChunk, KernelGradTile, MatView,
 };
 
 /// The kernel gradient as it was before the register tiling (one invocation per
@@ -167,7 +167,7 @@ fn conv1_timing() {
             let mut pass = enc.begin_compute_pass(&Default::default());
             g_texels.record_pack(&gpu, &mut pass, 0, &upstream, 0, rows * 64 / 4);
             let chunk = KernelGradChunk {
-                columns: &a,
+                columns: ColumnsRef::Buffer(&a),
                 g_scaled: &upstream,
                 g_texels: Some(&g_texels),
                 grad_kernel: &grad_kernel,

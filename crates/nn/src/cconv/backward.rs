@@ -26,10 +26,10 @@ use super::CConvOptions;
 use super::backward_cpu::transposed_kernel;
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
-use super::gpu::{COLUMNS_CAP_BYTES, FillParams, columns_shader, texel_features};
+use super::gpu::{COLUMNS_CAP_BYTES, Columns, FillParams, fill_pipelines, texel_features};
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
-use crate::gemm::{AOperand, Gemm, GemmEpilogue, Rows};
+use crate::gemm::{Gemm, GemmEpilogue, Rows};
 
 const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
 const BIAS: Shader = lf_gpu::shader!("cconv_backward_bias");
@@ -109,10 +109,11 @@ pub struct CConvBackward {
     geometry: CConvGeometry,
     /// Pair geometry in inverted-list order, and the transposed columns of one chunk.
     geom_t: GpuBuf<[f32; 4]>,
-    columns_t: GpuBuf<f32>,
+    columns_t: Columns,
     chunk_rows_t: usize,
     g_scaled: GpuBuf<f32>,
-    columns: GpuBuf<f32>,
+    /// The refill's columns: texels where the kernel gradient's tile reads them.
+    columns: Columns,
     bias_partials: GpuBuf<f32>,
     psi_unused: GpuBuf<f32>,
     chunk_rows: usize,
@@ -131,6 +132,12 @@ pub struct CConvBackward {
     fill_t_slots: Vec<ParamSlot<FillParams>>,
 }
 
+/// Whether the refill writes texel columns: a private-column fill and a kernel-gradient
+/// tile of whole texels (4 rows).
+fn refill_as_texels(gpu: &Gpu, o: &CConvOptions, tile: KernelGradTile, chunk_rows: usize) -> bool {
+    tile.tm.is_multiple_of(4) && Columns::texels_fit(gpu, o, chunk_rows * o.column_len())
+}
+
 /// The transposed conv's options: `C_in`, `C_out` swapped (its columns are `cells·C_out`).
 fn transposed_opts(o: &CConvOptions) -> CConvOptions {
     CConvOptions {
@@ -138,10 +145,6 @@ fn transposed_opts(o: &CConvOptions) -> CConvOptions {
         out_channels: o.in_channels,
         ..o.clone()
     }
-}
-
-fn fill_pipeline(gpu: &Gpu, o: &CConvOptions, texels: bool) -> wgpu::ComputePipeline {
-    gpu.pipeline(&columns_shader(o, texels, false), "main")
 }
 
 impl CConvBackward {
@@ -156,44 +159,51 @@ impl CConvBackward {
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let (cin, cells) = (opts.in_channels, opts.cells());
         let ot = transposed_opts(&opts);
+        let gemm_t = Gemm::new(
+            gpu,
+            &transposed_kernel(kernel, cells, cin, cout),
+            &vec![0.0; cin],
+            cells * cout,
+            cin,
+        );
+        let chunk_rows_t = ((cap / (4 * ot.column_len() as u64)) as usize).max(1);
+        let t_texels =
+            Columns::texels_apply(gpu, &ot, gemm_t.variant(), chunk_rows_t * ot.column_len());
+        // The forward's own fill variants (private columns where C_in % 4 == 0: the same
+        // sums, about 2× faster on lavapipe than the scalar one), reading storage or texel
+        // features; the transposed fill writes texel columns where its GEMM reads them.
+        let kernel_grad = KernelGrad::new(gpu, l, cout, KernelGradTile::for_gpu(gpu, cout));
+        let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
+        let refill_texels = refill_as_texels(gpu, &opts, kernel_grad.tile(), chunk_rows);
+        let [fill, fill_texels] = fill_pipelines(gpu, &opts, refill_texels);
+        let [fill_t, fill_t_texels] = fill_pipelines(gpu, &ot, t_texels);
         Self {
             grad_kernel: gpu.zeros("cconv.bwd.grad_kernel", l * cout),
             grad_bias: gpu.zeros("cconv.bwd.grad_bias", cout),
             grad_inp_features: gpu.zeros("cconv.bwd.grad_inp", 1),
             transpose: CsrTranspose::new(gpu),
-            gemm_t: Gemm::new(
-                gpu,
-                &transposed_kernel(kernel, cells, cin, cout),
-                &vec![0.0; cin],
-                cells * cout,
-                cin,
-            ),
+            gemm_t,
             geometry: CConvGeometry::new(gpu),
             geom_t: gpu.zeros("cconv.bwd.geom_t", 1),
-            columns_t: gpu.zeros("cconv.bwd.columns_t", 1),
-            chunk_rows_t: ((cap / (4 * ot.column_len() as u64)) as usize).max(1),
+            columns_t: Columns::new(gpu, t_texels),
+            chunk_rows_t,
             g_scaled: gpu.zeros("cconv.bwd.g_scaled", 1),
-            columns: gpu.zeros("cconv.bwd.columns", 1),
+            columns: Columns::new(gpu, refill_texels),
             bias_partials: gpu.zeros("cconv.bwd.bias_partials", 1),
             psi_unused: gpu.zeros("cconv.bwd.psi", 1),
-            chunk_rows: ((cap / (4 * l as u64)) as usize).max(1),
+            chunk_rows,
             pipes: [
-                // The forward's own fill variant (private columns where C_in % 4 == 0:
-                // the same sums, about 2× faster on lavapipe than the scalar one).
-                fill_pipeline(gpu, &opts, false),
-                fill_pipeline(gpu, &ot, false),
+                fill,
+                fill_t,
                 gpu.pipeline(&SCALE, "main"),
                 gpu.pipeline(&BIAS, "partial"),
                 gpu.pipeline(&BIAS, "total"),
                 gpu.pipeline(&PERMUTE, "main"),
             ],
-            fill_texels: [
-                fill_pipeline(gpu, &opts, true),
-                fill_pipeline(gpu, &ot, true),
-            ],
+            fill_texels: [fill_texels, fill_t_texels],
             feat_texels: TexelRows::new(gpu, "cconv.bwd.feat_texels", 0),
             g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
-            kernel_grad: KernelGrad::new(gpu, l, cout, KernelGradTile::for_gpu(gpu, cout)),
+            kernel_grad,
             scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
             bias_slots: [
                 ParamSlot::new(gpu, "cconv.bwd.bias", BiasParams::zeroed()),
@@ -213,10 +223,29 @@ impl CConvBackward {
         self.chunk_rows_t = rows;
     }
 
+    /// Writes both fills' columns as texels or to buffers (tests compare both; the
+    /// default is texels where the fill has a private-column variant and the reader, the
+    /// kernel gradient's tile or the transposed GEMM, takes them).
+    pub fn set_columns_as_texels(&mut self, gpu: &Gpu, on: bool) {
+        let ot = transposed_opts(&self.opts);
+        assert!(
+            !on || (refill_as_texels(gpu, &self.opts, self.kernel_grad.tile(), 1)
+                && Columns::texels_apply(gpu, &ot, self.gemm_t.variant(), 4)),
+            "texel columns need private-column fills, a 4-row kernel-gradient tile and a register GEMM"
+        );
+        [self.pipes[0], self.fill_texels[0]] = fill_pipelines(gpu, &self.opts, on);
+        [self.pipes[1], self.fill_texels[1]] = fill_pipelines(gpu, &ot, on);
+        self.columns = Columns::new(gpu, on);
+        self.columns_t = Columns::new(gpu, on);
+    }
+
     /// The kernel gradient's register tile (any tile gives the same bits).
     pub fn set_kernel_grad_tile(&mut self, gpu: &Gpu, tile: KernelGradTile) {
         let (l, cout) = (self.opts.column_len(), self.opts.out_channels);
         self.kernel_grad = KernelGrad::new(gpu, l, cout, tile);
+        let texels = refill_as_texels(gpu, &self.opts, tile, self.chunk_rows);
+        [self.pipes[0], self.fill_texels[0]] = fill_pipelines(gpu, &self.opts, texels);
+        self.columns = Columns::new(gpu, texels);
     }
 
     pub fn kernel_grad_tile(&self) -> KernelGradTile {
@@ -257,7 +286,7 @@ impl CConvBackward {
         );
         grow(gpu, &mut self.g_scaled, n_out * cout, "cconv.bwd.g_scaled");
         let rows_cap = self.chunk_rows.min(n_out).max(1);
-        grow(gpu, &mut self.columns, rows_cap * l, "cconv.bwd.columns");
+        self.columns.ensure(gpu, "cconv.bwd.columns", rows_cap * l);
         let bias_chunks = n_out.div_ceil(BIAS_CHUNK).max(1);
         grow(
             gpu,
@@ -393,7 +422,7 @@ impl CConvBackward {
             );
             dispatch(&mut pass, p_fill, b, rows as u32 * fp.n_groups);
             let chunk = KernelGradChunk {
-                columns: &self.columns,
+                columns: self.columns.as_ref(),
                 g_scaled: &self.g_scaled,
                 g_texels: g_texels.then_some(&self.g_texels),
                 grad_kernel: &self.grad_kernel,
@@ -427,12 +456,8 @@ impl CConvBackward {
             let ot = transposed_opts(o);
             let lt = ot.column_len();
             let rows_cap = self.chunk_rows_t.min(n_in);
-            grow(
-                gpu,
-                &mut self.columns_t,
-                rows_cap * lt,
-                "cconv.bwd.columns_t",
-            );
+            self.columns_t
+                .ensure(gpu, "cconv.bwd.columns_t", rows_cap * lt);
             let gv = MatView::full(&self.g_scaled, cout);
             let (p_fill_t, g) = if g_texels && texel_features(gpu, &ot, &gv) {
                 (
@@ -466,11 +491,7 @@ impl CConvBackward {
                 );
                 dispatch(&mut pass, p_fill_t, b, rows as u32 * fp.n_groups);
                 let r = Rows {
-                    a: AOperand::Buffer(MatView {
-                        buf: &self.columns_t,
-                        stride: lt as u32,
-                        offset: 0,
-                    }),
+                    a: self.columns_t.a_operand(lt),
                     a_row0: 0,
                     out: MatView::full(&self.grad_inp_features, cin),
                     out_row0: row0,

@@ -242,24 +242,89 @@ pub struct CConvLayer {
     path: ConvPath,
 }
 
-/// A chunk's columns scratch.
-enum Columns {
+/// A chunk's columns scratch, written by a fill and read by the GEMM (or the kernel
+/// gradient): texels where the fill is a private-column variant and the GEMM a register
+/// kernel ([`Columns::texels_apply`]), else a buffer.
+pub(crate) enum Columns {
     Buffer(Option<GpuBuf<f32>>),
     Texels(TexelRows),
 }
 
 impl Columns {
-    fn new(gpu: &Gpu, texels: bool) -> Self {
+    pub(crate) fn new(gpu: &Gpu, texels: bool) -> Self {
         if texels {
             Columns::Texels(TexelRows::new(gpu, "cconv.columns", 0))
         } else {
             Columns::Buffer(None)
         }
     }
+
+    /// Whether the columns of `o` (at most `floats` per chunk) can be texels for `gemm`.
+    pub(crate) fn texels_apply(
+        gpu: &Gpu,
+        o: &CConvOptions,
+        gemm: GemmVariant,
+        floats: usize,
+    ) -> bool {
+        Self::texels_fit(gpu, o, floats) && !gemm.tiled
+    }
+
+    /// Whether a fill of `o` can write them as texels (at most `floats` per chunk).
+    pub(crate) fn texels_fit(gpu: &Gpu, o: &CConvOptions, floats: usize) -> bool {
+        private_columns(o) && TexelRows::fits(gpu, floats / 4)
+    }
+
+    /// The columns as the kernel gradient reads them (after [`Columns::ensure`]).
+    pub(crate) fn as_ref(&self) -> crate::ColumnsRef<'_> {
+        match self {
+            Columns::Buffer(c) => crate::ColumnsRef::Buffer(c.as_ref().expect("columns ensured")),
+            Columns::Texels(t) => crate::ColumnsRef::Texels(t),
+        }
+    }
+
+    /// Holds at least `floats` floats (contents dropped when it grows).
+    pub(crate) fn ensure(&mut self, gpu: &Gpu, label: &str, floats: usize) {
+        match self {
+            Columns::Buffer(c) => {
+                if c.as_ref().is_none_or(|c| c.len < floats) {
+                    *c = Some(gpu.zeros(label, floats.max(1)));
+                }
+            }
+            Columns::Texels(t) => t.ensure(gpu, label, floats.div_ceil(4)),
+        }
+    }
+
+    /// The fill's binding 5 (after [`Columns::ensure`]).
+    pub(crate) fn binding(&self) -> wgpu::BindingResource<'_> {
+        match self {
+            Columns::Buffer(c) => c.as_ref().expect("columns ensured").binding(),
+            Columns::Texels(t) => wgpu::BindingResource::TextureView(t.view()),
+        }
+    }
+
+    /// The columns as the GEMM's A, rows of `len` floats.
+    pub(crate) fn a_operand(&self, len: usize) -> AOperand<'_> {
+        match self {
+            Columns::Buffer(c) => AOperand::Buffer(MatView {
+                buf: c.as_ref().expect("columns ensured"),
+                stride: len as u32,
+                offset: 0,
+            }),
+            Columns::Texels(t) => AOperand::Texels {
+                texels: t,
+                stride: len as u32,
+                offset: 0,
+            },
+        }
+    }
 }
 
-/// The layer's fills reading storage and texel features, writing `col_texels` columns.
-fn fill_pipelines(gpu: &Gpu, o: &CConvOptions, col_texels: bool) -> [wgpu::ComputePipeline; 2] {
+/// The fills of `o` reading storage and texel features, writing `col_texels` columns.
+pub(crate) fn fill_pipelines(
+    gpu: &Gpu,
+    o: &CConvOptions,
+    col_texels: bool,
+) -> [wgpu::ComputePipeline; 2] {
     [
         gpu.pipeline(&columns_shader(o, false, col_texels), "main"),
         gpu.pipeline(&columns_shader(o, private_columns(o), col_texels), "main"),
@@ -304,8 +369,7 @@ impl CConvLayer {
         let gemm = Gemm::with_variant(gpu, kernel, bias, l, opts.out_channels, variant);
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
-        let col_texels =
-            private_columns(&opts) && !variant.tiled && TexelRows::fits(gpu, chunk_rows * l / 4);
+        let col_texels = Columns::texels_apply(gpu, &opts, variant, chunk_rows * l);
         let [fill, fill_texels] = fill_pipelines(gpu, &opts, col_texels);
         Self {
             gemm,
@@ -339,7 +403,7 @@ impl CConvLayer {
     /// texels where the fill has a private-column variant and the GEMM a register tile).
     pub fn set_columns_as_texels(&mut self, gpu: &Gpu, on: bool) {
         assert!(
-            !on || (private_columns(&self.opts) && !self.gemm.variant().tiled),
+            !on || Columns::texels_apply(gpu, &self.opts, self.gemm.variant(), 4),
             "texel columns need a private-column fill and a register GEMM"
         );
         [self.fill, self.fill_texels] = fill_pipelines(gpu, &self.opts, on);
@@ -383,14 +447,7 @@ impl CConvLayer {
                     <= fv.buf.len
         );
         let rows_cap = self.chunk_rows.min(n_out);
-        match &mut self.columns {
-            Columns::Buffer(c) => {
-                if c.as_ref().is_none_or(|c| c.len < rows_cap * l) {
-                    *c = Some(gpu.zeros("cconv.columns", rows_cap * l));
-                }
-            }
-            Columns::Texels(t) => t.ensure(gpu, "cconv.columns", rows_cap * l / 4),
-        }
+        self.columns.ensure(gpu, "cconv.columns", rows_cap * l);
         if self.psi.as_ref().is_none_or(|p| p.len < rows_cap) {
             self.psi = Some(gpu.zeros("cconv.psi", rows_cap));
         }
@@ -462,27 +519,13 @@ impl CConvLayer {
                     feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
-                    match &self.columns {
-                        Columns::Buffer(c) => c.as_ref().unwrap().binding(),
-                        Columns::Texels(t) => wgpu::BindingResource::TextureView(t.view()),
-                    },
+                    self.columns.binding(),
                     psi.binding(),
                 ],
             );
             dispatch(pass, fill, bind, rows as u32 * params.n_groups);
             let r = Rows {
-                a: match &self.columns {
-                    Columns::Buffer(c) => AOperand::Buffer(MatView {
-                        buf: c.as_ref().unwrap(),
-                        stride: l as u32,
-                        offset: 0,
-                    }),
-                    Columns::Texels(t) => AOperand::Texels {
-                        texels: t,
-                        stride: l as u32,
-                        offset: 0,
-                    },
-                },
+                a: self.columns.a_operand(l),
                 a_row0: 0,
                 out,
                 out_row0: row0,

@@ -22,8 +22,15 @@ fn load_g(i: u32, v: u32) -> vec4<f32> {
 }
 ";
 
-/// Register tile of one invocation: `tm` kernel rows (`t = base + lane + 64·r`) ×
-/// `4·tnv` output channels, the row loop unrolled `unroll` times (1, 2, 4 or 8).
+/// The columns read as texels of a [`TexelRows`] (floats `4i..4i + 4` in texel `i`), one
+/// fetch per 4 consecutive kernel rows: on lavapipe a storage-buffer load loops over the
+/// SIMD lanes, and the column loads, one per tile row and point, bound this kernel as the
+/// A loads did the forward GEMM.
+const COL_TEXELS: &str = "@group(0) @binding(1) var col_tex: texture_2d<f32>;";
+
+/// Register tile of one invocation: `tm` kernel rows (`t = base + lane + 64·r`; with
+/// texel columns, `tm` a multiple of 4, `t = base + 4·(lane + 64·q) + e` for `r = 4q + e`)
+/// × `4·tnv` output channels, the row loop unrolled `unroll` times (1, 2, 4 or 8).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct KernelGradTile {
     pub tm: u32,
@@ -58,13 +65,18 @@ impl KernelGradTile {
     }
 
     /// The WGSL of this tile: the template's constants replaced, its accumulation
-    /// unrolled into named registers (lavapipe spills indexed arrays), and with `g_vec4`
-    /// G' read as `array<vec4<f32>>`.
-    pub fn shader(self, g_vec4: bool) -> Shader {
-        static CACHE: OnceLock<Mutex<HashMap<(KernelGradTile, bool), Shader>>> = OnceLock::new();
+    /// unrolled into named registers (lavapipe spills indexed arrays), with `g_vec4` G'
+    /// read as texels and with `col_texels` the columns.
+    pub fn shader(self, g_vec4: bool, col_texels: bool) -> Shader {
+        static CACHE: OnceLock<Mutex<HashMap<(KernelGradTile, bool, bool), Shader>>> =
+            OnceLock::new();
         assert!(self.tm >= 1 && self.tnv >= 1 && [1, 2, 4, 8].contains(&self.unroll));
+        assert!(
+            !col_texels || self.tm.is_multiple_of(4),
+            "texel columns take 4 rows a fetch"
+        );
         let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry((self, g_vec4)).or_insert_with(|| {
+        *cache.entry((self, g_vec4, col_texels)).or_insert_with(|| {
             let mut src = TEMPLATE
                 .source
                 .replace(
@@ -79,17 +91,24 @@ impl KernelGradTile {
                 let (b, e) = (src.find("//G_BEGIN").unwrap(), src.find("//G_END").unwrap());
                 src.replace_range(b..e, G_VEC4);
             }
+            if col_texels {
+                src = src.replace(
+                    "@group(0) @binding(1) var<storage, read> columns: array<f32>;",
+                    COL_TEXELS,
+                );
+            }
             let (b, e) = (
                 src.find("//ACC_BEGIN").unwrap(),
                 src.find("//ACC_END").unwrap(),
             );
-            src.replace_range(b..e, &self.unrolled());
+            src.replace_range(b..e, &self.unrolled(col_texels));
             let name = format!(
-                "cconv_backward_kernel_tm{}_tnv{}_u{}{}",
+                "cconv_backward_kernel_tm{}_tnv{}_u{}{}{}",
                 self.tm,
                 self.tnv,
                 self.unroll,
-                if g_vec4 { "_g4" } else { "" }
+                if g_vec4 { "_g4" } else { "" },
+                if col_texels { "_ctex" } else { "" }
             );
             // Leaked once per variant: the pipeline cache keys on `'static` names.
             Shader {
@@ -101,16 +120,33 @@ impl KernelGradTile {
 
     /// The template's accumulation with every tile index in a named variable: the same
     /// products and the same ascending-i chain per entry, so the same bits.
-    fn unrolled(self) -> String {
+    fn unrolled(self, col_texels: bool) -> String {
         use std::fmt::Write;
         let (rows, cols) = (0..self.tm, 0..self.tnv);
+        let quads = 0..self.tm / 4;
         let mut s = String::new();
         s.push_str("    let cl = P.cout - 1u;\n");
-        for r in rows.clone() {
-            let _ = writeln!(
-                s,
-                "    let tc{r} = min(t_base + {r}u * 64u, P.col_len - 1u);"
+        if col_texels {
+            // The workgroup's 64·TM rows as 16·TM texels; lane takes texels lane + 64·q.
+            s.push_str(
+                "    let t4b = (t_base - lane) / 4u + lane;\n    let lq = P.col_len / 4u - 1u;\n",
             );
+            for q in quads.clone() {
+                let _ = writeln!(s, "    let tq{q} = min(t4b + {q}u * 64u, lq);");
+            }
+        }
+        for r in rows.clone() {
+            if col_texels {
+                let _ = writeln!(
+                    s,
+                    "    tt[{r}] = (t4b + {}u * 64u) * 4u + {}u;",
+                    r / 4,
+                    r % 4
+                );
+            } else {
+                let _ = writeln!(s, "    tt[{r}] = t_base + {r}u * 64u;");
+            }
+            let _ = writeln!(s, "    let tc{r} = min(tt[{r}], P.col_len - 1u);");
             for v in cols.clone() {
                 let _ = writeln!(s, "    var acc{r}_{v} = vec4<f32>(0.0);");
             }
@@ -139,8 +175,21 @@ impl KernelGradTile {
                     "        let g{u}_{v} = load_g(P.row0 + i + {u}u, vb + {v}u);"
                 );
             }
+            if col_texels {
+                for q in quads.clone() {
+                    let _ = writeln!(
+                        s,
+                        "        let x{u}_{q} = cb{u} / 4u + tq{q};\n        let cv{u}_{q} = textureLoad(col_tex, vec2<u32>(x{u}_{q} & 1023u, x{u}_{q} >> 10u), 0);"
+                    );
+                }
+            }
             for r in rows.clone() {
-                let _ = writeln!(s, "        let c{u}_{r} = columns[cb{u} + tc{r}];");
+                if col_texels {
+                    let c = ["x", "y", "z", "w"][r as usize % 4];
+                    let _ = writeln!(s, "        let c{u}_{r} = cv{u}_{}.{c};", r / 4);
+                } else {
+                    let _ = writeln!(s, "        let c{u}_{r} = columns[cb{u} + tc{r}];");
+                }
                 for v in cols.clone() {
                     let _ = writeln!(s, "        acc{r}_{v} = acc{r}_{v} + c{u}_{r} * g{u}_{v};");
                 }
@@ -185,7 +234,7 @@ struct Params {
 /// One chunk's operands: `columns [rows, L]` (chunk-local rows), `G' [N_out, C_out]`
 /// (global rows `row0..row0 + rows`), the running sums `grad_kernel [L, C_out]`.
 pub struct KernelGradChunk<'a> {
-    pub columns: &'a GpuBuf<f32>,
+    pub columns: ColumnsRef<'a>,
     pub g_scaled: &'a GpuBuf<f32>,
     /// G' as texels (every row, packed in this submission before the chunk), read instead
     /// of `g_scaled` when C_out % 4 == 0; `None` reads `g_scaled` (scalar loads).
@@ -197,26 +246,33 @@ pub struct KernelGradChunk<'a> {
     pub first: bool,
 }
 
-/// The kernel-gradient stage: its pipelines (scalar and vec4 G' loads) and one
-/// parameter slot per chunk.
+/// Where a chunk's columns are: floats `[rows, L]` in a buffer, or the same floats as
+/// texels (`L % 4 == 0`, and a tile of a multiple of 4 rows).
+#[derive(Clone, Copy)]
+pub enum ColumnsRef<'a> {
+    Buffer(&'a GpuBuf<f32>),
+    Texels(&'a TexelRows),
+}
+
+/// The kernel-gradient stage: its tile and one parameter slot per chunk (the pipelines,
+/// one per kind of G' and column loads, come from the device's cache).
 pub struct KernelGrad {
     col_len: usize,
     cout: usize,
     tile: KernelGradTile,
-    pipelines: [wgpu::ComputePipeline; 2],
     slots: Vec<ParamSlot<Params>>,
 }
 
 impl KernelGrad {
     pub fn new(gpu: &Gpu, col_len: usize, cout: usize, tile: KernelGradTile) -> Self {
+        // Compiled here, not at the first record: the storage-column pipelines.
+        for g_vec4 in [false, true] {
+            gpu.pipeline(&tile.shader(g_vec4, false), "main");
+        }
         Self {
             col_len,
             cout,
             tile,
-            pipelines: [
-                gpu.pipeline(&tile.shader(false), "main"),
-                gpu.pipeline(&tile.shader(true), "main"),
-            ],
             slots: Vec::new(),
         }
     }
@@ -237,7 +293,19 @@ impl KernelGrad {
         if c.rows == 0 || l == 0 || cout == 0 {
             return;
         }
-        assert!(c.columns.len >= c.rows * l, "columns hold the chunk");
+        let col_texels = match c.columns {
+            ColumnsRef::Buffer(b) => {
+                assert!(b.len >= c.rows * l, "columns hold the chunk");
+                false
+            }
+            ColumnsRef::Texels(t) => {
+                assert!(
+                    l.is_multiple_of(4) && t.capacity() * 4 >= c.rows * l,
+                    "column texels hold the chunk"
+                );
+                true
+            }
+        };
         assert!(c.g_scaled.len >= (c.row0 + c.rows) * cout);
         assert!(c.grad_kernel.len >= l * cout);
         let g_texels = c.g_texels.filter(|_| cout.is_multiple_of(4));
@@ -263,7 +331,7 @@ impl KernelGrad {
             self.slots
                 .push(ParamSlot::new(gpu, "cconv.bwd.kernel", params));
         }
-        let pipeline = &self.pipelines[g_vec4 as usize];
+        let pipeline = &gpu.pipeline(&t.shader(g_vec4, col_texels), "main");
         let g = match g_texels {
             Some(t) => wgpu::BindingResource::TextureView(t.view()),
             None => c.g_scaled.binding(),
@@ -273,7 +341,14 @@ impl KernelGrad {
         let bind = s.bind(
             gpu,
             pipeline,
-            &[c.columns.binding(), g, c.grad_kernel.binding()],
+            &[
+                match c.columns {
+                    ColumnsRef::Buffer(b) => b.binding(),
+                    ColumnsRef::Texels(t) => wgpu::BindingResource::TextureView(t.view()),
+                },
+                g,
+                c.grad_kernel.binding(),
+            ],
         );
         let groups = col_tiles * l.div_ceil(64 * t.tm as usize) as u32;
         let (x, y) = if groups <= 65535 {

@@ -19,7 +19,7 @@ pub use backward_cpu::{
 pub use cpu::{cconv_forward_cpu, cconv_forward_transform_cpu};
 pub use geometry::{CConvGeometry, GeometryInputs};
 pub use gpu::{CConvInputs, CConvLayer, ConvPath};
-pub use grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
+pub use grad_kernel::{ColumnsRef, KernelGrad, KernelGradChunk, KernelGradTile};
 
 /// How a relative position in the filter ball is mapped into the filter's cube (§3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
