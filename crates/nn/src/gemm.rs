@@ -405,6 +405,33 @@ impl Gemm {
         self.record_rows(gpu, pass, 0, &r, epi);
     }
 
+    /// As [`Gemm::record`] with A's floats read from texels (row `r` at float
+    /// `r·a_stride`, `a_stride % 4 == 0`); a register tile only.
+    pub fn record_texels(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        a: &TexelRows,
+        a_stride: u32,
+        rows: usize,
+        out: MatView<'_>,
+        epi: &GemmEpilogue<'_>,
+    ) {
+        let r = Rows {
+            a: AOperand::Texels {
+                texels: a,
+                stride: a_stride,
+                offset: 0,
+            },
+            a_row0: 0,
+            out,
+            out_row0: 0,
+            rows,
+            psi: None,
+        };
+        self.record_rows(gpu, pass, 0, &r, epi);
+    }
+
     /// One dispatch using reusable slot `slot` (one per chunk): its uniform is rewritten
     /// only when the parameters change, its bind group only when the buffers change.
     /// A slot holds one set of parameters per submission, so record a slot once per submit.

@@ -3,6 +3,7 @@
 mod common;
 
 use common::{Rng, gpu, rel_err};
+use lf_gpu::TexelRows;
 use lf_nn::{CpuView, Dense, Gemm, GemmEpilogue, GemmVariant, MatView, dense_cpu, gemm_cpu};
 
 #[test]
@@ -149,5 +150,50 @@ fn dense_matches_torch_linear() {
         gpu.submit(enc);
         let e = rel_err(&gpu.read(&yb), &want);
         assert!(e <= 1e-6, "dense {in_f}→{out_f}: {e}");
+    }
+}
+
+/// A read from texels or from a storage buffer: the same sums, so the same bits, over
+/// register tiles, an odd reduction length (the scalar tail) and ReLU on A.
+#[test]
+fn texel_and_buffer_a_give_the_same_bits() {
+    let gpu = gpu();
+    let mut rng = Rng(13);
+    for (variant, rows, k, n) in [
+        (GemmVariant::registers(8, 8), 300usize, 96usize, 64usize),
+        (GemmVariant::registers(4, 2), 129, 37, 11),
+        (GemmVariant::registers(2, 3), 65, 8, 20),
+    ] {
+        let stride = k.next_multiple_of(4);
+        let a = rng.vec(rows * stride, -1.0, 1.0);
+        let b = rng.vec(k * n, -1.0, 1.0);
+        let bias = rng.vec(n, -0.5, 0.5);
+        let ab = gpu.upload("a", &a);
+        let texels = TexelRows::new(&gpu, "a texels", a.len() / 4);
+        texels.write(&gpu, &a);
+        let epi = GemmEpilogue {
+            relu_a: true,
+            ..Default::default()
+        };
+        let mut gemm = Gemm::with_variant(&gpu, &b, &bias, k, n, variant);
+        let run = |gemm: &mut Gemm, texel: bool| {
+            let ob = gpu.zeros::<f32>("out", rows * n);
+            let mut enc = gpu.encoder();
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                let out = MatView::full(&ob, n);
+                if texel {
+                    gemm.record_texels(&gpu, &mut pass, &texels, stride as u32, rows, out, &epi);
+                } else {
+                    gemm.record(&gpu, &mut pass, MatView::full(&ab, stride), rows, out, &epi);
+                }
+            }
+            gpu.submit(enc);
+            gpu.read(&ob)
+        };
+        let (t, s) = (run(&mut gemm, true), run(&mut gemm, false));
+        assert!(s.iter().any(|v| *v != 0.0));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&t), bits(&s), "{variant:?} k {k} n {n}");
     }
 }
