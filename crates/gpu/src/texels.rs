@@ -88,17 +88,17 @@ impl TexelRows {
 
     /// Records the copy of vec4 rows `first..first + count` of `src` (f32, 4 per row)
     /// into the texture, with parameter slot `slot` (one per pack and submission).
-    pub fn record_pack(
+    pub fn record_pack<T: bytemuck::Pod>(
         &mut self,
         gpu: &Gpu,
         pass: &mut wgpu::ComputePass<'_>,
         slot: usize,
-        src: &GpuBuf<f32>,
+        src: &GpuBuf<T>,
         first: usize,
         count: usize,
     ) {
         assert!(
-            4 * (first + count) <= src.len,
+            16 * (first + count) <= src.len * std::mem::size_of::<T>(),
             "rows past the source buffer"
         );
         assert!(first + count <= self.capacity(), "rows past the texture");

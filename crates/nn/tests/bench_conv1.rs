@@ -121,9 +121,13 @@ fn conv1_timing() {
         layer.chunk_rows()
     );
 
-    // The GEMM alone on one chunk-sized A, to split the time.
+    // The GEMM alone on one chunk-sized A, to split the time; A as texels, as the layer
+    // hands it its columns.
     let rows = layer.chunk_rows().min(n);
-    let a = gpu.upload("a", &rng.vec(rows * opts.column_len(), -1.0, 1.0));
+    let a_host = rng.vec(rows * opts.column_len(), -1.0, 1.0);
+    let a = gpu.upload("a", &a_host);
+    let a_texels = TexelRows::new(&gpu, "a texels", a_host.len() / 4);
+    a_texels.write(&gpu, &a_host);
     let mut gemm = Gemm::with_variant(&gpu, &kernel, &bias, opts.column_len(), 64, variant);
     let o2 = gpu.zeros::<f32>("o2", rows * 64);
     let mut run_gemm = || {
@@ -131,10 +135,11 @@ fn conv1_timing() {
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            gemm.record(
+            gemm.record_texels(
                 &gpu,
                 &mut pass,
-                MatView::full(&a, opts.column_len()),
+                &a_texels,
+                opts.column_len() as u32,
                 rows,
                 MatView::full(&o2, 64),
                 &GemmEpilogue::default(),
@@ -167,7 +172,7 @@ fn conv1_timing() {
             let mut pass = enc.begin_compute_pass(&Default::default());
             g_texels.record_pack(&gpu, &mut pass, 0, &upstream, 0, rows * 64 / 4);
             let chunk = KernelGradChunk {
-                columns: ColumnsRef::Buffer(&a),
+                columns: ColumnsRef::Texels(&a_texels),
                 g_scaled: &upstream,
                 g_texels: Some(&g_texels),
                 grad_kernel: &grad_kernel,

@@ -26,7 +26,10 @@ use super::CConvOptions;
 use super::backward_cpu::transposed_kernel;
 use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
-use super::gpu::{COLUMNS_CAP_BYTES, Columns, FillParams, fill_pipelines, texel_features};
+use super::gpu::{
+    COLUMNS_CAP_BYTES, Columns, FillParams, FillVariant, fill_pipeline, geometry_binding,
+    texel_features,
+};
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue, Rows};
@@ -117,12 +120,11 @@ pub struct CConvBackward {
     bias_partials: GpuBuf<f32>,
     psi_unused: GpuBuf<f32>,
     chunk_rows: usize,
-    pipes: [wgpu::ComputePipeline; 6],
-    /// The refill and the transposed fill reading their features as texels
-    /// ([`texel_features`]), and the texel copies of the features and of G' (G' also
-    /// for the kernel gradient).
-    fill_texels: [wgpu::ComputePipeline; 2],
+    pipes: [wgpu::ComputePipeline; 4],
+    /// The texel copies of the features and of G' ([`texel_features`]; G' also for the
+    /// kernel gradient) and of the permuted geometry, for the refill and transposed fill.
     feat_texels: TexelRows,
+    geom_t_texels: Option<TexelRows>,
     g_texels: TexelRows,
     kernel_grad: KernelGrad,
     scale_slot: ParamSlot<ScaleParams>,
@@ -169,14 +171,9 @@ impl CConvBackward {
         let chunk_rows_t = ((cap / (4 * ot.column_len() as u64)) as usize).max(1);
         let t_texels =
             Columns::texels_apply(gpu, &ot, gemm_t.variant(), chunk_rows_t * ot.column_len());
-        // The forward's own fill variants (private columns where C_in % 4 == 0: the same
-        // sums, about 2× faster on lavapipe than the scalar one), reading storage or texel
-        // features; the transposed fill writes texel columns where its GEMM reads them.
         let kernel_grad = KernelGrad::new(gpu, l, cout, KernelGradTile::for_gpu(gpu, cout));
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
         let refill_texels = refill_as_texels(gpu, &opts, kernel_grad.tile(), chunk_rows);
-        let [fill, fill_texels] = fill_pipelines(gpu, &opts, refill_texels);
-        let [fill_t, fill_t_texels] = fill_pipelines(gpu, &ot, t_texels);
         Self {
             grad_kernel: gpu.zeros("cconv.bwd.grad_kernel", l * cout),
             grad_bias: gpu.zeros("cconv.bwd.grad_bias", cout),
@@ -193,15 +190,13 @@ impl CConvBackward {
             psi_unused: gpu.zeros("cconv.bwd.psi", 1),
             chunk_rows,
             pipes: [
-                fill,
-                fill_t,
                 gpu.pipeline(&SCALE, "main"),
                 gpu.pipeline(&BIAS, "partial"),
                 gpu.pipeline(&BIAS, "total"),
                 gpu.pipeline(&PERMUTE, "main"),
             ],
-            fill_texels: [fill_texels, fill_t_texels],
             feat_texels: TexelRows::new(gpu, "cconv.bwd.feat_texels", 0),
+            geom_t_texels: None,
             g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
             kernel_grad,
             scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
@@ -233,8 +228,6 @@ impl CConvBackward {
                 && Columns::texels_apply(gpu, &ot, self.gemm_t.variant(), 4)),
             "texel columns need private-column fills, a 4-row kernel-gradient tile and a register GEMM"
         );
-        [self.pipes[0], self.fill_texels[0]] = fill_pipelines(gpu, &self.opts, on);
-        [self.pipes[1], self.fill_texels[1]] = fill_pipelines(gpu, &ot, on);
         self.columns = Columns::new(gpu, on);
         self.columns_t = Columns::new(gpu, on);
     }
@@ -244,7 +237,6 @@ impl CConvBackward {
         let (l, cout) = (self.opts.column_len(), self.opts.out_channels);
         self.kernel_grad = KernelGrad::new(gpu, l, cout, tile);
         let texels = refill_as_texels(gpu, &self.opts, tile, self.chunk_rows);
-        [self.pipes[0], self.fill_texels[0]] = fill_pipelines(gpu, &self.opts, texels);
         self.columns = Columns::new(gpu, texels);
     }
 
@@ -326,7 +318,7 @@ impl CConvBackward {
             }
         };
         let geom = &geometry.geom;
-        let [p_fill, p_fill_t, p_scale, p_partial, p_total, p_permute] = &self.pipes;
+        let [p_scale, p_partial, p_total, p_permute] = &self.pipes;
 
         // ψ and G'.
         let window = o.window.is_some() as u32;
@@ -391,14 +383,23 @@ impl CConvBackward {
             self.feat_texels
                 .record_pack(gpu, &mut pass, 0, fv.buf, 0, rows);
         }
-        let (p_fill, feat) = if texels {
-            (
-                &self.fill_texels[0],
-                wgpu::BindingResource::TextureView(self.feat_texels.view()),
-            )
+        let feat = if texels {
+            wgpu::BindingResource::TextureView(self.feat_texels.view())
         } else {
-            (p_fill, fv.buf.binding())
+            fv.buf.binding()
         };
+        // The forward's own fill variant (private columns where C_in % 4 == 0: the same
+        // sums, about 2× faster on lavapipe than the scalar one).
+        let (geom_in, geom_texels) = geometry_binding(o, geom, geometry.texels.as_ref());
+        let p_fill = &fill_pipeline(
+            gpu,
+            o,
+            FillVariant {
+                feat_texels: texels,
+                geom_texels,
+                col_texels: self.columns.is_texels(),
+            },
+        );
         for (c, &row0) in chunks.iter().enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let fp = FillParams::for_chunk(o, &fv, row0, rows, fill_flags);
@@ -412,7 +413,7 @@ impl CConvBackward {
                 gpu,
                 p_fill,
                 &[
-                    geom.binding(),
+                    geom_in.clone(),
                     feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
@@ -453,20 +454,38 @@ impl CConvBackward {
                 &[geom.binding(), t.pair.binding(), self.geom_t.binding()],
             );
             dispatch(&mut pass, p_permute, b, inp.n_pairs as u32);
+            if TexelRows::fits(gpu, inp.n_pairs) {
+                let t = self.geom_t_texels.get_or_insert_with(|| {
+                    TexelRows::new(gpu, "cconv.bwd.geom_t_texels", inp.n_pairs)
+                });
+                t.ensure(gpu, "cconv.bwd.geom_t_texels", inp.n_pairs);
+                t.record_pack(gpu, &mut pass, 0, &self.geom_t, 0, inp.n_pairs);
+            } else {
+                self.geom_t_texels = None;
+            }
             let ot = transposed_opts(o);
             let lt = ot.column_len();
             let rows_cap = self.chunk_rows_t.min(n_in);
             self.columns_t
                 .ensure(gpu, "cconv.bwd.columns_t", rows_cap * lt);
             let gv = MatView::full(&self.g_scaled, cout);
-            let (p_fill_t, g) = if g_texels && texel_features(gpu, &ot, &gv) {
-                (
-                    &self.fill_texels[1],
-                    wgpu::BindingResource::TextureView(self.g_texels.view()),
-                )
+            let g_feat = g_texels && texel_features(gpu, &ot, &gv);
+            let g = if g_feat {
+                wgpu::BindingResource::TextureView(self.g_texels.view())
             } else {
-                (p_fill_t, self.g_scaled.binding())
+                self.g_scaled.binding()
             };
+            let (geom_t, geom_t_texels) =
+                geometry_binding(&ot, &self.geom_t, self.geom_t_texels.as_ref());
+            let p_fill_t = &fill_pipeline(
+                gpu,
+                &ot,
+                FillVariant {
+                    feat_texels: g_feat,
+                    geom_texels: geom_t_texels,
+                    col_texels: self.columns_t.is_texels(),
+                },
+            );
             for (c, row0) in (0..n_in).step_by(self.chunk_rows_t).enumerate() {
                 let rows = self.chunk_rows_t.min(n_in - row0);
                 // No window/ψ or ReLU: a_ij is in the geometry, G' is already ψ-scaled.
@@ -481,7 +500,7 @@ impl CConvBackward {
                     gpu,
                     p_fill_t,
                     &[
-                        self.geom_t.binding(),
+                        geom_t.clone(),
                         g.clone(),
                         t.row_splits.binding(),
                         t.query.binding(),

@@ -6,7 +6,7 @@
 //! that share those (the paper's fluid convs 0–3) compute it once.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 
 use super::mapping::ExtentScalars;
 use super::{CConvOptions, CoordinateMapping};
@@ -43,6 +43,10 @@ pub struct GeometryInputs<'a> {
 pub struct CConvGeometry {
     /// `vec4(u, a)` per CSR entry, as long as the index buffer.
     pub geom: GpuBuf<[f32; 4]>,
+    /// The same as texels (packed after each record) where the device's textures hold
+    /// them, for the column fills: on lavapipe a texel fetch is one vector gather where a
+    /// storage-buffer load loops over the SIMD lanes.
+    pub texels: Option<TexelRows>,
     pipeline: wgpu::ComputePipeline,
     slot: ParamSlot<Params>,
 }
@@ -51,6 +55,7 @@ impl CConvGeometry {
     pub fn new(gpu: &Gpu) -> Self {
         Self {
             geom: gpu.zeros("cconv.geometry", 1),
+            texels: None,
             pipeline: gpu.pipeline(&GEOMETRY, "main"),
             slot: ParamSlot::new(gpu, "cconv.geometry.params", Params::zeroed()),
         }
@@ -104,5 +109,15 @@ impl CConvGeometry {
             ],
         );
         dispatch(pass, &self.pipeline, bind, inp.n_out as u32);
+        let pairs = inp.index.len;
+        if TexelRows::fits(gpu, pairs) {
+            let t = self
+                .texels
+                .get_or_insert_with(|| TexelRows::new(gpu, "cconv.geometry.texels", pairs));
+            t.ensure(gpu, "cconv.geometry.texels", pairs);
+            t.record_pack(gpu, pass, 0, &self.geom, 0, pairs);
+        } else {
+            self.texels = None;
+        }
     }
 }

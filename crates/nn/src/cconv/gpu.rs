@@ -104,39 +104,66 @@ fn private_columns_block(w: usize, texels: bool, col_texels: bool) -> String {
     s
 }
 
+/// Which of a fill's operands are texels of a [`TexelRows`] instead of storage buffers
+/// (private-column variants only): the features (binding 2, `texture_2d<f32>`), the
+/// geometry (binding 1, `texture_2d<f32>`), the columns it writes (binding 5, a storage
+/// texture). The sums are the same whichever.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub(crate) struct FillVariant {
+    pub feat_texels: bool,
+    pub geom_texels: bool,
+    pub col_texels: bool,
+}
+
 /// The column-fill shader for `o`: the scalar template, or a private-column variant of
-/// [`fill_channels`] channels. With `texels` (private variants only) the features are
-/// read as vec4 texels of a [`TexelRows`] copy instead of a storage buffer, binding 2
-/// being a `texture_2d<f32>`; with `col_texels` (private variants only) the columns are
-/// written to the storage texture of a [`TexelRows`] at binding 5. The sums are the same.
-pub(crate) fn columns_shader(o: &CConvOptions, texels: bool, col_texels: bool) -> Shader {
-    use std::sync::OnceLock;
-    static VARIANTS: [OnceLock<Shader>; 8] = [const { OnceLock::new() }; 8];
+/// [`fill_channels`] channels reading and writing as `v` says.
+pub(crate) fn columns_shader(o: &CConvOptions, v: FillVariant) -> Shader {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<(usize, FillVariant), Shader>>> = OnceLock::new();
     if !private_columns(o) {
-        assert!(!col_texels, "only the private-column fills write texels");
+        assert!(
+            v == FillVariant::default(),
+            "only the private-column fills read or write texels"
+        );
         return COLUMNS;
     }
     let gw = fill_channels(o);
-    let variant = gw / 4 - 1 + 2 * texels as usize + 4 * col_texels as usize;
-    *VARIANTS[variant].get_or_init(|| {
+    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
+    *cache.entry((gw, v)).or_insert_with(|| {
         let mut src = COLUMNS
             .source
             .replace("const GW: u32 = 4u;", &format!("const GW: u32 = {gw}u;"));
-        if texels {
+        if v.feat_texels {
             src = src.replace(
                 "@group(0) @binding(2) var<storage, read> inp_feat: array<f32>;",
                 "@group(0) @binding(2) var feat_tex: texture_2d<f32>;",
             );
         }
+        if v.geom_texels {
+            src = src
+                .replace(
+                    "@group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;",
+                    "@group(0) @binding(1) var geom_tex: texture_2d<f32>;",
+                )
+                .replace(
+                    "let gm = geom[nb];",
+                    "let gm = textureLoad(geom_tex, vec2<u32>(nb & 1023u, nb >> 10u), 0);",
+                );
+        }
         let (b, e) = (
             src.find("//COL_BEGIN").unwrap(),
             src.find("//COL_END").unwrap(),
         );
-        src.replace_range(b..e, &private_columns_block(gw / 4, texels, col_texels));
+        src.replace_range(
+            b..e,
+            &private_columns_block(gw / 4, v.feat_texels, v.col_texels),
+        );
         let name = format!(
-            "cconv_columns_private{gw}{}{}",
-            if texels { "_texels" } else { "" },
-            if col_texels { "_to_texels" } else { "" }
+            "cconv_columns_private{gw}{}{}{}",
+            if v.feat_texels { "_ftex" } else { "" },
+            if v.geom_texels { "_gtex" } else { "" },
+            if v.col_texels { "_ctex" } else { "" }
         );
         // Leaked once per variant: the pipeline cache keys on `'static` names.
         Shader {
@@ -144,6 +171,24 @@ pub(crate) fn columns_shader(o: &CConvOptions, texels: bool, col_texels: bool) -
             source: Box::leak(src.into_boxed_str()),
         }
     })
+}
+
+/// The fill pipeline of `o` for `v`, from the device's cache.
+pub(crate) fn fill_pipeline(gpu: &Gpu, o: &CConvOptions, v: FillVariant) -> wgpu::ComputePipeline {
+    gpu.pipeline(&columns_shader(o, v), "main")
+}
+
+/// The geometry as the fill of `o` reads it: its texels where they exist and the fill
+/// is a private-column variant, else its buffer; and whether it is texels.
+pub(crate) fn geometry_binding<'a>(
+    o: &CConvOptions,
+    geom: &'a GpuBuf<[f32; 4]>,
+    texels: Option<&'a TexelRows>,
+) -> (wgpu::BindingResource<'a>, bool) {
+    match texels.filter(|_| private_columns(o)) {
+        Some(t) => (wgpu::BindingResource::TextureView(t.view()), true),
+        None => (geom.binding(), false),
+    }
 }
 
 /// The features can be read as vec4 texels: a private-column fill, 4-aligned rows and a
@@ -225,9 +270,7 @@ impl FillParams {
 pub struct CConvLayer {
     pub opts: CConvOptions,
     gemm: Gemm,
-    fill: wgpu::ComputePipeline,
-    /// The fill reading the features as texels ([`texel_features`]), and their copy.
-    fill_texels: wgpu::ComputePipeline,
+    /// The features' texel copy ([`texel_features`]).
     feat_texels: TexelRows,
     chunk_rows: usize,
     /// The columns of one chunk: texels where the fill is a private-column variant and
@@ -282,6 +325,10 @@ impl Columns {
         }
     }
 
+    pub(crate) fn is_texels(&self) -> bool {
+        matches!(self, Columns::Texels(_))
+    }
+
     /// Holds at least `floats` floats (contents dropped when it grows).
     pub(crate) fn ensure(&mut self, gpu: &Gpu, label: &str, floats: usize) {
         match self {
@@ -317,18 +364,6 @@ impl Columns {
             },
         }
     }
-}
-
-/// The fills of `o` reading storage and texel features, writing `col_texels` columns.
-pub(crate) fn fill_pipelines(
-    gpu: &Gpu,
-    o: &CConvOptions,
-    col_texels: bool,
-) -> [wgpu::ComputePipeline; 2] {
-    [
-        gpu.pipeline(&columns_shader(o, false, col_texels), "main"),
-        gpu.pipeline(&columns_shader(o, private_columns(o), col_texels), "main"),
-    ]
 }
 
 /// Which formulation a layer runs; both compute the op's sum, in different orders.
@@ -370,11 +405,8 @@ impl CConvLayer {
         let cap = gpu.max_binding_bytes().min(COLUMNS_CAP_BYTES);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
         let col_texels = Columns::texels_apply(gpu, &opts, variant, chunk_rows * l);
-        let [fill, fill_texels] = fill_pipelines(gpu, &opts, col_texels);
         Self {
             gemm,
-            fill,
-            fill_texels,
             feat_texels: TexelRows::new(gpu, "cconv.feat_texels", 0),
             chunk_rows,
             columns: Columns::new(gpu, col_texels),
@@ -406,7 +438,6 @@ impl CConvLayer {
             !on || Columns::texels_apply(gpu, &self.opts, self.gemm.variant(), 4),
             "texel columns need a private-column fill and a register GEMM"
         );
-        [self.fill, self.fill_texels] = fill_pipelines(gpu, &self.opts, on);
         self.columns = Columns::new(gpu, on);
     }
 
@@ -495,14 +526,21 @@ impl CConvLayer {
             self.feat_texels.ensure(gpu, "cconv.feat_texels", rows);
             self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
         }
-        let (fill, feat) = if texels {
-            (
-                &self.fill_texels,
-                wgpu::BindingResource::TextureView(self.feat_texels.view()),
-            )
+        let feat = if texels {
+            wgpu::BindingResource::TextureView(self.feat_texels.view())
         } else {
-            (&self.fill, fv.buf.binding())
+            fv.buf.binding()
         };
+        let (geom, geom_texels) = geometry_binding(o, &geometry.geom, geometry.texels.as_ref());
+        let fill = &fill_pipeline(
+            gpu,
+            o,
+            FillVariant {
+                feat_texels: texels,
+                geom_texels,
+                col_texels: self.columns.is_texels(),
+            },
+        );
         for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let params = FillParams::for_chunk(o, &fv, row0, rows, flags);
@@ -515,7 +553,7 @@ impl CConvLayer {
                 gpu,
                 fill,
                 &[
-                    geometry.geom.binding(),
+                    geom.clone(),
                     feat.clone(),
                     inp.row_splits.binding(),
                     inp.index.binding(),
