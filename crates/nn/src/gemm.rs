@@ -303,7 +303,7 @@ pub(crate) struct Rows<'a> {
 }
 
 /// Where A's floats live: element `(r, c)` is float `r·stride + offset + c` of either.
-pub(crate) enum AOperand<'a> {
+pub enum AOperand<'a> {
     Buffer(MatView<'a>),
     /// Floats `4i..4i + 4` in texel `i` ([`ALoad::Texels`]); stride and offset 4-aligned.
     Texels {
@@ -405,24 +405,18 @@ impl Gemm {
         self.record_rows(gpu, pass, 0, &r, epi);
     }
 
-    /// As [`Gemm::record`] with A's floats read from texels (row `r` at float
-    /// `r·a_stride`, `a_stride % 4 == 0`); a register tile only.
-    pub fn record_texels(
+    /// As [`Gemm::record`] with A from either kind of operand.
+    pub fn record_operand(
         &mut self,
         gpu: &Gpu,
         pass: &mut wgpu::ComputePass<'_>,
-        a: &TexelRows,
-        a_stride: u32,
+        a: AOperand<'_>,
         rows: usize,
         out: MatView<'_>,
         epi: &GemmEpilogue<'_>,
     ) {
         let r = Rows {
-            a: AOperand::Texels {
-                texels: a,
-                stride: a_stride,
-                offset: 0,
-            },
+            a,
             a_row0: 0,
             out,
             out_row0: 0,

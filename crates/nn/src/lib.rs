@@ -19,5 +19,5 @@ pub use dense_backward::{
     DENSE_BWD_CHUNK, DenseBackward, DenseBackwardInputs, DenseGrads, dense_grad_input_cpu,
     dense_grad_params_cpu,
 };
-pub use gemm::{ALoad, CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
+pub use gemm::{ALoad, AOperand, CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
 pub use view::{MatView, MatViewMut};

@@ -13,8 +13,9 @@ use lf_gpu::{ParamSlot, Shader, TexelRows};
 
 use common::{Rng, gpu, vec4};
 use lf_nn::{
-    CConvBackward, CConvBackwardInputs, CConvInputs, CConvLayer, CConvOptions, ColumnsRef, Gemm,
-    GemmEpilogue, GemmVariant, KernelGrad, KernelGradChunk, KernelGradTile, MatView,
+    AOperand, CConvBackward, CConvBackwardInputs, CConvInputs, CConvLayer, CConvOptions,
+    ColumnsRef, Gemm, GemmEpilogue, GemmVariant, KernelGrad, KernelGradChunk, KernelGradTile,
+    MatView,
 };
 
 /// The kernel gradient as it was before the register tiling (one invocation per
@@ -135,11 +136,15 @@ fn conv1_timing() {
         let mut enc = gpu.encoder();
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
-            gemm.record_texels(
+            let a = AOperand::Texels {
+                texels: &a_texels,
+                stride: opts.column_len() as u32,
+                offset: 0,
+            };
+            gemm.record_operand(
                 &gpu,
                 &mut pass,
-                &a_texels,
-                opts.column_len() as u32,
+                a,
                 rows,
                 MatView::full(&o2, 64),
                 &GemmEpilogue::default(),

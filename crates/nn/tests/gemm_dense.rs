@@ -4,7 +4,9 @@ mod common;
 
 use common::{Rng, gpu, rel_err};
 use lf_gpu::TexelRows;
-use lf_nn::{CpuView, Dense, Gemm, GemmEpilogue, GemmVariant, MatView, dense_cpu, gemm_cpu};
+use lf_nn::{
+    AOperand, CpuView, Dense, Gemm, GemmEpilogue, GemmVariant, MatView, dense_cpu, gemm_cpu,
+};
 
 #[test]
 fn gemm_views_and_epilogue() {
@@ -183,7 +185,12 @@ fn texel_and_buffer_a_give_the_same_bits() {
                 let mut pass = enc.begin_compute_pass(&Default::default());
                 let out = MatView::full(&ob, n);
                 if texel {
-                    gemm.record_texels(&gpu, &mut pass, &texels, stride as u32, rows, out, &epi);
+                    let a = AOperand::Texels {
+                        texels: &texels,
+                        stride: stride as u32,
+                        offset: 0,
+                    };
+                    gemm.record_operand(&gpu, &mut pass, a, rows, out, &epi);
                 } else {
                     gemm.record(&gpu, &mut pass, MatView::full(&ab, stride), rows, out, &epi);
                 }

@@ -68,8 +68,8 @@ impl KernelGradTile {
     /// unrolled into named registers (lavapipe spills indexed arrays), with `g_vec4` G'
     /// read as texels and with `col_texels` the columns.
     pub fn shader(self, g_vec4: bool, col_texels: bool) -> Shader {
-        static CACHE: OnceLock<Mutex<HashMap<(KernelGradTile, bool, bool), Shader>>> =
-            OnceLock::new();
+        type Key = (KernelGradTile, bool, bool);
+        static CACHE: OnceLock<Mutex<HashMap<Key, Shader>>> = OnceLock::new();
         assert!(self.tm >= 1 && self.tnv >= 1 && [1, 2, 4, 8].contains(&self.unroll));
         assert!(
             !col_texels || self.tm.is_multiple_of(4),
