@@ -37,8 +37,8 @@ struct Params {
 fn load_a4(i: u32) -> vec4<f32> { return vec4<f32>(a[i], a[i + 1u], a[i + 2u], a[i + 3u]); }
 fn load_a1(i: u32) -> f32 { return a[i]; }
 //A_END
-@group(0) @binding(2) var b_tex: texture_2d<f32>;
-fn load_b(i: u32) -> vec4<f32> { return textureLoad(b_tex, vec2<u32>(i & 1023u, i >> 10u), 0); }
+@group(0) @binding(2) var b_tex: texture_storage_2d<rgba32float, read>;
+fn load_b(i: u32) -> vec4<f32> { return textureLoad(b_tex, vec2<u32>(i & 1023u, i >> 10u)); }
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;

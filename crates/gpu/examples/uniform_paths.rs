@@ -1,7 +1,8 @@
 //! How the adapter pays for reads from a small table (64 KiB, the default uniform-binding
-//! limit) through a storage buffer, a sampled texture and a uniform buffer, in the two
-//! patterns of a GEMM's weight operand: every lane reading the same row (a lane-uniform
-//! loop index), and lanes reading different rows (a gather).
+//! limit) through a storage buffer, a sampled texture, a read-only storage texture and a
+//! uniform buffer, in the two patterns of a GEMM's operands: every lane reading the same
+//! row (a lane-uniform loop index: the weights), and lanes reading different rows (a
+//! gather: the columns).
 //! `cargo run --release -p lf-gpu --example uniform_paths`
 //!
 //! A probe of the machine, like `load_paths`. Mesa 22.3's lavapipe loads a storage buffer
@@ -24,6 +25,7 @@ const SHADER: &str = r#"
 @group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;
 @group(0) @binding(3) var rows_tex: texture_2d<f32>;
 @group(0) @binding(4) var<uniform> urows: array<vec4<f32>, 4096>;
+@group(0) @binding(5) var rows_img: texture_storage_2d<rgba32float, read>;
 const PER: u32 = 64u;
 
 fn texel(t: u32) -> vec2<u32> { return vec2<u32>(t & 1023u, t >> 10u); }
@@ -40,6 +42,20 @@ fn storage_same(@builtin(global_invocation_id) gid: vec3<u32>) {
 fn texture_same(@builtin(global_invocation_id) gid: vec3<u32>) {
     var s = vec4<f32>(0.0);
     for (var k = 0u; k < PER; k++) { s += textureLoad(rows_tex, texel(walk(k)), 0); }
+    out[gid.x] = s;
+}
+@compute @workgroup_size(64)
+fn image_same(@builtin(global_invocation_id) gid: vec3<u32>) {
+    var s = vec4<f32>(0.0);
+    for (var k = 0u; k < PER; k++) { s += textureLoad(rows_img, texel(walk(k))); }
+    out[gid.x] = s;
+}
+@compute @workgroup_size(64)
+fn image_gather(@builtin(global_invocation_id) gid: vec3<u32>) {
+    var s = vec4<f32>(0.0);
+    for (var k = gid.x * PER; k < (gid.x + 1u) * PER; k++) {
+        s += textureLoad(rows_img, texel(index[k]));
+    }
     out[gid.x] = s;
 }
 @compute @workgroup_size(64)
@@ -96,7 +112,9 @@ fn texture(gpu: &Gpu, data: &[[f32; 4]]) -> wgpu::TextureView {
         sample_count: 1,
         dimension: wgpu::TextureDimension::D2,
         format: wgpu::TextureFormat::Rgba32Float,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+        usage: wgpu::TextureUsages::TEXTURE_BINDING
+            | wgpu::TextureUsages::STORAGE_BINDING
+            | wgpu::TextureUsages::COPY_DST,
         view_formats: &[],
     });
     let layout = wgpu::TexelCopyBufferLayout {
@@ -150,6 +168,7 @@ fn main() {
             &[
                 ("storage_same", "storage", &[0u32, 2][..]),
                 ("texture_same", "texture", &[2, 3]),
+                ("image_same", "read-only storage texture", &[2, 5]),
                 ("uniform_same", "uniform, loop index", &[2, 4]),
                 ("uniform_const", "uniform, constant offsets", &[2, 4]),
             ][..],
@@ -159,6 +178,7 @@ fn main() {
             &[
                 ("storage_gather", "storage", &[0, 1, 2][..]),
                 ("texture_gather", "texture", &[1, 2, 3]),
+                ("image_gather", "read-only storage texture", &[1, 2, 5]),
                 ("uniform_gather", "uniform", &[1, 2, 4]),
             ],
         ),
@@ -175,7 +195,7 @@ fn main() {
                         0 => rows_buf.binding(),
                         1 => index_buf.binding(),
                         2 => out.binding(),
-                        3 => wgpu::BindingResource::TextureView(&rows_tex),
+                        3 | 5 => wgpu::BindingResource::TextureView(&rows_tex),
                         _ => urows.as_entire_binding(),
                     },
                 })

@@ -1,9 +1,13 @@
 //! [`TexelRows`]: a buffer's vec4 rows mirrored into an `Rgba32Float` texture of
 //! [`TEXEL_ROW`]-texel rows (row `i` at texel `(i % 1024, i / 1024)`), filled by a kernel
-//! inside a compute pass, for kernels that gather those rows with `textureLoad`. On
-//! lavapipe (Mesa 22.3) a storage-buffer load loops over the SIMD lanes with a branch per
-//! lane, even at a lane-uniform offset, while a texel fetch is one vector gather
-//! (`cargo run --release -p lf-gpu --example load_paths`).
+//! inside a compute pass, for kernels that read those rows with `textureLoad` from a
+//! read-only storage texture (`texture_storage_2d<rgba32float, read>`). On lavapipe
+//! (Mesa 22.3) a storage-buffer load loops over the SIMD lanes with a branch per lane,
+//! even at a lane-uniform offset, while an image load is one vector gather; a sampled
+//! texture's fetch also gathers but computes a mip level per lane, and measured 2×
+//! slower than the image load at a lane-uniform row (1.48 against 0.72 ns per row and
+//! invocation) and a little slower gathering (4.8 against 4.7 ns;
+//! `cargo run --release -p lf-gpu --example uniform_paths`, 2-core AMD EPYC).
 
 use bytemuck::{Pod, Zeroable};
 
@@ -62,7 +66,7 @@ impl TexelRows {
         }
     }
 
-    /// The texture as a `texture_2d<f32>` binding.
+    /// The texture as a `texture_storage_2d<rgba32float, read>` binding (or a sampled one).
     pub fn view(&self) -> &wgpu::TextureView {
         &self.view
     }

@@ -26,10 +26,10 @@ fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
 /// fetch is one vector gather where a storage-buffer load loops over the SIMD lanes, and
 /// the A loads, one per row and 4 reduction steps, took half of conv1's GEMM time.
 const A_TEXELS: &str = "
-@group(0) @binding(1) var a_tex: texture_2d<f32>;
+@group(0) @binding(1) var a_tex: texture_storage_2d<rgba32float, read>;
 fn load_a4(i: u32) -> vec4<f32> {
     let v = i >> 2u;
-    return textureLoad(a_tex, vec2<u32>(v & 1023u, v >> 10u), 0);
+    return textureLoad(a_tex, vec2<u32>(v & 1023u, v >> 10u));
 }
 fn load_a1(i: u32) -> f32 { return load_a4(i)[i & 3u]; }
 ";

@@ -61,7 +61,7 @@ fn private_columns_block(w: usize, texels: bool, col_texels: bool) -> String {
         for q in 0..w {
             let _ = writeln!(
                 s,
-                "    let t{q} = (fb >> 2u) + {q}u;\n    var v{q} = textureLoad(feat_tex, vec2<u32>(t{q} & 1023u, t{q} >> 10u), 0);\n    if (relu) {{ v{q} = max(v{q}, vec4<f32>(0.0)); }}\n    f{q} = v{q} * imp;"
+                "    let t{q} = (fb >> 2u) + {q}u;\n    var v{q} = textureLoad(feat_tex, vec2<u32>(t{q} & 1023u, t{q} >> 10u));\n    if (relu) {{ v{q} = max(v{q}, vec4<f32>(0.0)); }}\n    f{q} = v{q} * imp;"
             );
         }
         s.push_str("}\n");
@@ -105,9 +105,9 @@ fn private_columns_block(w: usize, texels: bool, col_texels: bool) -> String {
 }
 
 /// Which of a fill's operands are texels of a [`TexelRows`] instead of storage buffers
-/// (private-column variants only): the features (binding 2, `texture_2d<f32>`), the
-/// geometry (binding 1, `texture_2d<f32>`), the columns it writes (binding 5, a storage
-/// texture). The sums are the same whichever.
+/// (private-column variants only): the features (binding 2) and the geometry (binding 1),
+/// read as read-only storage textures, and the columns it writes (binding 5, a write-only
+/// one). The sums are the same whichever.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub(crate) struct FillVariant {
     pub feat_texels: bool,
@@ -137,18 +137,18 @@ pub(crate) fn columns_shader(o: &CConvOptions, v: FillVariant) -> Shader {
         if v.feat_texels {
             src = src.replace(
                 "@group(0) @binding(2) var<storage, read> inp_feat: array<f32>;",
-                "@group(0) @binding(2) var feat_tex: texture_2d<f32>;",
+                "@group(0) @binding(2) var feat_tex: texture_storage_2d<rgba32float, read>;",
             );
         }
         if v.geom_texels {
             src = src
                 .replace(
                     "@group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;",
-                    "@group(0) @binding(1) var geom_tex: texture_2d<f32>;",
+                    "@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;",
                 )
                 .replace(
                     "let gm = geom[nb];",
-                    "let gm = textureLoad(geom_tex, vec2<u32>(nb & 1023u, nb >> 10u), 0);",
+                    "let gm = textureLoad(geom_tex, vec2<u32>(nb & 1023u, nb >> 10u));",
                 );
         }
         let (b, e) = (

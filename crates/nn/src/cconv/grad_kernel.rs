@@ -15,10 +15,10 @@ const TEMPLATE: Shader = lf_gpu::shader!("cconv_backward_kernel");
 /// one lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel
 /// on lavapipe, as B's did the forward GEMM's (`gemm.rs`).
 const G_VEC4: &str = "
-@group(0) @binding(2) var g_tex: texture_2d<f32>;
+@group(0) @binding(2) var g_tex: texture_storage_2d<rgba32float, read>;
 fn load_g(i: u32, v: u32) -> vec4<f32> {
     let t = i * P.gv4 + min(v, P.gv4 - 1u);
-    return textureLoad(g_tex, vec2<u32>(t & 1023u, t >> 10u), 0);
+    return textureLoad(g_tex, vec2<u32>(t & 1023u, t >> 10u));
 }
 ";
 
@@ -26,7 +26,8 @@ fn load_g(i: u32, v: u32) -> vec4<f32> {
 /// fetch per 4 consecutive kernel rows: on lavapipe a storage-buffer load loops over the
 /// SIMD lanes, and the column loads, one per tile row and point, bound this kernel as the
 /// A loads did the forward GEMM.
-const COL_TEXELS: &str = "@group(0) @binding(1) var col_tex: texture_2d<f32>;";
+const COL_TEXELS: &str =
+    "@group(0) @binding(1) var col_tex: texture_storage_2d<rgba32float, read>;";
 
 /// Register tile of one invocation: `tm` kernel rows (`t = base + lane + 64·r`; with
 /// texel columns, `tm` a multiple of 4, `t = base + 4·(lane + 64·q) + e` for `r = 4q + e`)
@@ -179,7 +180,7 @@ impl KernelGradTile {
                 for q in quads.clone() {
                     let _ = writeln!(
                         s,
-                        "        let x{u}_{q} = cb{u} / 4u + tq{q};\n        let cv{u}_{q} = textureLoad(col_tex, vec2<u32>(x{u}_{q} & 1023u, x{u}_{q} >> 10u), 0);"
+                        "        let x{u}_{q} = cb{u} / 4u + tq{q};\n        let cv{u}_{q} = textureLoad(col_tex, vec2<u32>(x{u}_{q} & 1023u, x{u}_{q} >> 10u));"
                     );
                 }
             }
