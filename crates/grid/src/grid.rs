@@ -7,7 +7,7 @@
 //! and gather of the sorted positions. The CPU twin is [`crate::counting_sort_cpu`].
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, Shader, TexelRows, dispatch, wgpu};
 
 use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
 use crate::cell::{inv_cell_for, table_size_for};
@@ -46,6 +46,13 @@ pub struct Grid {
     sorted_index: GpuBuf<u32>,
     /// `positions[sorted_index[k]]` (xyz, w copied): queries read candidates contiguously.
     sorted_pos: GpuBuf<[f32; 4]>,
+    /// The same as texels where the device's textures hold them, reallocated with
+    /// `sorted_pos` (so a search's bind groups, keyed on the buffers, follow it): the
+    /// search reads its candidates with image loads, which on lavapipe gather where a
+    /// storage-buffer load loops over the SIMD lanes.
+    sorted_texels: Option<TexelRows>,
+    /// False: searches read the sorted positions from their buffer (tests compare both).
+    texels_allowed: bool,
     params: wgpu::Buffer,
     scan: Scan,
     binds: BindCache,
@@ -63,6 +70,8 @@ impl Grid {
             scattered: gpu.zeros("grid scattered", 1),
             sorted_index: gpu.zeros("grid sorted_index", 1),
             sorted_pos: gpu.zeros("grid sorted_pos", 1),
+            sorted_texels: None,
+            texels_allowed: true,
             params: gpu.uniform("grid params", &BuildParams::zeroed()),
             scan: Scan::new(gpu),
             binds: BindCache::default(),
@@ -101,7 +110,13 @@ impl Grid {
         ensure_len(gpu, &mut self.rank, n, "grid rank");
         ensure_len(gpu, &mut self.scattered, n, "grid scattered");
         ensure_len(gpu, &mut self.sorted_index, n, "grid sorted_index");
-        ensure_len(gpu, &mut self.sorted_pos, n, "grid sorted_pos");
+        if ensure_len(gpu, &mut self.sorted_pos, n, "grid sorted_pos")
+            || self.sorted_texels.is_none()
+        {
+            let rows = self.sorted_pos.len;
+            self.sorted_texels = (self.texels_allowed && TexelRows::fits(gpu, rows))
+                .then(|| TexelRows::new(gpu, "grid sorted_pos texels", rows));
+        }
         let params = BuildParams {
             n_points: n as u32,
             table_mask: (table_size - 1) as u32,
@@ -189,6 +204,9 @@ impl Grid {
             timestamp_writes: None,
         });
         dispatch(&mut pass, &order, &groups[2], n as u32);
+        if let Some(t) = &mut self.sorted_texels {
+            t.record_pack(gpu, &mut pass, 0, &self.sorted_pos, 0, n);
+        }
         Ok(())
     }
 
@@ -228,6 +246,21 @@ impl Grid {
     /// Positions in sorted order (n_points live entries).
     pub fn sorted_positions(&self) -> &GpuBuf<[f32; 4]> {
         &self.sorted_pos
+    }
+
+    /// Lets searches read the sorted positions as texels (the default where they fit) or
+    /// only from their buffer; takes effect at the next build.
+    pub fn set_texels(&mut self, on: bool) {
+        self.texels_allowed = on;
+        if !on {
+            self.sorted_texels = None;
+        }
+    }
+
+    /// The sorted positions as texels (row `k` at texel `(k % 1024, k / 1024)`), when the
+    /// device's textures hold them.
+    pub fn sorted_texels(&self) -> Option<&TexelRows> {
+        self.sorted_texels.as_ref()
     }
 
     /// Reads the sort back for comparison with [`crate::counting_sort_cpu`] (blocks).

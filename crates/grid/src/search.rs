@@ -26,6 +26,35 @@ const SHADER: Shader = Shader {
     ),
 };
 
+/// The query reading the sorted positions as texels of [`Grid::sorted_texels`] (binding
+/// 1 a read-only storage texture): the same candidates in the same order, so the same
+/// lists. On lavapipe, where a storage-buffer load loops over the SIMD lanes, the example
+/// scene's fluid lists took 14 ms against 39 (`lf-sph`'s `gpu_timing`, 8,000 particles,
+/// 2-core AMD EPYC, 2026-12-18).
+fn shader(texels: bool) -> Shader {
+    use std::sync::OnceLock;
+    static TEXELS: OnceLock<Shader> = OnceLock::new();
+    if !texels {
+        return SHADER;
+    }
+    *TEXELS.get_or_init(|| {
+        let src = SHADER
+            .source
+            .replace(
+                "@group(0) @binding(1) var<storage, read> sorted_pos: array<vec4<f32>>;",
+                "@group(0) @binding(1) var sorted_tex: texture_storage_2d<rgba32float, read>;",
+            )
+            .replace(
+                "let p = sorted_pos[k].xyz;",
+                "let p = textureLoad(sorted_tex, vec2<u32>(k & 1023u, k >> 10u)).xyz;",
+            );
+        Shader {
+            name: "grid_query_texels",
+            source: Box::leak(src.into_boxed_str()),
+        }
+    })
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct QueryParams {
@@ -155,7 +184,7 @@ impl NeighborSearch {
             row_cap: self.row_cap,
         };
         write_uniform(gpu, &self.params, &params);
-        let count = gpu.pipeline(&SHADER, "count");
+        let count = gpu.pipeline(&shader(grid.sorted_texels().is_some()), "count");
         let groups = self.bind_groups(gpu, grid, queries);
         {
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -199,7 +228,7 @@ impl NeighborSearch {
             Stage::Sized { .. } => return Err(SearchError::QueriesChanged),
             _ => return Err(SearchError::TotalNotRead),
         }
-        let fill = gpu.pipeline(&SHADER, "fill");
+        let fill = gpu.pipeline(&shader(grid.sorted_texels().is_some()), "fill");
         let n_queries = self.n_queries as u32;
         let groups = self.bind_groups(gpu, grid, queries);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -243,8 +272,9 @@ impl NeighborSearch {
         grid: &Grid,
         queries: &GpuBuf<[f32; 4]>,
     ) -> &[wgpu::BindGroup] {
-        let count = gpu.pipeline(&SHADER, "count");
-        let fill = gpu.pipeline(&SHADER, "fill");
+        let texels = grid.sorted_texels();
+        let count = gpu.pipeline(&shader(texels.is_some()), "count");
+        let fill = gpu.pipeline(&shader(texels.is_some()), "fill");
         let key = [
             &queries.buffer,
             &grid.sorted_positions().buffer,
@@ -260,7 +290,13 @@ impl NeighborSearch {
             let entries = || {
                 [
                     (0, queries.binding()),
-                    (1, grid.sorted_positions().binding()),
+                    (
+                        1,
+                        match texels {
+                            Some(t) => wgpu::BindingResource::TextureView(t.view()),
+                            None => grid.sorted_positions().binding(),
+                        },
+                    ),
                     (2, grid.sorted_index().binding()),
                     (3, grid.cell_start().binding()),
                     (4, row_splits.binding()),

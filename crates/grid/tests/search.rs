@@ -378,3 +378,31 @@ fn lists_do_not_depend_on_the_row_capacity() {
     let mean = reference.index.len() as f64 / pts.len() as f64;
     assert_eq!(cap, ((2.0 * mean / 8.0).ceil() as u32 * 8).clamp(16, 256));
 }
+
+/// Candidates read as texels or from the sorted-position buffer: the same lists, in the
+/// same order, for fluid→fluid and boundary→fluid.
+#[test]
+fn texel_and_buffer_candidates_give_the_same_lists() {
+    let gpu = gpu();
+    let mut rng = Rng::new(31);
+    let fluid = fluid_block(&mut rng, [12, 12, 12], [0.05, 0.05, 0.05]);
+    let walls = box_walls(&mut rng, 0.7, 0.025);
+    for (points, queries) in [(&fluid, &fluid), (&fluid, &walls)] {
+        let lists = |texels: bool| {
+            let pbuf = gpu.upload("points", &to_vec4(points));
+            let qbuf = gpu.upload("queries", &to_vec4(queries));
+            let mut grid = Grid::new(gpu);
+            grid.set_texels(texels);
+            grid.build(gpu, &pbuf, points.len(), RADIUS).unwrap();
+            assert_eq!(grid.sorted_texels().is_some(), texels);
+            let mut search = NeighborSearch::new(gpu);
+            search
+                .search(gpu, &grid, &qbuf, queries.len(), true)
+                .unwrap();
+            search.read_csr(gpu)
+        };
+        let (t, b) = (lists(true), lists(false));
+        assert!(!b.index.is_empty());
+        assert_eq!(t, b);
+    }
+}
