@@ -8,18 +8,18 @@
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = flat_index(gid, nwg);
     if (i >= P.n) { return; }
-    let xi = x[i].xyz;
+    let xi = xj(i);
     var sum_grad_p_k = 0.0;
     var grad_p_i = vec3<f32>(0.0);
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
         let j = ff_index[k];
-        let grad_p_j = -P.volume * kernel_grad_w(xi - x[j].xyz);
+        let grad_p_j = -P.volume * kernel_grad_w(xi - xj(j));
         sum_grad_p_k += dot(grad_p_j, grad_p_j);
         grad_p_i -= grad_p_j;
     }
     for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
         let b = fb_index[k];
-        let grad_p_j = -vb[b] * kernel_grad_w(xi - xb[b].xyz);
+        let grad_p_j = -vb[b] * kernel_grad_w(xi - xbj(b));
         grad_p_i -= grad_p_j;
     }
     sum_grad_p_k += dot(grad_p_i, grad_p_i);

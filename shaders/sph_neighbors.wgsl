@@ -4,8 +4,12 @@
 // fluid -> boundary. Rows are summed in list order, so a CPU twin fed the same lists
 // adds the same terms in the same order.
 
+//XB_BEGIN positions through storage buffers; crates/sph/src/gpu/shaders.rs swaps in texels
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> xb: array<vec4<f32>>;
+fn xj(j: u32) -> vec3<f32> { return x[j].xyz; }
+fn xbj(b: u32) -> vec3<f32> { return xb[b].xyz; }
+//XB_END
 @group(0) @binding(3) var<storage, read> vb: array<f32>;
 @group(0) @binding(4) var<storage, read> ff_splits: array<u32>;
 @group(0) @binding(5) var<storage, read> ff_index: array<u32>;

@@ -24,21 +24,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if (i >= P.n) { return; }
     var a = P.gravity;
     let mass = P.volume * P.density0;
-    let xi = x[i].xyz;
+    let xi = xj(i);
     let vi = v[i].xyz;
     if ((P.mode & 4u) != 0u) {
         let diameter = 2.0 * P.particle_radius;
         let diameter2 = diameter * diameter;
         let w_diameter = kernel_w_scalar(diameter);
         for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
-            let xixj = xi - x[ff_index[k]].xyz;
+            let xixj = xi - xj(ff_index[k]);
             let w = select(w_diameter, kernel_w(xixj), dot(xixj, xixj) > diameter2);
             a -= (P.surface_tension / mass * mass * xixj) * w;
         }
         if (P.surface_tension_boundary != 0.0) {
             for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
                 let b = fb_index[k];
-                let xixj = xi - xb[b].xyz;
+                let xixj = xi - xbj(b);
                 let w = select(w_diameter, kernel_w(xixj), dot(xixj, xixj) > diameter2);
                 a += (-P.surface_tension_boundary / mass * P.density0 * vb[b] * xixj) * w;
             }
@@ -48,7 +48,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         let eps = 0.01 * (P.radius * P.radius);
         for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
             let j = ff_index[k];
-            let xixj = xi - x[j].xyz;
+            let xixj = xi - xj(j);
             let s = VISCOSITY_D * P.viscosity * (mass / density[j]) * dot(vi - v[j].xyz, xixj)
                 / (dot(xixj, xixj) + eps);
             a += s * kernel_grad_w(xixj);
@@ -56,7 +56,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         if (P.viscosity_boundary != 0.0) {
             for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
                 let b = fb_index[k];
-                let xixj = xi - xb[b].xyz;
+                let xixj = xi - xbj(b);
                 let s = VISCOSITY_D * P.viscosity_boundary * (P.density0 * vb[b] / density[i])
                     * dot(vi, xixj) / (dot(xixj, xixj) + eps);
                 a += s * kernel_grad_w(xixj);
@@ -68,13 +68,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
             let j = ff_index[k];
             let s = inv_h * P.xsph_fluid * (mass / density[j]);
-            a -= (s * (vi - v[j].xyz)) * kernel_w(xi - x[j].xyz);
+            a -= (s * (vi - v[j].xyz)) * kernel_w(xi - xj(j));
         }
         if (P.xsph_boundary != 0.0) {
             for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
                 let b = fb_index[k];
                 let s = inv_h * P.xsph_boundary * (P.density0 * vb[b] / density[i]);
-                a -= (s * vi) * kernel_w(xi - xb[b].xyz);
+                a -= (s * vi) * kernel_w(xi - xbj(b));
             }
         }
     }

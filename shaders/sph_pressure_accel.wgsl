@@ -9,7 +9,7 @@
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let i = flat_index(gid, nwg);
     if (i >= P.n) { return; }
-    let xi = x[i].xyz;
+    let xi = xj(i);
     let p_i = p_rho2[i];
     var a = vec3<f32>(0.0);
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
@@ -17,14 +17,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         // rho0_j / rho0 = 1: one fluid phase.
         let p_sum = p_i + p_rho2[j];
         if (abs(p_sum) > EPS) {
-            let grad_p_j = -P.volume * kernel_grad_w(xi - x[j].xyz);
+            let grad_p_j = -P.volume * kernel_grad_w(xi - xj(j));
             a += p_sum * grad_p_j;
         }
     }
     if (abs(p_i) > EPS) {
         for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
             let b = fb_index[k];
-            let grad_p_j = -vb[b] * kernel_grad_w(xi - xb[b].xyz);
+            let grad_p_j = -vb[b] * kernel_grad_w(xi - xbj(b));
             a += p_i * grad_p_j;
         }
     }

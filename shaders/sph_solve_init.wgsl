@@ -15,17 +15,17 @@
 
 // V sum_f (v_i - v_j).grad W_ij + sum_b V_b v_i.grad W_ib (boundary at rest).
 fn velocity_divergence(i: u32) -> f32 {
-    let xi = x[i].xyz;
+    let xi = xj(i);
     let vi = v[i].xyz;
     var delta = 0.0;
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
         let j = ff_index[k];
-        delta += dot(vi - v[j].xyz, kernel_grad_w(xi - x[j].xyz));
+        delta += dot(vi - v[j].xyz, kernel_grad_w(xi - xj(j)));
     }
     delta *= P.volume;
     for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
         let b = fb_index[k];
-        delta += vb[b] * dot(vi, kernel_grad_w(xi - xb[b].xyz));
+        delta += vb[b] * dot(vi, kernel_grad_w(xi - xbj(b)));
     }
     return delta;
 }

@@ -13,17 +13,17 @@
 @group(0) @binding(13) var<storage, read_write> error: array<f32>;
 
 fn aij_pj(i: u32) -> f32 {
-    let xi = x[i].xyz;
+    let xi = xj(i);
     let ai = pressure_accel[i].xyz;
     var s = 0.0;
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
         let j = ff_index[k];
-        s += dot(ai - pressure_accel[j].xyz, kernel_grad_w(xi - x[j].xyz));
+        s += dot(ai - pressure_accel[j].xyz, kernel_grad_w(xi - xj(j)));
     }
     s *= P.volume;
     for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {
         let b = fb_index[k];
-        s += vb[b] * dot(ai, kernel_grad_w(xi - xb[b].xyz));
+        s += vb[b] * dot(ai, kernel_grad_w(xi - xbj(b)));
     }
     return s;
 }

@@ -687,3 +687,27 @@ fn no_boundary_and_no_fluid() {
     assert_eq!(cpu.time(), g.time());
     assert!(g.fields().positions.is_empty());
 }
+
+/// The positions read as texels or from storage buffers: the same sums, so the same
+/// bits, over steps with every non-pressure force.
+#[test]
+fn texel_and_buffer_positions_give_the_same_steps() {
+    let s = scene();
+    let run = |texels: bool| {
+        let mut g =
+            GpuSolver::new(gpu(), all_forces(), &s.boundary, &s.fluid, &s.velocities).unwrap();
+        if !texels {
+            g.use_position_buffers();
+        }
+        for _ in 0..3 {
+            g.step().unwrap();
+        }
+        g.fields()
+    };
+    let (t, b) = (run(true), run(false));
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert!(max_abs(&flat(&b.velocities)) > 0.0, "a vacuous run");
+    for ((name, a), (_, c)) in named(&t).into_iter().zip(named(&b)) {
+        assert!(bits(&a) == bits(&c), "{name} differs");
+    }
+}

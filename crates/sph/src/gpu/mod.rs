@@ -41,7 +41,7 @@ use std::fmt;
 
 use bytemuck::Zeroable;
 use glam::Vec3;
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 use lf_grid::{Csr, Grid, GridError, NeighborSearch, SearchError, read_totals};
 
 use crate::dfsph::SolveStats;
@@ -149,6 +149,9 @@ struct Buffers {
     /// h, 1/h, h², 1/h², error sum (see `sph_common.wgsl`).
     state: GpuBuf<f32>,
     xb: GpuBuf<[f32; 4]>,
+    /// `x` (packed at each step's search) and `xb` as texels for the neighbour-sum
+    /// stages ([`positions_as`]), where the device's textures hold them.
+    texels: Option<[TexelRows; 2]>,
     /// Akinci boundary volumes `V_b`.
     vb: GpuBuf<f32>,
 }
@@ -206,8 +209,15 @@ const DIVERGENCE: u32 = 0;
 const PRESSURE: u32 = 1;
 
 impl Kernels {
-    fn new(gpu: &Gpu, base: Params, n: usize, non_pressure_mode: u32) -> Self {
-        let k = |shader: &Shader, mode: u32| Kernel::new(gpu, shader, base.with_mode(mode), n);
+    fn new(gpu: &Gpu, base: Params, n: usize, non_pressure_mode: u32, texels: bool) -> Self {
+        let k = |shader: &Shader, mode: u32| {
+            let shader = if shader.source.contains("//XB_BEGIN") {
+                positions_as(shader, texels)
+            } else {
+                *shader
+            };
+            Kernel::new(gpu, &shader, base.with_mode(mode), n)
+        };
         Kernels {
             densities: k(&DENSITIES, 0),
             factor: k(&FACTOR, 0),
@@ -385,9 +395,16 @@ fn geometry<'a>(
     fb: &'a NeighborSearch,
     own: &[wgpu::BindingResource<'a>],
 ) -> Vec<wgpu::BindingResource<'a>> {
+    let (x, xb) = match &b.texels {
+        Some([x, xb]) => (
+            wgpu::BindingResource::TextureView(x.view()),
+            wgpu::BindingResource::TextureView(xb.view()),
+        ),
+        None => (b.x.binding(), b.xb.binding()),
+    };
     let mut r = vec![
-        b.x.binding(),
-        b.xb.binding(),
+        x,
+        xb,
         b.vb.binding(),
         ff.row_splits().binding(),
         ff.index().binding(),
@@ -416,6 +433,9 @@ pub struct GpuSolver<'g> {
     boundary: Vec<Vec3>,
     b: Buffers,
     kernels: Kernels,
+    /// The stages' base parameters and non-pressure mode (to rebuild `kernels`).
+    base: Params,
+    non_pressure: u32,
     boundary_grid: Grid,
     /// boundary → boundary lists (the volumes' sums), kept for inspection.
     bb: NeighborSearch,
@@ -507,6 +527,11 @@ impl<'g> GpuSolver<'g> {
             speed2: zeros("sph speed2"),
             state: gpu.upload("sph state", &state_for(config.time_step)),
             xb: gpu.upload("sph xb", &vec4s(boundary)),
+            texels: (TexelRows::fits(gpu, n) && TexelRows::fits(gpu, nb)).then(|| {
+                let xb = TexelRows::new(gpu, "sph xb texels", nb);
+                xb.write(gpu, bytemuck::cast_slice(&vec4s(boundary)));
+                [TexelRows::new(gpu, "sph x texels", n), xb]
+            }),
             vb: gpu.zeros("sph vb", nb),
         };
         let mut non_pressure = 0;
@@ -519,7 +544,7 @@ impl<'g> GpuSolver<'g> {
         if config.surface_tension != 0.0 || config.surface_tension_boundary != 0.0 {
             non_pressure |= NON_PRESSURE_SURFACE_TENSION;
         }
-        let kernels = Kernels::new(gpu, base, n, non_pressure);
+        let kernels = Kernels::new(gpu, base, n, non_pressure, b.texels.is_some());
 
         // The static boundary: gridded once, volumes from its own lists.
         let mut boundary_grid = Grid::new(gpu);
@@ -559,6 +584,8 @@ impl<'g> GpuSolver<'g> {
             boundary: boundary.to_vec(),
             b,
             kernels,
+            base,
+            non_pressure,
             boundary_grid,
             bb,
             fluid_grid: Grid::new(gpu),
@@ -680,6 +707,15 @@ impl<'g> GpuSolver<'g> {
         self.lists_ready = false;
     }
 
+    /// Reads the positions in the neighbour sums from storage buffers instead of texels
+    /// (the default where the device's textures hold them); tests compare both. Call
+    /// before the first step or [`Self::update_neighborhoods`].
+    pub fn use_position_buffers(&mut self) {
+        self.b.texels = None;
+        self.kernels = Kernels::new(self.gpu, self.base, self.n, self.non_pressure, false);
+        self.lists_ready = false;
+    }
+
     /// Sets the step size the next step (or stage) uses, on the host and the device.
     pub fn set_time_step(&mut self, h: f32) {
         self.time_step = h;
@@ -752,6 +788,10 @@ impl<'g> GpuSolver<'g> {
         let mut enc = gpu.encoder();
         self.ff.record_fill(gpu, &mut enc, &self.fluid_grid, x)?;
         self.fb.record_fill(gpu, &mut enc, &self.boundary_grid, x)?;
+        if let Some([xt, _]) = &mut self.b.texels {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            xt.record_pack(gpu, &mut pass, 0, &self.b.x, 0, self.n);
+        }
         self.lists_ready = true;
         Ok(enc)
     }

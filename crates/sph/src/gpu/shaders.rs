@@ -27,6 +27,40 @@ macro_rules! sph_shader {
     };
 }
 
+/// The fluid and boundary positions of a neighbour-sum stage as texels of [`TexelRows`]
+/// (read-only storage textures at bindings 1 and 2) instead of storage buffers: the same
+/// values, so the same sums. On lavapipe a storage-buffer load loops over the SIMD lanes,
+/// an image load gathers.
+const XB_TEXELS: &str = "@group(0) @binding(1) var x_tex: texture_storage_2d<rgba32float, read>;
+@group(0) @binding(2) var xb_tex: texture_storage_2d<rgba32float, read>;
+fn xj(j: u32) -> vec3<f32> { return textureLoad(x_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }
+fn xbj(b: u32) -> vec3<f32> { return textureLoad(xb_tex, vec2<u32>(b & 1023u, b >> 10u)).xyz; }
+";
+
+/// `shader` (a neighbour-sum stage) reading the positions as texels where `texels`.
+pub(crate) fn positions_as(shader: &Shader, texels: bool) -> Shader {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<&'static str, Shader>>> = OnceLock::new();
+    if !texels {
+        return *shader;
+    }
+    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
+    *cache.entry(shader.name).or_insert_with(|| {
+        let mut src = shader.source.to_string();
+        let (b, e) = (
+            src.find("//XB_BEGIN").unwrap(),
+            src.find("//XB_END").unwrap(),
+        );
+        src.replace_range(b..e, XB_TEXELS);
+        // Leaked once per stage: the pipeline cache keys on `'static` names.
+        Shader {
+            name: Box::leak(format!("{}_texels", shader.name).into_boxed_str()),
+            source: Box::leak(src.into_boxed_str()),
+        }
+    })
+}
+
 pub(crate) const BOUNDARY_VOLUMES: Shader = sph_shader!("sph_boundary_volumes");
 pub(crate) const DENSITIES: Shader = sph_shader!("sph_densities", neighbors);
 pub(crate) const FACTOR: Shader = sph_shader!("sph_factor", neighbors);
