@@ -318,17 +318,17 @@ fn kernel_grad_tiles_agree() {
     }
 }
 
-/// Both fills' columns as texels or in buffers: the same sums, so the same bits, for
-/// all three gradients, whole and in chunks.
+/// Both fills' texel operands (columns, geometry) or buffers only: the same sums, so the
+/// same bits, for all three gradients, whole and in chunks.
 #[test]
-fn texel_and_buffer_columns_give_the_same_bits() {
+fn texel_and_buffer_operands_give_the_same_bits() {
     let gpu = gpu();
     let mut rng = Rng(26);
     let c = random_case(&mut rng, CConvOptions::dlf(8, 12), 250, 301);
     for rows in [None, Some(37)] {
         let grads = |texels: bool| {
             let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
-            bwd.set_columns_as_texels(&gpu, texels);
+            bwd.set_texels(&gpu, texels);
             if let Some(r) = rows {
                 bwd.set_chunk_rows(r);
             }

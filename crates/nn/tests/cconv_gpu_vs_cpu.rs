@@ -4,8 +4,8 @@ mod common;
 
 use common::{ConvCase, Rng, gpu, rel_err, run_gpu, run_gpu_path, run_layer, vec4};
 use lf_nn::{
-    CConvInputs, CConvLayer, CConvOptions, ConvPath, CoordinateMapping, GemmEpilogue, GemmVariant,
-    Interpolation, MatView, Window, cconv_forward_cpu,
+    CConvGeometry, CConvInputs, CConvLayer, CConvOptions, ConvPath, CoordinateMapping,
+    GemmEpilogue, GemmVariant, GeometryInputs, Interpolation, MatView, Window, cconv_forward_cpu,
 };
 
 /// Random points in a box a few radii wide, half of the outputs on input points.
@@ -251,10 +251,11 @@ fn texel_and_storage_features_give_the_same_bits() {
     }
 }
 
-/// The columns written as texels and read by the GEMM as texels, or through a storage
-/// buffer: the same sums, so the same bits, over several chunks.
+/// The columns written as texels and read by the GEMM as texels and the geometry read as
+/// texels, or both through storage buffers: the same sums, so the same bits, over
+/// several chunks.
 #[test]
-fn texel_and_storage_columns_give_the_same_bits() {
+fn texel_and_storage_operands_give_the_same_bits() {
     let gpu = gpu();
     let mut rng = Rng(12);
     for cin in [12, 16] {
@@ -274,6 +275,25 @@ fn texel_and_storage_columns_give_the_same_bits() {
             index: &idx,
         };
         let run = |texels: bool| {
+            let mut geometry = CConvGeometry::new(&gpu);
+            geometry.set_texels(texels);
+            let gi = GeometryInputs {
+                inp_positions: &inp_pos,
+                out_positions: &out_pos,
+                n_out: c.out_pos.len(),
+                row_splits: &rs,
+                index: &idx,
+            };
+            let mut enc = gpu.encoder();
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                geometry.record(&gpu, &mut pass, &c.opts, &gi);
+            }
+            gpu.submit(enc);
+            let inputs = CConvInputs {
+                geometry: Some(&geometry),
+                ..inputs
+            };
             let out = gpu.zeros::<f32>("out", c.out_pos.len() * 8);
             let variant = lf_nn::GemmVariant::registers(4, 2);
             let mut layer =

@@ -125,6 +125,8 @@ pub struct CConvBackward {
     /// kernel gradient) and of the permuted geometry, for the refill and transposed fill.
     feat_texels: TexelRows,
     geom_t_texels: Option<TexelRows>,
+    /// False: the transposed fill reads its geometry from the buffer ([`Self::set_texels`]).
+    geom_t_texels_allowed: bool,
     g_texels: TexelRows,
     kernel_grad: KernelGrad,
     scale_slot: ParamSlot<ScaleParams>,
@@ -197,6 +199,7 @@ impl CConvBackward {
             ],
             feat_texels: TexelRows::new(gpu, "cconv.bwd.feat_texels", 0),
             geom_t_texels: None,
+            geom_t_texels_allowed: true,
             g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
             kernel_grad,
             scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
@@ -218,10 +221,10 @@ impl CConvBackward {
         self.chunk_rows_t = rows;
     }
 
-    /// Writes both fills' columns as texels or to buffers (tests compare both; the
-    /// default is texels where the fill has a private-column variant and the reader, the
-    /// kernel gradient's tile or the transposed GEMM, takes them).
-    pub fn set_columns_as_texels(&mut self, gpu: &Gpu, on: bool) {
+    /// Gives both fills texel operands (the default where they fit: their columns where
+    /// the kernel gradient's tile or the transposed GEMM reads them, and the geometry) or
+    /// storage buffers only (tests compare both).
+    pub fn set_texels(&mut self, gpu: &Gpu, on: bool) {
         let ot = transposed_opts(&self.opts);
         assert!(
             !on || (refill_as_texels(gpu, &self.opts, self.kernel_grad.tile(), 1)
@@ -230,6 +233,11 @@ impl CConvBackward {
         );
         self.columns = Columns::new(gpu, on);
         self.columns_t = Columns::new(gpu, on);
+        self.geometry.set_texels(on);
+        self.geom_t_texels_allowed = on;
+        if !on {
+            self.geom_t_texels = None;
+        }
     }
 
     /// The kernel gradient's register tile (any tile gives the same bits).
@@ -278,6 +286,10 @@ impl CConvBackward {
         );
         grow(gpu, &mut self.g_scaled, n_out * cout, "cconv.bwd.g_scaled");
         let rows_cap = self.chunk_rows.min(n_out).max(1);
+        // Chunks set past the device's texture size put their columns in buffers.
+        if self.columns.is_texels() && !Columns::texels_fit(gpu, o, rows_cap * l) {
+            self.columns = Columns::new(gpu, false);
+        }
         self.columns.ensure(gpu, "cconv.bwd.columns", rows_cap * l);
         let bias_chunks = n_out.div_ceil(BIAS_CHUNK).max(1);
         grow(
@@ -454,7 +466,7 @@ impl CConvBackward {
                 &[geom.binding(), t.pair.binding(), self.geom_t.binding()],
             );
             dispatch(&mut pass, p_permute, b, inp.n_pairs as u32);
-            if TexelRows::fits(gpu, inp.n_pairs) {
+            if self.geom_t_texels_allowed && TexelRows::fits(gpu, inp.n_pairs) {
                 let t = self.geom_t_texels.get_or_insert_with(|| {
                     TexelRows::new(gpu, "cconv.bwd.geom_t_texels", inp.n_pairs)
                 });
@@ -466,6 +478,9 @@ impl CConvBackward {
             let ot = transposed_opts(o);
             let lt = ot.column_len();
             let rows_cap = self.chunk_rows_t.min(n_in);
+            if self.columns_t.is_texels() && !Columns::texels_fit(gpu, &ot, rows_cap * lt) {
+                self.columns_t = Columns::new(gpu, false);
+            }
             self.columns_t
                 .ensure(gpu, "cconv.bwd.columns_t", rows_cap * lt);
             let gv = MatView::full(&self.g_scaled, cout);

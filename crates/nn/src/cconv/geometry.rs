@@ -47,6 +47,8 @@ pub struct CConvGeometry {
     /// them, for the column fills: on lavapipe a texel fetch is one vector gather where a
     /// storage-buffer load loops over the SIMD lanes.
     pub texels: Option<TexelRows>,
+    /// False: no texels (the fills read the buffer; tests compare both).
+    texels_allowed: bool,
     pipeline: wgpu::ComputePipeline,
     slot: ParamSlot<Params>,
 }
@@ -56,8 +58,18 @@ impl CConvGeometry {
         Self {
             geom: gpu.zeros("cconv.geometry", 1),
             texels: None,
+            texels_allowed: true,
             pipeline: gpu.pipeline(&GEOMETRY, "main"),
             slot: ParamSlot::new(gpu, "cconv.geometry.params", Params::zeroed()),
+        }
+    }
+
+    /// Packs a texel copy of the geometry at each record (the default, where it fits) or
+    /// not.
+    pub fn set_texels(&mut self, on: bool) {
+        self.texels_allowed = on;
+        if !on {
+            self.texels = None;
         }
     }
 
@@ -110,7 +122,7 @@ impl CConvGeometry {
         );
         dispatch(pass, &self.pipeline, bind, inp.n_out as u32);
         let pairs = inp.index.len;
-        if TexelRows::fits(gpu, pairs) {
+        if self.texels_allowed && TexelRows::fits(gpu, pairs) {
             let t = self
                 .texels
                 .get_or_insert_with(|| TexelRows::new(gpu, "cconv.geometry.texels", pairs));

@@ -478,6 +478,10 @@ impl CConvLayer {
                     <= fv.buf.len
         );
         let rows_cap = self.chunk_rows.min(n_out);
+        if self.columns.is_texels() && !Columns::texels_fit(gpu, o, rows_cap * l) {
+            // A chunk set past the device's texture size: its columns go to a buffer.
+            self.columns = Columns::new(gpu, false);
+        }
         self.columns.ensure(gpu, "cconv.columns", rows_cap * l);
         if self.psi.as_ref().is_none_or(|p| p.len < rows_cap) {
             self.psi = Some(gpu.zeros("cconv.psi", rows_cap));
