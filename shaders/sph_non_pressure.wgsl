@@ -11,7 +11,10 @@
 //        + (1/h) c_b sum_b (rho0 V_b/rho_i) v_i W_ib
 // d = 10 (3D), h_k the support radius; boundary terms only when their coefficient != 0.
 
+//F8_BEGIN v (crates/sph/src/gpu/shaders.rs may read it as texels)
 @group(0) @binding(8) var<storage, read> v: array<vec4<f32>>;
+fn v_at(j: u32) -> vec3<f32> { return v[j].xyz; }
+//F8_END
 @group(0) @binding(9) var<storage, read> density: array<f32>;
 @group(0) @binding(10) var<storage, read> state: array<f32>;
 @group(0) @binding(11) var<storage, read_write> accel: array<vec4<f32>>;
@@ -25,7 +28,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     var a = P.gravity;
     let mass = P.volume * P.density0;
     let xi = xj(i);
-    let vi = v[i].xyz;
+    let vi = v_at(i);
     if ((P.mode & 4u) != 0u) {
         let diameter = 2.0 * P.particle_radius;
         let diameter2 = diameter * diameter;
@@ -49,7 +52,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
             let j = ff_index[k];
             let xixj = xi - xj(j);
-            let s = VISCOSITY_D * P.viscosity * (mass / density[j]) * dot(vi - v[j].xyz, xixj)
+            let s = VISCOSITY_D * P.viscosity * (mass / density[j]) * dot(vi - v_at(j), xixj)
                 / (dot(xixj, xixj) + eps);
             a += s * kernel_grad_w(xixj);
         }
@@ -68,7 +71,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
             let j = ff_index[k];
             let s = inv_h * P.xsph_fluid * (mass / density[j]);
-            a -= (s * (vi - v[j].xyz)) * kernel_w(xi - xj(j));
+            a -= (s * (vi - v_at(j))) * kernel_w(xi - xj(j));
         }
         if (P.xsph_boundary != 0.0) {
             for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {

@@ -6,7 +6,10 @@
 //   pressure:   densityAdv = rho/rho0 + h Drho/Dt / rho0; alpha /= h^2;
 //               p = 0.5 min(p_prev, 0.00025) / h^2 where densityAdv > 1, else 0.
 
+//F8_BEGIN v (crates/sph/src/gpu/shaders.rs may read it as texels)
 @group(0) @binding(8) var<storage, read> v: array<vec4<f32>>;
+fn v_at(j: u32) -> vec3<f32> { return v[j].xyz; }
+//F8_END
 @group(0) @binding(9) var<storage, read> density: array<f32>;
 @group(0) @binding(10) var<storage, read> state: array<f32>;
 @group(0) @binding(11) var<storage, read_write> density_adv: array<f32>;
@@ -16,11 +19,11 @@
 // V sum_f (v_i - v_j).grad W_ij + sum_b V_b v_i.grad W_ib (boundary at rest).
 fn velocity_divergence(i: u32) -> f32 {
     let xi = xj(i);
-    let vi = v[i].xyz;
+    let vi = v_at(i);
     var delta = 0.0;
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
         let j = ff_index[k];
-        delta += dot(vi - v[j].xyz, kernel_grad_w(xi - xj(j)));
+        delta += dot(vi - v_at(j), kernel_grad_w(xi - xj(j)));
     }
     delta *= P.volume;
     for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {

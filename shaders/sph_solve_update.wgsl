@@ -5,7 +5,10 @@
 //   mode 1, pressure_solve_update:   s = 1 - densityAdv, Ap = h^2 aij_pj.
 // aij_pj = V sum_f (a_i - a_j).grad W_ij + sum_b V_b a_i.grad W_ib (compute_aij_pj).
 
+//F8_BEGIN pressure_accel (crates/sph/src/gpu/shaders.rs may read it as texels)
 @group(0) @binding(8) var<storage, read> pressure_accel: array<vec4<f32>>;
+fn pressure_accel_at(j: u32) -> vec3<f32> { return pressure_accel[j].xyz; }
+//F8_END
 @group(0) @binding(9) var<storage, read> density_adv: array<f32>;
 @group(0) @binding(10) var<storage, read> factor: array<f32>;
 @group(0) @binding(11) var<storage, read> state: array<f32>;
@@ -14,11 +17,11 @@
 
 fn aij_pj(i: u32) -> f32 {
     let xi = xj(i);
-    let ai = pressure_accel[i].xyz;
+    let ai = pressure_accel_at(i);
     var s = 0.0;
     for (var k = ff_splits[i]; k < ff_splits[i + 1u]; k++) {
         let j = ff_index[k];
-        s += dot(ai - pressure_accel[j].xyz, kernel_grad_w(xi - xj(j)));
+        s += dot(ai - pressure_accel_at(j), kernel_grad_w(xi - xj(j)));
     }
     s *= P.volume;
     for (var k = fb_splits[i]; k < fb_splits[i + 1u]; k++) {

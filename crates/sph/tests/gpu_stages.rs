@@ -688,16 +688,17 @@ fn no_boundary_and_no_fluid() {
     assert!(g.fields().positions.is_empty());
 }
 
-/// The positions read as texels or from storage buffers: the same sums, so the same
-/// bits, over steps with every non-pressure force.
+/// The neighbour sums' positions, velocities and pressure accelerations read as texels
+/// or from storage buffers: the same sums, so the same bits, over steps with every
+/// non-pressure force.
 #[test]
-fn texel_and_buffer_positions_give_the_same_steps() {
+fn texel_and_buffer_operands_give_the_same_steps() {
     let s = scene();
     let run = |texels: bool| {
         let mut g =
             GpuSolver::new(gpu(), all_forces(), &s.boundary, &s.fluid, &s.velocities).unwrap();
         if !texels {
-            g.use_position_buffers();
+            g.use_buffers_only();
         }
         for _ in 0..3 {
             g.step().unwrap();

@@ -200,6 +200,9 @@ struct Kernels {
     integrate_positions: Kernel,
     error_sum: Reduction,
     cfl_max: Reduction,
+    /// Texel copies of `v` and of the pressure accelerations for the stages that sum them
+    /// over neighbours (packed right before each), with the positions' texels.
+    field_texels: Option<[TexelRows; 2]>,
 }
 
 /// Storage buffers of the widest stages (`sph_solve_init`, `sph_solve_update`).
@@ -235,6 +238,12 @@ impl Kernels {
             integrate_positions: k(&INTEGRATE, 1),
             error_sum: Reduction::new(gpu, base, n, REDUCE_SUM, REDUCE_SUM, STATE_ERROR_SUM as u32),
             cfl_max: Reduction::new(gpu, base, n, REDUCE_MAX, REDUCE_CFL, 0),
+            field_texels: texels.then(|| {
+                [
+                    TexelRows::new(gpu, "sph v texels", n),
+                    TexelRows::new(gpu, "sph pressure_accel texels", n),
+                ]
+            }),
         }
     }
 
@@ -263,6 +272,7 @@ impl Kernels {
                 } else {
                     (&mut self.pressure_init, &b.p_rho2)
                 };
+                let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
                 kernel.record(
                     gpu,
                     pass,
@@ -271,7 +281,7 @@ impl Kernels {
                         ff,
                         fb,
                         &[
-                            b.v.binding(),
+                            v,
                             b.density.binding(),
                             b.state.binding(),
                             b.density_adv.binding(),
@@ -302,6 +312,7 @@ impl Kernels {
                 } else {
                     (&mut self.pressure_update, &b.p_rho2)
                 };
+                let pa = field(gpu, pass, &mut self.field_texels, 1, &b.pressure_accel);
                 kernel.record(
                     gpu,
                     pass,
@@ -310,7 +321,7 @@ impl Kernels {
                         ff,
                         fb,
                         &[
-                            b.pressure_accel.binding(),
+                            pa,
                             b.density_adv.binding(),
                             b.factor.binding(),
                             b.state.binding(),
@@ -345,21 +356,19 @@ impl Kernels {
                     ],
                 );
             }
-            Stage::NonPressure => self.non_pressure.record(
-                gpu,
-                pass,
-                &geometry(
-                    b,
-                    ff,
-                    fb,
-                    &[
-                        b.v.binding(),
-                        b.density.binding(),
-                        b.state.binding(),
-                        b.accel.binding(),
-                    ],
-                ),
-            ),
+            Stage::NonPressure => {
+                let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
+                self.non_pressure.record(
+                    gpu,
+                    pass,
+                    &geometry(
+                        b,
+                        ff,
+                        fb,
+                        &[v, b.density.binding(), b.state.binding(), b.accel.binding()],
+                    ),
+                )
+            }
             Stage::Cfl => {
                 self.cfl_speed.record(
                     gpu,
@@ -413,6 +422,26 @@ fn geometry<'a>(
     ];
     r.extend_from_slice(own);
     r
+}
+
+/// A neighbour-summed field's binding: its texel copy `which` of `texels`, packed from
+/// `src` into `pass` now (the same rows every time, so one parameter slot serves every
+/// pack of a submission), or `src` itself without texels.
+fn field<'a>(
+    gpu: &Gpu,
+    pass: &mut wgpu::ComputePass<'_>,
+    texels: &'a mut Option<[TexelRows; 2]>,
+    which: usize,
+    src: &'a GpuBuf<[f32; 4]>,
+) -> wgpu::BindingResource<'a> {
+    match texels {
+        Some(t) => {
+            let t = &mut t[which];
+            t.record_pack(gpu, pass, 0, src, 0, src.len);
+            wgpu::BindingResource::TextureView(t.view())
+        }
+        None => src.binding(),
+    }
 }
 
 fn vec4s(v: &[Vec3]) -> Vec<[f32; 4]> {
@@ -707,10 +736,11 @@ impl<'g> GpuSolver<'g> {
         self.lists_ready = false;
     }
 
-    /// Reads the positions in the neighbour sums from storage buffers instead of texels
-    /// (the default where the device's textures hold them); tests compare both. Call
-    /// before the first step or [`Self::update_neighborhoods`].
-    pub fn use_position_buffers(&mut self) {
+    /// Reads the positions, velocities and pressure accelerations in the neighbour sums
+    /// from storage buffers instead of texels (the default where the device's textures
+    /// hold them); tests compare both. Call before the first step or
+    /// [`Self::update_neighborhoods`].
+    pub fn use_buffers_only(&mut self) {
         self.b.texels = None;
         self.kernels = Kernels::new(self.gpu, self.base, self.n, self.non_pressure, false);
         self.lists_ready = false;

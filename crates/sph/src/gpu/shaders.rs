@@ -37,7 +37,8 @@ fn xj(j: u32) -> vec3<f32> { return textureLoad(x_tex, vec2<u32>(j & 1023u, j >>
 fn xbj(b: u32) -> vec3<f32> { return textureLoad(xb_tex, vec2<u32>(b & 1023u, b >> 10u)).xyz; }
 ";
 
-/// `shader` (a neighbour-sum stage) reading the positions as texels where `texels`.
+/// `shader` (a neighbour-sum stage) reading the positions, and its neighbour field at
+/// binding 8 where it has one (`//F8_BEGIN`), as texels where `texels`.
 pub(crate) fn positions_as(shader: &Shader, texels: bool) -> Shader {
     use std::collections::HashMap;
     use std::sync::{Mutex, OnceLock};
@@ -53,6 +54,18 @@ pub(crate) fn positions_as(shader: &Shader, texels: bool) -> Shader {
             src.find("//XB_END").unwrap(),
         );
         src.replace_range(b..e, XB_TEXELS);
+        // The stage's neighbour field at binding 8 (velocities or pressure accelerations).
+        if let Some(b) = src.find("//F8_BEGIN ") {
+            let e = src.find("//F8_END").unwrap();
+            let name = src[b + 11..].split_whitespace().next().unwrap().to_string();
+            src.replace_range(
+                b..e,
+                &format!(
+                    "@group(0) @binding(8) var {name}_tex: texture_storage_2d<rgba32float, read>;\n\
+                     fn {name}_at(j: u32) -> vec3<f32> {{ return textureLoad({name}_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }}\n"
+                ),
+            );
+        }
         // Leaked once per stage: the pipeline cache keys on `'static` names.
         Shader {
             name: Box::leak(format!("{}_texels", shader.name).into_boxed_str()),
