@@ -252,8 +252,8 @@ fn texel_and_storage_features_give_the_same_bits() {
 }
 
 /// The columns written as texels and read by the GEMM as texels and the geometry read as
-/// texels, or both through storage buffers: the same sums, so the same bits, over
-/// several chunks.
+/// texels (and the transform path's `G`), or all through storage buffers: the same sums,
+/// so the same bits, over several chunks.
 #[test]
 fn texel_and_storage_operands_give_the_same_bits() {
     let gpu = gpu();
@@ -274,7 +274,7 @@ fn texel_and_storage_operands_give_the_same_bits() {
             row_splits: &rs,
             index: &idx,
         };
-        let run = |texels: bool| {
+        let run = |texels: bool, path: ConvPath| {
             let mut geometry = CConvGeometry::new(&gpu);
             geometry.set_texels(texels);
             let gi = GeometryInputs {
@@ -298,8 +298,10 @@ fn texel_and_storage_operands_give_the_same_bits() {
             let variant = lf_nn::GemmVariant::registers(4, 2);
             let mut layer =
                 CConvLayer::with_gemm_variant(&gpu, c.opts.clone(), &c.kernel, &c.bias, variant);
-            layer.set_path(ConvPath::Columns);
-            layer.set_columns_as_texels(&gpu, texels);
+            layer.set_path(path);
+            if path == ConvPath::Columns {
+                layer.set_columns_as_texels(&gpu, texels);
+            }
             layer.set_chunk_rows(120);
             let mut enc = gpu.encoder();
             {
@@ -313,9 +315,11 @@ fn texel_and_storage_operands_give_the_same_bits() {
             gpu.submit(enc);
             gpu.read(&out)
         };
-        let (texels, storage) = (run(true), run(false));
-        assert!(storage.iter().any(|v| *v != 0.0), "a vacuous output");
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&texels), bits(&storage), "C_in {cin}");
+        for path in [ConvPath::Columns, ConvPath::TransformGather] {
+            let (texels, storage) = (run(true, path), run(false, path));
+            assert!(storage.iter().any(|v| *v != 0.0), "a vacuous output");
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&texels), bits(&storage), "C_in {cin}, {path:?}");
+        }
     }
 }

@@ -6,7 +6,7 @@
 //! smaller than C_in. Output channels are chunked so `G` fits one storage binding.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 
 use super::geometry::CConvGeometry;
 use super::{CConvInputs, CConvOptions};
@@ -14,6 +14,35 @@ use crate::MatView;
 use crate::gemm::{Gemm, GemmEpilogue};
 
 const GATHER: Shader = lf_gpu::shader!("cconv_gather");
+
+/// The gather reading the geometry and `G` as texels (read-only storage textures at
+/// bindings 1 and 4): the same values in the same order, so the same sums. On lavapipe
+/// each of its nine vec4 loads per neighbour is otherwise a loop over the SIMD lanes.
+fn gather_texels() -> Shader {
+    use std::sync::OnceLock;
+    static S: OnceLock<Shader> = OnceLock::new();
+    *S.get_or_init(|| {
+        let src = GATHER
+            .source
+            .replace(
+                "@group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;",
+                "@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;\n\
+                 fn geom_at(i: u32) -> vec4<f32> { return textureLoad(geom_tex, vec2<u32>(i & 1023u, i >> 10u)); }",
+            )
+            .replace(
+                "@group(0) @binding(4) var<storage, read> g: array<vec4<f32>>;   // [N_in, cells, oc4]",
+                "@group(0) @binding(4) var g_tex: texture_storage_2d<rgba32float, read>;\n\
+                 fn g_at(i: u32) -> vec4<f32> { return textureLoad(g_tex, vec2<u32>(i & 1023u, i >> 10u)); }",
+            )
+            .replace("geom[nb]", "geom_at(nb)")
+            .replace("g[base + nearest_cell(gm.xyz, kx) * P.oc4]", "g_at(base + nearest_cell(gm.xyz, kx) * P.oc4)")
+            .replace("g[base + c.s * P.oc4]", "g_at(base + c.s * P.oc4)");
+        Shader {
+            name: "cconv_gather_texels",
+            source: Box::leak(src.into_boxed_str()),
+        }
+    })
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
@@ -44,6 +73,8 @@ pub(crate) struct Transform {
     oc: usize,
     gemms: Vec<Gemm>,
     g: GpuBuf<f32>,
+    /// `G` as texels, packed after each chunk's transform, where the geometry has texels.
+    g_texels: Option<TexelRows>,
     gather: wgpu::ComputePipeline,
     slots: Vec<ParamSlot<Params>>,
 }
@@ -64,6 +95,7 @@ impl Transform {
             oc: 0,
             gemms: Vec::new(),
             g: gpu.zeros("cconv.transform.g", 1),
+            g_texels: None,
             gather: gpu.pipeline(&GATHER, "main"),
             slots: Vec::new(),
         }
@@ -117,10 +149,34 @@ impl Transform {
         };
         let [kd, kh, kw] = opts.kernel_size.map(|k| k as u32);
         let res = epi.residual.unwrap_or(MatView::full(&self.dummy, 0));
+        let g_rows = n_in * cells * oc / 4;
+        let texels = geometry.texels.is_some() && TexelRows::fits(gpu, g_rows);
+        if texels {
+            let t = self
+                .g_texels
+                .get_or_insert_with(|| TexelRows::new(gpu, "cconv.transform.g_texels", g_rows));
+            t.ensure(gpu, "cconv.transform.g_texels", g_rows);
+        }
+        let gather = if texels {
+            gpu.pipeline(&gather_texels(), "main")
+        } else {
+            self.gather.clone()
+        };
         for (c, gemm) in self.gemms.iter_mut().enumerate() {
             if n_in > 0 {
                 gemm.record(gpu, pass, inp.inp_features, n_in, g_view, &transform_epi);
             }
+            let (geom, g) = match (texels, &mut self.g_texels, &geometry.texels) {
+                (true, Some(gt), Some(geo)) => {
+                    // One pack per chunk: each chunk's slot holds its own parameters.
+                    gt.record_pack(gpu, pass, c, &self.g, 0, g_rows);
+                    (
+                        wgpu::BindingResource::TextureView(geo.view()),
+                        wgpu::BindingResource::TextureView(gt.view()),
+                    )
+                }
+                _ => (geometry.geom.binding(), self.g.binding()),
+            };
             let params = Params {
                 rows: inp.n_out as u32,
                 oc4: (oc / 4) as u32,
@@ -149,18 +205,18 @@ impl Transform {
             slot.set(gpu, params);
             let bind = slot.bind(
                 gpu,
-                &self.gather,
+                &gather,
                 &[
-                    geometry.geom.binding(),
+                    geom,
                     inp.row_splits.binding(),
                     inp.index.binding(),
-                    self.g.binding(),
+                    g,
                     self.bias.binding(),
                     out.buf.binding(),
                     res.buf.binding(),
                 ],
             );
-            dispatch(pass, &self.gather, bind, (inp.n_out * oc / 4) as u32);
+            dispatch(pass, &gather, bind, (inp.n_out * oc / 4) as u32);
         }
     }
 }
