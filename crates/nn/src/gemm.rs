@@ -394,15 +394,7 @@ impl Gemm {
         out: MatView<'_>,
         epi: &GemmEpilogue<'_>,
     ) {
-        let r = Rows {
-            a: AOperand::Buffer(a),
-            a_row0: 0,
-            out,
-            out_row0: 0,
-            rows,
-            psi: None,
-        };
-        self.record_rows(gpu, pass, 0, &r, epi);
+        self.record_operand(gpu, pass, AOperand::Buffer(a), rows, out, epi);
     }
 
     /// As [`Gemm::record`] with A from either kind of operand.
