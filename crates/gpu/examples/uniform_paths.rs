@@ -13,7 +13,7 @@
 
 use std::time::Instant;
 
-use lf_gpu::{AdapterChoice, Gpu, Shader, wgpu};
+use lf_gpu::{AdapterChoice, Gpu, Shader, TexelRows, wgpu};
 
 const TABLE: u32 = 4096; // rows of vec4<f32>: 64 KiB
 const QUERIES: u32 = 8192;
@@ -98,35 +98,6 @@ fn unrolled_source() -> String {
     s
 }
 
-fn texture(gpu: &Gpu, data: &[[f32; 4]]) -> wgpu::TextureView {
-    let height = data.len() as u32 / 1024;
-    let size = wgpu::Extent3d {
-        width: 1024,
-        height,
-        depth_or_array_layers: 1,
-    };
-    let t = gpu.device.create_texture(&wgpu::TextureDescriptor {
-        label: None,
-        size,
-        mip_level_count: 1,
-        sample_count: 1,
-        dimension: wgpu::TextureDimension::D2,
-        format: wgpu::TextureFormat::Rgba32Float,
-        usage: wgpu::TextureUsages::TEXTURE_BINDING
-            | wgpu::TextureUsages::STORAGE_BINDING
-            | wgpu::TextureUsages::COPY_DST,
-        view_formats: &[],
-    });
-    let layout = wgpu::TexelCopyBufferLayout {
-        offset: 0,
-        bytes_per_row: Some(1024 * 16),
-        rows_per_image: Some(height),
-    };
-    gpu.queue
-        .write_texture(t.as_image_copy(), bytemuck::cast_slice(data), layout, size);
-    t.create_view(&Default::default())
-}
-
 fn main() {
     let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("no adapter");
     println!("adapter: {}", gpu.describe());
@@ -149,7 +120,9 @@ fn main() {
     let rows_buf = gpu.upload("rows", &rows);
     let index_buf = gpu.upload("index", &index);
     let out = gpu.zeros::<[f32; 4]>("out", QUERIES as usize);
-    let rows_tex = texture(&gpu, &rows);
+    // Bound both as a sampled texture and as a read-only storage texture.
+    let rows_tex = TexelRows::new(&gpu, "rows", rows.len());
+    rows_tex.write(&gpu, bytemuck::cast_slice(&rows));
     let urows = gpu.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("urows"),
         size: (TABLE * 16) as u64,
@@ -195,7 +168,7 @@ fn main() {
                         0 => rows_buf.binding(),
                         1 => index_buf.binding(),
                         2 => out.binding(),
-                        3 | 5 => wgpu::BindingResource::TextureView(&rows_tex),
+                        3 | 5 => wgpu::BindingResource::TextureView(rows_tex.view()),
                         _ => urows.as_entire_binding(),
                     },
                 })
