@@ -51,7 +51,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let ct = wg % P.col_tiles;
     let rb = wg / P.col_tiles;
     let row_base = rb * 64u * TM + lane;
-    if (row_base >= P.m + 64u * TM) { return; }
+    // Whole workgroups only (the subgroup variants exchange B across lanes): rows past
+    // m are clamped below and never stored.
+    if (rb * 64u * TM >= P.m) { return; }
 
     //ACC_BEGIN reference loop form; the host replaces it with the same sums unrolled
     var abase: array<u32, TM>;

@@ -184,7 +184,9 @@ impl Gpu {
         };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("lfluids"),
-            required_features: wgpu::Features::empty(),
+            // Subgroups where the adapter has them: the software GEMM shares its B loads
+            // across a subgroup (`Gpu::subgroup_size`).
+            required_features: adapter.features() & wgpu::Features::SUBGROUP,
             required_limits: limits,
             ..Default::default()
         }))
@@ -213,6 +215,19 @@ impl Gpu {
     /// True on a software adapter (lavapipe): kernels pick their CPU-friendly variants.
     pub fn is_software(&self) -> bool {
         self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    /// The subgroup size when the device has subgroup operations and the adapter runs
+    /// compute shaders at one fixed size that divides a 64-invocation workgroup (lavapipe:
+    /// 8 lanes of 256-bit SIMD); kernels that exchange values across a subgroup are
+    /// compiled for that size and need it to be fixed.
+    pub fn subgroup_size(&self) -> Option<u32> {
+        let (lo, hi) = (self.info.subgroup_min_size, self.info.subgroup_max_size);
+        (self.device.features().contains(wgpu::Features::SUBGROUP)
+            && lo == hi
+            && lo.is_power_of_two()
+            && lo <= 64)
+            .then_some(lo)
     }
 
     /// Largest storage binding in bytes; bigger work is chunked to fit.

@@ -48,7 +48,12 @@ pub enum ALoad {
 /// The template's accumulation loops with every tile index unrolled into named
 /// variables. Same products, same ascending-t sums, so the same bits; lavapipe keeps
 /// named vectors in registers but spills indexed arrays, which measured 2× slower.
-fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
+/// With `sg` lanes per subgroup (0: off), the `4·tnv` B vec4s of each 4-step block are
+/// loaded once per subgroup, lane `l` fetching vec4s `l, l + sg, ..`, and handed to every
+/// lane by `subgroupBroadcast`: B is the same for all lanes of a workgroup (its column
+/// tile comes from the workgroup id), and lavapipe fetches a lane-uniform texel once per
+/// lane, so this does `sg` times fewer B fetches for the same values.
+fn unrolled_accumulation(tm: u32, tnv: u32, sg: u32) -> String {
     use std::fmt::Write;
     let (rows, cols) = (0..tm, 0..tnv);
     let mut s = String::new();
@@ -69,12 +74,34 @@ fn unrolled_accumulation(tm: u32, tnv: u32) -> String {
             "        let a{r} = max(load_a4(ab{r} + t), vec4<f32>(lo));"
         );
     }
-    for (u, c) in ["x", "y", "z", "w"].iter().enumerate() {
-        for v in cols.clone() {
+    let block = 4 * tnv; // B vec4s per 4-step block, `q = u·tnv + v`
+    if sg > 0 {
+        for h in 0..block.div_ceil(sg) {
+            // Lanes past the block's end fetch its last vec4 again (never broadcast).
             let _ = writeln!(
                 s,
-                "        let b{u}_{v} = load_b((t + {u}u) * P.nv4 + bcol + {v}u);"
+                "        let q{h} = min(sgl + {}u, {}u);\n        let sb{h} = load_b((t + q{h} / {tnv}u) * P.nv4 + bcol + q{h} % {tnv}u);",
+                sg * h,
+                block - 1
             );
+        }
+    }
+    for (u, c) in ["x", "y", "z", "w"].iter().enumerate() {
+        for v in cols.clone() {
+            if sg > 0 {
+                let q = u as u32 * tnv + v;
+                let _ = writeln!(
+                    s,
+                    "        let b{u}_{v} = subgroupBroadcast(sb{}, {}u);",
+                    q / sg,
+                    q % sg
+                );
+            } else {
+                let _ = writeln!(
+                    s,
+                    "        let b{u}_{v} = load_b((t + {u}u) * P.nv4 + bcol + {v}u);"
+                );
+            }
         }
         for r in rows.clone() {
             for v in cols.clone() {
@@ -108,6 +135,9 @@ pub struct GemmVariant {
     pub tm: u32,
     pub tnv: u32,
     pub tiled: bool,
+    /// Register tiles: share B's loads across subgroups of this many lanes (0: each lane
+    /// loads its own; needs [`Gpu::subgroup_size`] to be exactly this).
+    pub subgroup: u32,
 }
 
 const GEMM_TILED: Shader = lf_gpu::shader!("gemm_tiled");
@@ -119,6 +149,7 @@ impl GemmVariant {
         tm: 1,
         tnv: 16,
         tiled: true,
+        subgroup: 0,
     };
 
     /// A register-tiled variant of `gemm.wgsl`.
@@ -127,25 +158,36 @@ impl GemmVariant {
             tm,
             tnv,
             tiled: false,
+            subgroup: 0,
         }
     }
 
-    /// The tile for an adapter and output width `n`: 8 rows × up to 32 columns per
-    /// invocation, every index unrolled into named registers. Measured on lavapipe for the
-    /// conv1 shape (`cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`), B
-    /// in a storage buffer, on an earlier session's host: 8×32 20.6 GFLOP/s, 8×16 18.3,
-    /// 10×32 19.6, 16×16 18.1, 8×64 15.8, 4×32 16.0. With B as texels, on a 2-core AMD
-    /// EPYC host (2026-12-18): 8×32 5.9, 4×32 6.8, 4×64 8.5 (best of a noisy run), 2×64
-    /// 7.7, 8×16 5.5 (8×32 with B in a storage buffer: 2.3 there). The tile is kept at
-    /// 8×32 until it is measured on both kinds of host. B and bias loads are uniform
-    /// across lanes (the column tile comes from the workgroup id), so only A rows are
-    /// gathered. Real GPUs take the tiled kernel, whose loads coalesce; it is tested on
-    /// lavapipe but has not been timed on a GPU (none was available).
+    /// This register tile with its B loads shared across subgroups of `sg` lanes.
+    pub const fn sharing_b(self, sg: u32) -> Self {
+        GemmVariant {
+            subgroup: sg,
+            ..self
+        }
+    }
+
+    /// The tile for an adapter and output width `n`, every index unrolled into named
+    /// registers. With a fixed subgroup size (lavapipe: 8) 4 rows × up to 32 columns per
+    /// invocation, B's loads shared across the subgroup; without, 8 rows × up to 32.
+    /// Measured on lavapipe, conv1's 2,730 × 6,144 × 64 with A as texels (`bench_conv1`
+    /// with `LF_GEMM_COMPARE`, the tiles timed in turn in one process), a 2-core AMD EPYC
+    /// host in a slow phase (2026-12-18): 8×32 own B 230–292 ms, 4×32 own B 202–226,
+    /// **4×32 shared B 141–174**, 8×16 shared 142–187, 2×64 shared 142–187, 8×32 shared
+    /// 255–273. Earlier, B in a storage buffer on another host: 8×32 20.6 GFLOP/s, 8×16
+    /// 18.3, 4×32 16.0. B and bias are uniform across a workgroup (the column tile comes
+    /// from the workgroup id), so only A rows are gathered. Real GPUs take the tiled
+    /// kernel, whose loads coalesce; it is tested on lavapipe but has not been timed on a
+    /// GPU (none was available).
     pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
-        if gpu.is_software() {
-            Self::registers(8, n.div_ceil(4).clamp(1, 8) as u32)
-        } else {
-            Self::TILED
+        let tnv = n.div_ceil(4).clamp(1, 8) as u32;
+        match (gpu.is_software(), gpu.subgroup_size()) {
+            (true, Some(sg)) => Self::registers(4, tnv).sharing_b(sg),
+            (true, None) => Self::registers(8, tnv),
+            (false, _) => Self::TILED,
         }
     }
 
@@ -184,12 +226,19 @@ impl GemmVariant {
                 src.find("//ACC_BEGIN").unwrap(),
                 src.find("//ACC_END").unwrap(),
             );
-            src.replace_range(b..e, &unrolled_accumulation(self.tm, self.tnv));
+            src.replace_range(b..e, &unrolled_accumulation(self.tm, self.tnv, self.subgroup));
+            if self.subgroup > 0 {
+                src = src.replace(
+                    "@builtin(local_invocation_index) lane: u32) {",
+                    "@builtin(local_invocation_index) lane: u32,\n        @builtin(subgroup_invocation_id) sgl: u32) {",
+                );
+            }
             // Leaked once per variant: the pipeline cache keys on `'static` names.
             let name = format!(
-                "gemm_tm{}_tnv{}{}",
+                "gemm_tm{}_tnv{}_sg{}{}",
                 self.tm,
                 self.tnv,
+                self.subgroup,
                 match a {
                     ALoad::Scalar => "",
                     ALoad::Vec4 => "_a4",
@@ -338,6 +387,12 @@ impl Gemm {
     ) -> Self {
         assert_eq!(b.len(), k * n, "B must be [k, n]");
         assert_eq!(bias.len(), n, "bias must be [n]");
+        assert!(
+            variant.subgroup == 0
+                || (!variant.tiled && gpu.subgroup_size() == Some(variant.subgroup)),
+            "{variant:?}: shared B loads need the device's fixed subgroup size ({:?})",
+            gpu.subgroup_size()
+        );
         // Pad B's rows to whole column tiles so the kernel needs no bounds checks on B.
         let tile = 4 * variant.tnv as usize;
         let np = n.div_ceil(tile) * tile;

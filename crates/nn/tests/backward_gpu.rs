@@ -300,19 +300,29 @@ fn kernel_grad_tiles_agree() {
         let whole = run_new(&gpu, &c, None);
         let e = errs(&whole, &cpu(&c));
         assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
-        for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (4, 3, 2), (8, 8, 4)] {
-            for rows in [None, Some(37)] {
-                let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
-                bwd.set_kernel_grad_tile(&gpu, KernelGradTile { tm, tnv, unroll });
-                if let Some(r) = rows {
-                    bwd.set_chunk_rows(r);
+        // G's loads made by every lane, and shared across the subgroup where there is one.
+        let shares = [0].into_iter().chain(gpu.subgroup_size());
+        for subgroup in shares {
+            for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (4, 3, 2), (8, 8, 4)] {
+                for rows in [None, Some(37)] {
+                    let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
+                    let tile = KernelGradTile {
+                        tm,
+                        tnv,
+                        unroll,
+                        subgroup,
+                    };
+                    bwd.set_kernel_grad_tile(&gpu, tile);
+                    if let Some(r) = rows {
+                        bwd.set_chunk_rows(r);
+                    }
+                    let got = run(&gpu, &mut bwd, &c, None);
+                    assert_eq!(
+                        bits(&got.kernel),
+                        bits(&whole.kernel),
+                        "C_out {cout}, {tile:?}, chunk {rows:?}"
+                    );
                 }
-                let got = run(&gpu, &mut bwd, &c, None);
-                assert_eq!(
-                    bits(&got.kernel),
-                    bits(&whole.kernel),
-                    "C_out {cout}, tile {tm}×{tnv}, unroll {unroll}, chunk {rows:?}"
-                );
             }
         }
     }

@@ -75,7 +75,7 @@ fn conv1_timing() {
         .ok()
         .map(|s| {
             let v: Vec<u32> = s.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            GemmVariant::registers(v[0], v[1])
+            GemmVariant::registers(v[0], v[1]).sharing_b(v.get(2).copied().unwrap_or(0))
         })
         .unwrap_or(GemmVariant::for_gpu(&gpu));
     eprintln!("gemm tile {variant:?}");
@@ -156,6 +156,56 @@ fn conv1_timing() {
     };
     run_gemm();
     let g: Vec<f64> = (0..3).map(|_| run_gemm()).collect();
+    // `LF_GEMM_COMPARE=tm,tnv,sg;...`: those tiles' GEMMs on the same A, timed in turn
+    // for five rounds, so the host's drift hits them alike.
+    if let Ok(list) = std::env::var("LF_GEMM_COMPARE") {
+        let mut gemms: Vec<Gemm> = list
+            .split(';')
+            .map(|t| {
+                let v: Vec<u32> = t.split(',').map(|x| x.trim().parse().unwrap()).collect();
+                let var =
+                    GemmVariant::registers(v[0], v[1]).sharing_b(v.get(2).copied().unwrap_or(0));
+                Gemm::with_variant(&gpu, &kernel, &bias, opts.column_len(), 64, var)
+            })
+            .collect();
+        let mut times = vec![Vec::new(); gemms.len()];
+        for round in 0..6 {
+            for (gm, ts) in gemms.iter_mut().zip(&mut times) {
+                let t = Instant::now();
+                let mut enc = gpu.encoder();
+                {
+                    let mut pass = enc.begin_compute_pass(&Default::default());
+                    let a = AOperand::Texels {
+                        texels: &a_texels,
+                        stride: opts.column_len() as u32,
+                        offset: 0,
+                    };
+                    gm.record_operand(
+                        &gpu,
+                        &mut pass,
+                        a,
+                        rows,
+                        MatView::full(&o2, 64),
+                        &GemmEpilogue::default(),
+                    );
+                }
+                gpu.submit(enc);
+                gpu.wait();
+                if round > 0 {
+                    ts.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+        for (gm, ts) in gemms.iter().zip(&times) {
+            let best = ts.iter().cloned().fold(f64::MAX, f64::min);
+            eprintln!(
+                "{:?}: {ts:.1?} ms, best {:.2} GFLOP/s",
+                gm.variant(),
+                2.0 * rows as f64 * opts.column_len() as f64 * 64.0 / (best * 1e6)
+            );
+        }
+        return;
+    }
     let gflops = 2.0 * rows as f64 * opts.column_len() as f64 * 64.0
         / (g.iter().cloned().fold(f64::MAX, f64::min) * 1e6);
     eprintln!(
@@ -201,6 +251,7 @@ fn conv1_timing() {
                         tm: v[0],
                         tnv: v[1],
                         unroll: v.get(2).copied().unwrap_or(1),
+                        subgroup: v.get(3).copied().unwrap_or(0),
                     }
                 })
                 .collect()

@@ -204,3 +204,53 @@ fn texel_and_buffer_a_give_the_same_bits() {
         assert_eq!(bits(&t), bits(&s), "{variant:?} k {k} n {n}");
     }
 }
+
+/// B's loads shared across a subgroup (`subgroupBroadcast`) or made by every lane: the
+/// same values in the same sums, so the same bits, for blocks of B vec4s smaller than,
+/// not a multiple of, and several times the subgroup, with an odd reduction length and
+/// row counts that leave a workgroup partly past the end.
+#[test]
+fn shared_and_own_b_loads_give_the_same_bits() {
+    let gpu = gpu();
+    let Some(sg) = gpu.subgroup_size() else {
+        assert!(
+            !gpu.is_software(),
+            "the software adapter should offer subgroups of a fixed size"
+        );
+        eprintln!("skipped: {} has no fixed subgroup size", gpu.describe());
+        return;
+    };
+    let mut rng = Rng(17);
+    for (tm, tnv, rows, k, n) in [
+        (4u32, 8u32, 300usize, 97usize, 64usize),
+        (4, 1, 70, 13, 3),
+        (2, 3, 129, 40, 11),
+        (1, 16, 65, 8, 64),
+    ] {
+        let a = rng.vec(rows * k, -1.0, 1.0);
+        let b = rng.vec(k * n, -1.0, 1.0);
+        let bias = rng.vec(n, -0.5, 0.5);
+        let ab = gpu.upload("a", &a);
+        let epi = GemmEpilogue {
+            relu_a: true,
+            ..Default::default()
+        };
+        let run = |variant: GemmVariant| {
+            let mut gemm = Gemm::with_variant(&gpu, &b, &bias, k, n, variant);
+            let ob = gpu.zeros::<f32>("out", rows * n);
+            let mut enc = gpu.encoder();
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                let out = MatView::full(&ob, n);
+                gemm.record(&gpu, &mut pass, MatView::full(&ab, k), rows, out, &epi);
+            }
+            gpu.submit(enc);
+            gpu.read(&ob)
+        };
+        let own = GemmVariant::registers(tm, tnv);
+        let (shared, alone) = (run(own.sharing_b(sg)), run(own));
+        assert!(alone.iter().all(|v| *v != 0.0));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&shared), bits(&alone), "{tm}×{} k {k} n {n}", 4 * tnv);
+    }
+}

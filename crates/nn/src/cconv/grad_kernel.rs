@@ -37,30 +37,39 @@ pub struct KernelGradTile {
     pub tm: u32,
     pub tnv: u32,
     pub unroll: u32,
+    /// Share G's loads across subgroups of this many lanes (0: each lane loads its own;
+    /// needs [`Gpu::subgroup_size`] to be exactly this), as the forward GEMM shares B's.
+    pub subgroup: u32,
 }
 
 impl KernelGradTile {
-    /// The tile for an adapter and `C_out`: on software adapters 8 rows × up to 32
-    /// channels, the row loop unrolled 4×. Measured on lavapipe for the conv1 shape on a
-    /// shared, loaded 2-core machine (`cargo test -p lf-nn --release --test bench_conv1
-    /// -- --ignored --nocapture`, `LF_KGRAD_TILE="tm,tnv,unroll;..."` times tiles round
-    /// robin): 8×32 beat 4×32, 8×16, 16×16 and 8×64; unrolling 4× gained 1.0–1.45× over
+    /// The tile for an adapter and `C_out`: on software adapters up to 32 channels, the
+    /// row loop unrolled 4×, and with a fixed subgroup size 4 kernel rows sharing G's
+    /// loads across the subgroup, else 8 rows. Shared loads, conv1's shape, the tiles in
+    /// turn on a 2-core AMD EPYC host (2026-12-18): 4×32 shared 142–178 ms a chunk,
+    /// 4×32 unrolled 8× shared 164–228, 4×32 own loads 206–215, 8×32 own 217–276.
+    /// (`cargo test -p lf-nn --release --test bench_conv1 -- --ignored --nocapture`,
+    /// `LF_KGRAD_TILE="tm,tnv,unroll,subgroup;..."` times tiles round robin.) Before
+    /// sharing, on a shared, loaded 2-core machine: 8×32 beat 4×32, 8×16, 16×16 and 8×64; unrolling 4× gained 1.0–1.45× over
     /// none. All of them are 12–20× faster than one invocation per entry, at half to two
     /// thirds of the forward GEMM's throughput. Real GPUs get a small tile (more
     /// invocations; lanes read consecutive column entries); untimed on one.
     pub fn for_gpu(gpu: &Gpu, cout: usize) -> Self {
         let tnv = cout.div_ceil(4).clamp(1, 8) as u32;
         if gpu.is_software() {
+            let subgroup = gpu.subgroup_size().unwrap_or(0);
             KernelGradTile {
-                tm: 8,
+                tm: if subgroup > 0 { 4 } else { 8 },
                 tnv,
                 unroll: 4,
+                subgroup,
             }
         } else {
             KernelGradTile {
                 tm: 1,
                 tnv: tnv.min(2),
                 unroll: 1,
+                subgroup: 0,
             }
         }
     }
@@ -103,11 +112,18 @@ impl KernelGradTile {
                 src.find("//ACC_END").unwrap(),
             );
             src.replace_range(b..e, &self.unrolled(col_texels));
+            if self.subgroup > 0 {
+                src = src.replace(
+                    "@builtin(local_invocation_index) lane: u32) {",
+                    "@builtin(local_invocation_index) lane: u32,\n        @builtin(subgroup_invocation_id) sgl: u32) {",
+                );
+            }
             let name = format!(
-                "cconv_backward_kernel_tm{}_tnv{}_u{}{}{}",
+                "cconv_backward_kernel_tm{}_tnv{}_u{}_sg{}{}{}",
                 self.tm,
                 self.tnv,
                 self.unroll,
+                self.subgroup,
                 if g_vec4 { "_g4" } else { "" },
                 if col_texels { "_ctex" } else { "" }
             );
@@ -168,13 +184,39 @@ impl KernelGradTile {
             }
         }
         s.push_str("    }\n    var i = 0u;\n");
+        // With `subgroup` lanes sharing G's loads: the block's `steps·tnv` vec4s
+        // (`q = u·tnv + v`), lane `l` fetching `l, l + sg, ..` (past the end: the last
+        // again), each handed to every lane by `subgroupBroadcast`.
+        let sg = self.subgroup;
+        let tnv = self.tnv;
+        let shared_loads = |s: &mut String, steps: u32| {
+            let block = steps * tnv;
+            for h in 0..block.div_ceil(sg) {
+                let _ = writeln!(
+                    s,
+                    "        let q{h} = min(sgl + {}u, {}u);\n        let sg{h} = load_g(P.row0 + i + q{h} / {tnv}u, vb + q{h} % {tnv}u);",
+                    sg * h,
+                    block - 1
+                );
+            }
+        };
         let step = |s: &mut String, u: u32| {
             let _ = writeln!(s, "        let cb{u} = (i + {u}u) * P.col_len;");
             for v in cols.clone() {
-                let _ = writeln!(
-                    s,
-                    "        let g{u}_{v} = load_g(P.row0 + i + {u}u, vb + {v}u);"
-                );
+                if sg > 0 {
+                    let q = u * tnv + v;
+                    let _ = writeln!(
+                        s,
+                        "        let g{u}_{v} = subgroupBroadcast(sg{}, {}u);",
+                        q / sg,
+                        q % sg
+                    );
+                } else {
+                    let _ = writeln!(
+                        s,
+                        "        let g{u}_{v} = load_g(P.row0 + i + {u}u, vb + {v}u);"
+                    );
+                }
             }
             if col_texels {
                 for q in quads.clone() {
@@ -202,12 +244,18 @@ impl KernelGradTile {
                 "    let ru = P.rows - P.rows % {}u;\n    for (; i < ru; i += {}u) {{",
                 self.unroll, self.unroll
             );
+            if sg > 0 {
+                shared_loads(&mut s, self.unroll);
+            }
             for u in 0..self.unroll {
                 step(&mut s, u);
             }
             s.push_str("    }\n");
         }
         s.push_str("    for (; i < P.rows; i++) {\n");
+        if sg > 0 {
+            shared_loads(&mut s, 1);
+        }
         step(&mut s, 0);
         s.push_str("    }\n    var acc: array<vec4<f32>, TM * TNV>;\n");
         for r in rows {
@@ -266,6 +314,11 @@ pub struct KernelGrad {
 
 impl KernelGrad {
     pub fn new(gpu: &Gpu, col_len: usize, cout: usize, tile: KernelGradTile) -> Self {
+        assert!(
+            tile.subgroup == 0 || gpu.subgroup_size() == Some(tile.subgroup),
+            "{tile:?}: shared G' loads need the device's fixed subgroup size ({:?})",
+            gpu.subgroup_size()
+        );
         // Compiled here, not at the first record: the storage-column pipelines.
         for g_vec4 in [false, true] {
             gpu.pipeline(&tile.shader(g_vec4, false), "main");
