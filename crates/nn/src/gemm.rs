@@ -88,12 +88,11 @@ fn unrolled_accumulation(tm: u32, tnv: u32, sg: u32) -> String {
     }
     for (u, c) in ["x", "y", "z", "w"].iter().enumerate() {
         for v in cols.clone() {
-            if sg > 0 {
-                let q = u as u32 * tnv + v;
+            let q = u as u32 * tnv + v;
+            if let Some(h) = q.checked_div(sg) {
                 let _ = writeln!(
                     s,
-                    "        let b{u}_{v} = subgroupBroadcast(sb{}, {}u);",
-                    q / sg,
+                    "        let b{u}_{v} = subgroupBroadcast(sb{h}, {}u);",
                     q % sg
                 );
             } else {

@@ -203,12 +203,11 @@ impl KernelGradTile {
         let step = |s: &mut String, u: u32| {
             let _ = writeln!(s, "        let cb{u} = (i + {u}u) * P.col_len;");
             for v in cols.clone() {
-                if sg > 0 {
-                    let q = u * tnv + v;
+                let q = u * tnv + v;
+                if let Some(h) = q.checked_div(sg) {
                     let _ = writeln!(
                         s,
-                        "        let g{u}_{v} = subgroupBroadcast(sg{}, {}u);",
-                        q / sg,
+                        "        let g{u}_{v} = subgroupBroadcast(sg{h}, {}u);",
                         q % sg
                     );
                 } else {
