@@ -1,8 +1,10 @@
 // CConv by "transform, then gather" (the same sum as spec §2 in another order):
 //   G_j[s, o] = Σ_c f_j[c]·W[s, c, o]            (a GEMM over the input points, done before)
 //   out_i[o]  = (Σ_{j∈N(i)} Σ_k w_k·(a_ij·G_j[s_k, o])) [/ψ_i] + bias[o]  [then += / residual]
-// One invocation per output point and 4 output channels of the current output chunk. It
-// walks the point's CSR neighbours in order with their precomputed geometry (u, a_ij).
+// One invocation per output point and GQ·4 output channels of the current output chunk
+// (GQ vec4 groups sharing each neighbour's index, geometry and weights; the host sets GQ
+// and unrolls the groups). It walks the point's CSR neighbours in order with their
+// precomputed geometry (u, a_ij).
 // Cheaper than filling columns when C_out is small against C_in and the inputs are no
 // more numerous than the outputs (the paper's fluid convs 1–3).
 //!include index
@@ -28,44 +30,67 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
+//GEOM_BEGIN storage geometry; the texel variant replaces it
 @group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;
+fn geom_at(i: u32) -> vec4<f32> { return geom[i]; }
+//GEOM_END
 @group(0) @binding(2) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(3) var<storage, read> nbr_index: array<u32>;
+//G_BEGIN storage G; the texel variant replaces it
 @group(0) @binding(4) var<storage, read> g: array<vec4<f32>>;   // [N_in, cells, oc4]
+fn g_at(i: u32) -> vec4<f32> { return g[i]; }
+//G_END
 @group(0) @binding(5) var<storage, read> bias: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
 @group(0) @binding(7) var<storage, read> residual: array<f32>;
 
+const GQ: u32 = 1u;
+
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let id = flat_index(gid, nwg);
-    let i = id / P.oc4;
-    let q = id % P.oc4;
+    let groups = P.oc4 / GQ;
+    let i = id / groups;
+    let q = (id % groups) * GQ;
     if (i >= P.rows) { return; }
     let kx = vec3<u32>(P.kw, P.kh, P.kd);
     let border = P.interp == 1u;
     let begin = row_splits[i];
     let end = row_splits[i + 1u];
-    var acc = vec4<f32>(0.0);
+    //ACC_INIT_BEGIN
+    var acc0 = vec4<f32>(0.0);
+    //ACC_INIT_END
     var psum = 0.0;
     for (var nb = begin; nb < end; nb++) {
-        let gm = geom[nb];
+        let gm = geom_at(nb);
         let a = gm.w;
         psum = psum + a;
         let base = nbr_index[nb] * P.cells * P.oc4 + q;
         if (P.interp == 2u) {
-            acc = acc + a * g[base + nearest_cell(gm.xyz, kx) * P.oc4];
+            let cb = base + nearest_cell(gm.xyz, kx) * P.oc4;
+            //ACC_NEAREST_BEGIN
+            acc0 = acc0 + a * g_at(cb);
+            //ACC_NEAREST_END
             continue;
         }
         let t = trilinear(gm.xyz, border, kx);
         for (var k = 0u; k < 8u; k++) {
             let c = trilinear_corner(t, k, border, kx);
-            acc = acc + c.w * (a * g[base + c.s * P.oc4]);
+            let cb = base + c.s * P.oc4;
+            //ACC_LINEAR_BEGIN
+            acc0 = acc0 + c.w * (a * g_at(cb));
+            //ACC_LINEAR_END
         }
     }
     var psi = 1.0;
     let divide = (P.flags & 8u) != 0u;
     if (divide) { psi = select(f32(end - begin), psum, (P.flags & 1u) != 0u); }
+    //STORE_BEGIN
+    store(i, q, acc0, psi, divide);
+    //STORE_END
+}
+
+fn store(i: u32, q: u32, acc: vec4<f32>, psi: f32, divide: bool) {
     for (var e = 0u; e < 4u; e++) {
         let col = P.o0 + q * 4u + e;
         if (col >= P.n) { break; }

@@ -40,9 +40,11 @@ fn load_a1(i: u32) -> f32 { return a[i]; }
 @group(0) @binding(2) var b_tex: texture_storage_2d<rgba32float, read>;
 fn load_b(i: u32) -> vec4<f32> { return textureLoad(b_tex, vec2<u32>(i & 1023u, i >> 10u)); }
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
+//OUT_BEGIN storage output with the epilogue's options; the texel-output variant replaces it
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;
 @group(0) @binding(6) var<storage, read> psi: array<f32>;
+//OUT_END
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -91,6 +93,7 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     }
     //ACC_END
 
+    //EPI_BEGIN
     for (var r = 0u; r < TM; r++) {
         let row = row_base + r * 64u;
         if (row >= P.m) { continue; }
@@ -113,4 +116,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             }
         }
     }
+    //EPI_END
 }

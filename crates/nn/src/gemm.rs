@@ -34,6 +34,24 @@ fn load_a4(i: u32) -> vec4<f32> {
 fn load_a1(i: u32) -> f32 { return load_a4(i)[i & 3u]; }
 ";
 
+/// The output as texels of a [`TexelRows`] (vec4 `v` of row `r` at texel
+/// `(out_row0 + r)·n/4 + v`, `n % 4 == 0`), written without the epilogue's options: for
+/// the transform path's `G`, which its gather reads as texels. On lavapipe the storage
+/// epilogue's scalar stores loop over the lanes, and `G` is as large as the columns.
+const OUT_TEXELS: &str =
+    "@group(0) @binding(4) var out_tex: texture_storage_2d<rgba32float, write>;\n";
+const EPI_TEXELS: &str = "
+    for (var r = 0u; r < TM; r++) {
+        let row = row_base + r * 64u;
+        if (row >= P.m) { continue; }
+        for (var v = 0u; v < TNV; v++) {
+            if ((bcol + v) * 4u >= P.n) { continue; }
+            let t = (P.out_row0 + row) * (P.n / 4u) + bcol + v;
+            textureStore(out_tex, vec2<u32>(t & 1023u, t >> 10u), acc[r * TNV + v] + bias[bcol + v]);
+        }
+    }
+";
+
 /// How the GEMM reads A.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ALoad {
@@ -198,13 +216,23 @@ impl GemmVariant {
     /// The WGSL of this variant: the template with its tile constants replaced and its
     /// A loads as `a` says. The tiled kernel reads A from storage only.
     pub fn shader(self, a: ALoad) -> Shader {
+        self.shader_out(a, false)
+    }
+
+    /// As [`GemmVariant::shader`], with `out_texels` writing the output as texels
+    /// (register tiles only; no accumulate, residual or ψ).
+    pub fn shader_out(self, a: ALoad, out_texels: bool) -> Shader {
         if self.tiled {
-            assert!(a != ALoad::Texels, "the tiled GEMM reads A from a buffer");
+            assert!(
+                a != ALoad::Texels && !out_texels,
+                "the tiled GEMM reads and writes buffers"
+            );
             return GEMM_TILED;
         }
-        static CACHE: OnceLock<Mutex<HashMap<(GemmVariant, ALoad), Shader>>> = OnceLock::new();
+        type Key = (GemmVariant, ALoad, bool);
+        static CACHE: OnceLock<Mutex<HashMap<Key, Shader>>> = OnceLock::new();
         let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry((self, a)).or_insert_with(|| {
+        *cache.entry((self, a, out_texels)).or_insert_with(|| {
             let mut src = GEMM_TEMPLATE
                 .source
                 .replace(
@@ -232,9 +260,15 @@ impl GemmVariant {
                     "@builtin(local_invocation_index) lane: u32,\n        @builtin(subgroup_invocation_id) sgl: u32) {",
                 );
             }
+            if out_texels {
+                for (b, e, with) in [("//OUT_BEGIN", "//OUT_END", OUT_TEXELS), ("//EPI_BEGIN", "//EPI_END", EPI_TEXELS)] {
+                    let (b, e) = (src.find(b).unwrap(), src.find(e).unwrap());
+                    src.replace_range(b..e, with);
+                }
+            }
             // Leaked once per variant: the pipeline cache keys on `'static` names.
             let name = format!(
-                "gemm_tm{}_tnv{}_sg{}{}",
+                "gemm_tm{}_tnv{}_sg{}{}{}",
                 self.tm,
                 self.tnv,
                 self.subgroup,
@@ -242,7 +276,8 @@ impl GemmVariant {
                     ALoad::Scalar => "",
                     ALoad::Vec4 => "_a4",
                     ALoad::Texels => "_atex",
-                }
+                },
+                if out_texels { "_otex" } else { "" }
             );
             Shader {
                 name: Box::leak(name.into_boxed_str()),
@@ -493,33 +528,8 @@ impl Gemm {
             |v: &MatView<'_>, row0: usize, cols: usize| end((v.stride, v.offset), row0, cols);
         let (a_stride, a_offset) = r.a.stride_offset();
         let a_end = end((a_stride, a_offset), r.a_row0, self.k);
-        let texel_pipeline;
-        let (pipeline, a) = match &r.a {
-            AOperand::Buffer(v) => {
-                assert!(a_end <= v.buf.len, "A view exceeds its buffer");
-                let a4 = v.stride.is_multiple_of(4)
-                    && v.offset.is_multiple_of(4)
-                    && v.buf.len.is_multiple_of(4);
-                let p = if a4 {
-                    &self.pipeline_a4
-                } else {
-                    &self.pipeline
-                };
-                (p, v.buf.binding())
-            }
-            AOperand::Texels { texels, .. } => {
-                assert!(
-                    a_stride.is_multiple_of(4) && a_offset.is_multiple_of(4),
-                    "A texels need 4-aligned rows"
-                );
-                assert!(a_end <= 4 * texels.capacity(), "A view exceeds its texels");
-                texel_pipeline = gpu.pipeline(&self.variant.shader(ALoad::Texels), "main");
-                (
-                    &texel_pipeline,
-                    wgpu::BindingResource::TextureView(texels.view()),
-                )
-            }
-        };
+        let (pipeline, a) = self.a_pipeline(gpu, &r.a, a_end, false);
+        let pipeline = &pipeline;
         assert!(
             last(&r.out, r.out_row0, self.n) <= r.out.buf.len,
             "out view exceeds its buffer"
@@ -581,8 +591,61 @@ impl Gemm {
                 psi.binding(),
             ],
         );
-        let rows_per_wg = 64 * self.variant.tm as usize;
-        let groups = col_tiles * r.rows.div_ceil(rows_per_wg) as u32;
+        Self::dispatch(self.variant.tm, pass, pipeline, bind, r.rows, col_tiles);
+    }
+
+    /// The pipeline for A as `a` is (and for the output as texels or not), and A's
+    /// binding, after checking that A's `a_end` floats fit it.
+    fn a_pipeline<'b>(
+        &self,
+        gpu: &Gpu,
+        a: &AOperand<'b>,
+        a_end: usize,
+        out_texels: bool,
+    ) -> (wgpu::ComputePipeline, wgpu::BindingResource<'b>) {
+        let (load, binding) = match a {
+            AOperand::Buffer(v) => {
+                assert!(a_end <= v.buf.len, "A view exceeds its buffer");
+                let a4 = v.stride.is_multiple_of(4)
+                    && v.offset.is_multiple_of(4)
+                    && v.buf.len.is_multiple_of(4);
+                let load = if a4 { ALoad::Vec4 } else { ALoad::Scalar };
+                (load, v.buf.binding())
+            }
+            AOperand::Texels {
+                texels,
+                stride,
+                offset,
+            } => {
+                assert!(
+                    stride.is_multiple_of(4) && offset.is_multiple_of(4),
+                    "A texels need 4-aligned rows"
+                );
+                assert!(a_end <= 4 * texels.capacity(), "A view exceeds its texels");
+                (
+                    ALoad::Texels,
+                    wgpu::BindingResource::TextureView(texels.view()),
+                )
+            }
+        };
+        let pipeline = match (load, out_texels) {
+            (ALoad::Scalar, false) => self.pipeline.clone(),
+            (ALoad::Vec4, false) => self.pipeline_a4.clone(),
+            _ => gpu.pipeline(&self.variant.shader_out(load, out_texels), "main"),
+        };
+        (pipeline, binding)
+    }
+
+    fn dispatch(
+        tm: u32,
+        pass: &mut wgpu::ComputePass<'_>,
+        pipeline: &wgpu::ComputePipeline,
+        bind: &wgpu::BindGroup,
+        rows: usize,
+        col_tiles: u32,
+    ) {
+        let rows_per_wg = 64 * tm as usize;
+        let groups = col_tiles * rows.div_ceil(rows_per_wg) as u32;
         let (x, y) = if groups <= 65535 {
             (groups, 1)
         } else {
@@ -591,6 +654,71 @@ impl Gemm {
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, bind, &[]);
         pass.dispatch_workgroups(x, y, 1);
+    }
+
+    /// Records `out[0..rows] = relu?(a[0..rows])·B + bias` into texels (`out` holding the
+    /// dense `[rows, n]` result, `n % 4 == 0`), with parameter slot `slot`. Register
+    /// tiles only (see [`GemmVariant::shader_out`]); the sums are those of
+    /// [`Gemm::record_operand`] into a buffer.
+    pub fn record_to_texels(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        slot: usize,
+        a: AOperand<'_>,
+        rows: usize,
+        out: &TexelRows,
+        relu_a: bool,
+    ) {
+        assert!(!self.variant.tiled, "texel output needs a register tile");
+        assert!(self.n.is_multiple_of(4), "texel output needs n % 4 == 0");
+        assert!(
+            rows * self.n / 4 <= out.capacity(),
+            "out exceeds its texels"
+        );
+        if rows == 0 {
+            return;
+        }
+        let (a_stride, a_offset) = a.stride_offset();
+        let a_end = (rows - 1) * a_stride as usize + a_offset as usize + self.k;
+        let (pipeline, a) = self.a_pipeline(gpu, &a, a_end, true);
+        let tile_cols = 4 * self.variant.tnv as usize;
+        let col_tiles = self.n.div_ceil(tile_cols) as u32;
+        let params = Params {
+            m: rows as u32,
+            k: self.k as u32,
+            n: self.n as u32,
+            nv4: self.nv4 as u32,
+            a_stride,
+            a_offset,
+            a_row0: 0,
+            out_stride: self.n as u32,
+            out_offset: 0,
+            out_row0: 0,
+            res_stride: 0,
+            res_offset: 0,
+            flags: relu_a as u32,
+            col_tiles,
+            relu_floor: if relu_a { 0.0 } else { f32::MIN },
+            _pad: 0,
+        };
+        while self.slots.len() <= slot {
+            self.slots.push(ParamSlot::new(gpu, "gemm.params", params));
+        }
+        let b = self.b.binding();
+        let s = &mut self.slots[slot];
+        s.set(gpu, params);
+        let bind = s.bind(
+            gpu,
+            &pipeline,
+            &[
+                a,
+                b,
+                self.bias.binding(),
+                wgpu::BindingResource::TextureView(out.view()),
+            ],
+        );
+        Self::dispatch(self.variant.tm, pass, &pipeline, bind, rows, col_tiles);
     }
 }
 

@@ -80,6 +80,9 @@ fn conv1_timing() {
         .unwrap_or(GemmVariant::for_gpu(&gpu));
     eprintln!("gemm tile {variant:?}");
     let mut layer = CConvLayer::with_gemm_variant(&gpu, opts.clone(), &kernel, &bias, variant);
+    if std::env::var("LF_CONV_PATH").is_ok_and(|p| p == "transform") {
+        layer.set_path(lf_nn::ConvPath::TransformGather);
+    }
     let p4 = gpu.upload("pos", &vec4(&pos));
     let fb = gpu.upload("feat", &feat);
     let rs = gpu.upload("rs", &csr.row_splits);

@@ -366,13 +366,30 @@ impl Columns {
     }
 }
 
+/// [`ConvPath::Auto`]'s choice of transform-then-gather: inputs no more numerous than
+/// the outputs (`G` has a row per input), and less data moved per neighbour. The gather
+/// reads `8·C_out` floats per neighbour where the fill adds `8·C_in` twice (read and
+/// write); on a software adapter with texel geometry the register GEMM writes `G`'s
+/// texels directly, so `C_out ≤ 2·C_in` pays: conv1's layer (96 → 64) took 863–937 ms
+/// against 1165–1322 for columns (`bench_conv1`, `LF_CONV_PATH`, alternating, a slow
+/// phase of a 2-core AMD EPYC host, 2026-12-18), and the paper's whole step 1923–2036
+/// against 2033–2297 ms. Elsewhere `G` goes through a buffer and a copy, which only
+/// paid for narrow outputs: the paper's conv3 (64 → 3) went from ~5× to ~1× its GEMM's
+/// cost, conv2 (64 → 64) got slower.
+fn transform_pays(gpu: &Gpu, o: &CConvOptions, n_in: usize, n_out: usize, texels: bool) -> bool {
+    let (cin, cout) = (o.in_channels, o.out_channels);
+    n_in <= n_out
+        && if gpu.is_software() && texels {
+            cout <= 2 * cin
+        } else {
+            4 * cout.div_ceil(4) <= cin.div_ceil(4)
+        }
+}
+
 /// Which formulation a layer runs; both compute the op's sum, in different orders.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvPath {
-    /// Transform-then-gather when inputs are no more numerous than the outputs (the input
-    /// buffer's length is the input count) and 4⌈C_out/4⌉ ≤ ⌈C_in/4⌉. Its `G` is large and
-    /// gathered at random, so on lavapipe it only paid off for narrow outputs: the paper's
-    /// conv3 (64 → 3) went from ~5× to ~1× its GEMM's cost; conv2 (64 → 64) got slower.
+    /// Transform-then-gather where it moves less data ([`transform_pays`]), else columns.
     Auto,
     /// Columns then GEMM, the reference's order (spec §5.4).
     Columns,
@@ -506,14 +523,21 @@ impl CConvLayer {
         let wants_transform = match self.path {
             ConvPath::Columns => false,
             ConvPath::TransformGather => true,
-            ConvPath::Auto => n_in <= n_out && 4 * o.out_channels.div_ceil(4) <= cin.div_ceil(4),
+            ConvPath::Auto => transform_pays(gpu, o, n_in, n_out, geometry.texels.is_some()),
         };
+        let texels = texel_features(gpu, o, &fv);
+        if texels {
+            let rows = fv.buf.len / 4;
+            self.feat_texels.ensure(gpu, "cconv.feat_texels", rows);
+            self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
+        }
         if let (true, Some(oc)) = (wants_transform, chunk_channels(gpu, o, n_in)) {
             let t = self
                 .transform
                 .as_mut()
                 .expect("transform path built with the layer");
-            t.record(gpu, pass, o, inp, n_in, oc, geometry, out, epi);
+            let ft = texels.then_some(&self.feat_texels);
+            t.record(gpu, pass, o, inp, n_in, oc, geometry, ft, out, epi);
             return;
         }
         let flags = (o.window.is_some() as u32)
@@ -524,12 +548,6 @@ impl CConvLayer {
             relu_a: false,
             ..*epi
         };
-        let texels = texel_features(gpu, o, &fv);
-        if texels {
-            let rows = fv.buf.len / 4;
-            self.feat_texels.ensure(gpu, "cconv.feat_texels", rows);
-            self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
-        }
         let feat = if texels {
             wgpu::BindingResource::TextureView(self.feat_texels.view())
         } else {

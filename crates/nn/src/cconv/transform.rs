@@ -11,37 +11,78 @@ use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 use super::geometry::CConvGeometry;
 use super::{CConvInputs, CConvOptions};
 use crate::MatView;
-use crate::gemm::{Gemm, GemmEpilogue};
+use crate::gemm::{AOperand, Gemm, GemmEpilogue};
 
 const GATHER: Shader = lf_gpu::shader!("cconv_gather");
 
-/// The gather reading the geometry and `G` as texels (read-only storage textures at
-/// bindings 1 and 4): the same values in the same order, so the same sums. On lavapipe
-/// each of its nine vec4 loads per neighbour is otherwise a loop over the SIMD lanes.
-fn gather_texels() -> Shader {
-    use std::sync::OnceLock;
-    static S: OnceLock<Shader> = OnceLock::new();
-    *S.get_or_init(|| {
-        let src = GATHER
+/// The gather shader: with `texels` it reads the geometry and `G` as texels (read-only
+/// storage textures at bindings 1 and 4; on lavapipe each storage vec4 load is a loop
+/// over the SIMD lanes), and each invocation owns `gq` vec4 groups of output channels
+/// (named accumulators, unrolled), sharing one neighbour's index, geometry and weights.
+/// Every output channel gets the same products in the same order whatever `gq` and
+/// `texels`, so the same bits.
+fn gather_shader(texels: bool, gq: u32) -> Shader {
+    use std::collections::HashMap;
+    use std::fmt::Write;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<(bool, u32), Shader>>> = OnceLock::new();
+    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
+    *cache.entry((texels, gq)).or_insert_with(|| {
+        let mut src = GATHER
             .source
-            .replace(
-                "@group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;",
+            .replace("const GQ: u32 = 1u;", &format!("const GQ: u32 = {gq}u;"));
+        let mut blocks: Vec<(&str, String)> = Vec::new();
+        if texels {
+            blocks.push((
+                "GEOM",
                 "@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;\n\
-                 fn geom_at(i: u32) -> vec4<f32> { return textureLoad(geom_tex, vec2<u32>(i & 1023u, i >> 10u)); }",
-            )
-            .replace(
-                "@group(0) @binding(4) var<storage, read> g: array<vec4<f32>>;   // [N_in, cells, oc4]",
+                 fn geom_at(i: u32) -> vec4<f32> { return textureLoad(geom_tex, vec2<u32>(i & 1023u, i >> 10u)); }\n"
+                    .into(),
+            ));
+            blocks.push((
+                "G",
                 "@group(0) @binding(4) var g_tex: texture_storage_2d<rgba32float, read>;\n\
-                 fn g_at(i: u32) -> vec4<f32> { return textureLoad(g_tex, vec2<u32>(i & 1023u, i >> 10u)); }",
-            )
-            .replace("geom[nb]", "geom_at(nb)")
-            .replace("g[base + nearest_cell(gm.xyz, kx) * P.oc4]", "g_at(base + nearest_cell(gm.xyz, kx) * P.oc4)")
-            .replace("g[base + c.s * P.oc4]", "g_at(base + c.s * P.oc4)");
+                 fn g_at(i: u32) -> vec4<f32> { return textureLoad(g_tex, vec2<u32>(i & 1023u, i >> 10u)); }\n"
+                    .into(),
+            ));
+        }
+        let each = |f: &dyn Fn(u32) -> String| (0..gq).fold(String::new(), |mut s, e| {
+            let _ = writeln!(s, "{}", f(e));
+            s
+        });
+        blocks.push(("ACC_INIT", each(&|e| format!("    var acc{e} = vec4<f32>(0.0);"))));
+        blocks.push((
+            "ACC_NEAREST",
+            each(&|e| format!("            acc{e} = acc{e} + a * g_at(cb + {e}u);")),
+        ));
+        blocks.push((
+            "ACC_LINEAR",
+            each(&|e| format!("            acc{e} = acc{e} + c.w * (a * g_at(cb + {e}u));")),
+        ));
+        blocks.push((
+            "STORE",
+            each(&|e| format!("    store(i, q + {e}u, acc{e}, psi, divide);")),
+        ));
+        for (name, with) in blocks {
+            let (b, e) = (
+                src.find(&format!("//{name}_BEGIN")).unwrap(),
+                src.find(&format!("//{name}_END")).unwrap(),
+            );
+            src.replace_range(b..e, &with);
+        }
+        let name = format!("cconv_gather_gq{gq}{}", if texels { "_texels" } else { "" });
+        // Leaked once per variant: the pipeline cache keys on `'static` names.
         Shader {
-            name: "cconv_gather_texels",
+            name: Box::leak(name.into_boxed_str()),
             source: Box::leak(src.into_boxed_str()),
         }
     })
+}
+
+/// Vec4 groups of output channels per gather invocation for `oc4` groups in a chunk:
+/// 4 where they divide, else 1.
+fn gather_groups(oc4: usize) -> u32 {
+    if oc4.is_multiple_of(4) { 4 } else { 1 }
 }
 
 #[repr(C)]
@@ -75,7 +116,6 @@ pub(crate) struct Transform {
     g: GpuBuf<f32>,
     /// `G` as texels, packed after each chunk's transform, where the geometry has texels.
     g_texels: Option<TexelRows>,
-    gather: wgpu::ComputePipeline,
     slots: Vec<ParamSlot<Params>>,
 }
 
@@ -96,7 +136,6 @@ impl Transform {
             gemms: Vec::new(),
             g: gpu.zeros("cconv.transform.g", 1),
             g_texels: None,
-            gather: gpu.pipeline(&GATHER, "main"),
             slots: Vec::new(),
         }
     }
@@ -127,6 +166,7 @@ impl Transform {
         n_in: usize,
         oc: usize,
         geometry: &CConvGeometry,
+        feat_texels: Option<&TexelRows>,
         out: MatView<'_>,
         epi: &GemmEpilogue<'_>,
     ) {
@@ -139,7 +179,11 @@ impl Transform {
                 .collect();
             self.oc = oc;
         }
-        if self.g.len < n_in * cells * oc {
+        let g_rows = n_in * cells * oc / 4;
+        let texels = geometry.texels.is_some() && TexelRows::fits(gpu, g_rows);
+        // With texels and a register tile, the GEMM writes G's texels itself.
+        let direct = texels && !self.gemms[0].variant().tiled;
+        if !direct && self.g.len < n_in * cells * oc {
             self.g = gpu.zeros("cconv.transform.g", n_in * cells * oc);
         }
         let g_view = MatView::full(&self.g, cells * oc);
@@ -149,27 +193,39 @@ impl Transform {
         };
         let [kd, kh, kw] = opts.kernel_size.map(|k| k as u32);
         let res = epi.residual.unwrap_or(MatView::full(&self.dummy, 0));
-        let g_rows = n_in * cells * oc / 4;
-        let texels = geometry.texels.is_some() && TexelRows::fits(gpu, g_rows);
         if texels {
             let t = self
                 .g_texels
                 .get_or_insert_with(|| TexelRows::new(gpu, "cconv.transform.g_texels", g_rows));
             t.ensure(gpu, "cconv.transform.g_texels", g_rows);
         }
-        let gather = if texels {
-            gpu.pipeline(&gather_texels(), "main")
-        } else {
-            self.gather.clone()
+        let gq = gather_groups(oc / 4);
+        let gather = gpu.pipeline(&gather_shader(texels, gq), "main");
+        let fv = inp.inp_features;
+        let a = || match feat_texels {
+            Some(t) => AOperand::Texels {
+                texels: t,
+                stride: fv.stride,
+                offset: fv.offset,
+            },
+            None => AOperand::Buffer(fv),
         };
         for (c, gemm) in self.gemms.iter_mut().enumerate() {
-            if n_in > 0 {
-                gemm.record(gpu, pass, inp.inp_features, n_in, g_view, &transform_epi);
+            match (direct, &self.g_texels) {
+                (true, Some(gt)) if n_in > 0 => {
+                    gemm.record_to_texels(gpu, pass, 0, a(), n_in, gt, epi.relu_a)
+                }
+                (false, _) if n_in > 0 => {
+                    gemm.record_operand(gpu, pass, a(), n_in, g_view, &transform_epi)
+                }
+                _ => {}
             }
             let (geom, g) = match (texels, &mut self.g_texels, &geometry.texels) {
                 (true, Some(gt), Some(geo)) => {
                     // One pack per chunk: each chunk's slot holds its own parameters.
-                    gt.record_pack(gpu, pass, c, &self.g, 0, g_rows);
+                    if !direct {
+                        gt.record_pack(gpu, pass, c, &self.g, 0, g_rows);
+                    }
                     (
                         wgpu::BindingResource::TextureView(geo.view()),
                         wgpu::BindingResource::TextureView(gt.view()),
@@ -216,7 +272,7 @@ impl Transform {
                     res.buf.binding(),
                 ],
             );
-            dispatch(pass, &gather, bind, (inp.n_out * oc / 4) as u32);
+            dispatch(pass, &gather, bind, (inp.n_out * oc / 4) as u32 / gq);
         }
     }
 }
