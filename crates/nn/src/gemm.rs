@@ -657,14 +657,13 @@ impl Gemm {
     }
 
     /// Records `out[0..rows] = relu?(a[0..rows])·B + bias` into texels (`out` holding the
-    /// dense `[rows, n]` result, `n % 4 == 0`), with parameter slot `slot`. Register
+    /// dense `[rows, n]` result, `n % 4 == 0`), once per submission. Register
     /// tiles only (see [`GemmVariant::shader_out`]); the sums are those of
     /// [`Gemm::record_operand`] into a buffer.
     pub fn record_to_texels(
         &mut self,
         gpu: &Gpu,
         pass: &mut wgpu::ComputePass<'_>,
-        slot: usize,
         a: AOperand<'_>,
         rows: usize,
         out: &TexelRows,
@@ -702,6 +701,7 @@ impl Gemm {
             relu_floor: if relu_a { 0.0 } else { f32::MIN },
             _pad: 0,
         };
+        let slot = 0;
         while self.slots.len() <= slot {
             self.slots.push(ParamSlot::new(gpu, "gemm.params", params));
         }

@@ -323,3 +323,37 @@ fn texel_and_storage_operands_give_the_same_bits() {
         }
     }
 }
+
+/// The transform path's gather with 4 vec4 groups of output channels per invocation
+/// (16 outputs) and with one (the same kernel's outputs 4 at a time): each output channel
+/// gets the same products in the same order, so the same bits.
+#[test]
+fn gather_groups_give_the_same_bits() {
+    let gpu = gpu();
+    let mut rng = Rng(19);
+    let wide = case(&mut rng, base(12, 16, [4, 4, 4]), 300, 257);
+    let l = wide.opts.column_len();
+    let w = run_gpu_path(&gpu, &wide, Some(100), ConvPath::TransformGather);
+    for g in 0..4 {
+        let cols = 4 * g..4 * g + 4;
+        let narrow = ConvCase {
+            opts: base(12, 4, [4, 4, 4]),
+            kernel: (0..l)
+                .flat_map(|t| wide.kernel[t * 16 + cols.start..t * 16 + cols.end].to_vec())
+                .collect(),
+            bias: wide.bias[cols.clone()].to_vec(),
+            inp_pos: wide.inp_pos.clone(),
+            inp_feat: wide.inp_feat.clone(),
+            out_pos: wide.out_pos.clone(),
+            csr: wide.csr.clone(),
+        };
+        let n = run_gpu_path(&gpu, &narrow, Some(100), ConvPath::TransformGather);
+        assert!(n.iter().any(|v| *v != 0.0), "a vacuous output");
+        let part: Vec<u32> = w
+            .chunks(16)
+            .flat_map(|r| r[cols.clone()].iter().map(|x| x.to_bits()))
+            .collect();
+        let bits: Vec<u32> = n.iter().map(|x| x.to_bits()).collect();
+        assert_eq!(part, bits, "outputs {cols:?}");
+    }
+}

@@ -213,7 +213,7 @@ impl Transform {
         for (c, gemm) in self.gemms.iter_mut().enumerate() {
             match (direct, &self.g_texels) {
                 (true, Some(gt)) if n_in > 0 => {
-                    gemm.record_to_texels(gpu, pass, 0, a(), n_in, gt, epi.relu_a)
+                    gemm.record_to_texels(gpu, pass, a(), n_in, gt, epi.relu_a)
                 }
                 (false, _) if n_in > 0 => {
                     gemm.record_operand(gpu, pass, a(), n_in, g_view, &transform_epi)
