@@ -1,8 +1,10 @@
 //! Timing of the paper's conv1 shape (8,000 points, L = 64·96 = 6,144, C_out = 64) on
 //! the current adapter. Ignored by default:
 //! `cargo test -p lf-nn --test bench_conv1 -- --ignored --nocapture`
-//! (`LF_GEMM_TILE=tm,tnv` picks a GEMM tile, `LF_KGRAD_TILE=tm,tnv,unroll;...` kernel
-//! gradient's). The backward is timed after the forward:
+//! (`LF_GEMM_TILE=tm,tnv[,subgroup]` picks a GEMM tile, `LF_KGRAD_TILE=tm,tnv,unroll,
+//! subgroup;...` kernel gradient's; `LF_GEMM_COMPARE=tm,tnv,subgroup;...` times GEMM
+//! tiles in turn and stops; `LF_GEMM_ONLY` stops after the GEMM; `LF_CONV_PATH=transform`
+//! runs the layer by transform-then-gather). The backward is timed after the forward:
 //! without the feature gradient (kernel + bias gradients, the kernel gradient being the
 //! `Colᵀ·G'` product) and whole.
 mod common;
