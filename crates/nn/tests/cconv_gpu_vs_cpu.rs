@@ -190,16 +190,18 @@ fn tiled_gemm_layer_matches_cpu() {
     let mut rng = Rng(9);
     for (cin, cout) in [(5, 7), (96, 64), (64, 3)] {
         let c = case(&mut rng, base(cin, cout, [4, 4, 4]), 120, 90);
-        let mut layer = CConvLayer::with_gemm_variant(
-            &gpu,
-            c.opts.clone(),
-            &c.kernel,
-            &c.bias,
-            GemmVariant::TILED,
-        );
-        layer.set_path(ConvPath::Columns);
-        let e = rel_err(&run_layer(&gpu, &mut layer, &c), &cpu(&c));
-        assert!(e <= 1e-5, "C_in {cin} C_out {cout}: rel err {e}");
+        for path in [ConvPath::Columns, ConvPath::TransformGather] {
+            let mut layer = CConvLayer::with_gemm_variant(
+                &gpu,
+                c.opts.clone(),
+                &c.kernel,
+                &c.bias,
+                GemmVariant::TILED,
+            );
+            layer.set_path(path);
+            let e = rel_err(&run_layer(&gpu, &mut layer, &c), &cpu(&c));
+            assert!(e <= 1e-5, "C_in {cin} C_out {cout} {path:?}: rel err {e}");
+        }
     }
 }
 
@@ -355,5 +357,36 @@ fn gather_groups_give_the_same_bits() {
             .collect();
         let bits: Vec<u32> = n.iter().map(|x| x.to_bits()).collect();
         assert_eq!(part, bits, "outputs {cols:?}");
+    }
+}
+
+/// New weights set in place after a run (an optimiser step) give the bits of a layer
+/// built with them, on both paths (the transform path rewrites its chunks' B in place).
+#[test]
+fn set_weights_equals_a_new_layer() {
+    let gpu = gpu();
+    let mut rng = Rng(23);
+    let c = case(&mut rng, base(16, 16, [4, 4, 4]), 200, 150);
+    let kernel2 = rng.vec(c.kernel.len(), -0.05, 0.05);
+    let bias2 = rng.vec(c.bias.len(), -0.1, 0.1);
+    let c2 = ConvCase {
+        kernel: kernel2.clone(),
+        bias: bias2.clone(),
+        ..c.clone()
+    };
+    for path in [ConvPath::Columns, ConvPath::TransformGather] {
+        let mut layer = CConvLayer::new(&gpu, c.opts.clone(), &c.kernel, &c.bias);
+        layer.set_path(path);
+        let before = run_layer(&gpu, &mut layer, &c);
+        layer.set_weights(&gpu, &kernel2, &bias2);
+        let after = run_layer(&gpu, &mut layer, &c2);
+        let fresh = run_gpu_path(&gpu, &c2, None, path);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_ne!(
+            bits(&before),
+            bits(&after),
+            "{path:?}: the weights changed nothing"
+        );
+        assert_eq!(bits(&after), bits(&fresh), "{path:?}");
     }
 }

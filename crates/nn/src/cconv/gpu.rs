@@ -430,7 +430,7 @@ impl CConvLayer {
             psi: None,
             slots: Vec::new(),
             geometry: None,
-            transform: Some(Transform::new(gpu, kernel, bias)),
+            transform: Some(Transform::new(gpu, kernel, bias, variant.tiled)),
             path: ConvPath::Auto,
             opts,
         }
@@ -439,8 +439,9 @@ impl CConvLayer {
     /// Replaces the kernel and bias in place (an optimiser step).
     pub fn set_weights(&mut self, gpu: &Gpu, kernel: &[f32], bias: &[f32]) {
         self.gemm.set_weights(gpu, kernel, bias);
-        // The transform path derives its per-chunk B from the kernel when it first runs.
-        self.transform = Some(Transform::new(gpu, kernel, bias));
+        if let Some(t) = self.transform.as_mut() {
+            t.set_weights(gpu, &self.opts, kernel, bias);
+        }
     }
 
     /// Forces a formulation (tests compare both); the default is [`ConvPath::Auto`].

@@ -11,7 +11,7 @@ use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 use super::geometry::CConvGeometry;
 use super::{CConvInputs, CConvOptions};
 use crate::MatView;
-use crate::gemm::{AOperand, Gemm, GemmEpilogue};
+use crate::gemm::{AOperand, Gemm, GemmEpilogue, GemmVariant};
 
 const GATHER: Shader = lf_gpu::shader!("cconv_gather");
 
@@ -117,6 +117,7 @@ pub(crate) struct Transform {
     /// `G` as texels, packed after each chunk's transform, where the geometry has texels.
     g_texels: Option<TexelRows>,
     slots: Vec<ParamSlot<Params>>,
+    tiled: bool,
 }
 
 /// Output channels per chunk for `n_in` input points, or `None` if not even 4 fit.
@@ -127,8 +128,11 @@ pub(crate) fn chunk_channels(gpu: &Gpu, opts: &CConvOptions, n_in: usize) -> Opt
 }
 
 impl Transform {
-    pub(crate) fn new(gpu: &Gpu, kernel: &[f32], bias: &[f32]) -> Self {
+    /// `tiled`: the chunks' GEMMs are the workgroup-tiled kernel (as the layer's), else
+    /// the adapter's register tile.
+    pub(crate) fn new(gpu: &Gpu, kernel: &[f32], bias: &[f32], tiled: bool) -> Self {
         Self {
+            tiled,
             kernel: kernel.to_vec(),
             bias: gpu.upload("cconv.transform.bias", bias),
             dummy: gpu.zeros("cconv.transform.dummy", 4),
@@ -137,6 +141,25 @@ impl Transform {
             g: gpu.zeros("cconv.transform.g", 1),
             g_texels: None,
             slots: Vec::new(),
+        }
+    }
+
+    /// Replaces the kernel and bias (an optimiser step), rewriting the chunks' B in place
+    /// so their GEMMs, `G` and the bind groups are kept.
+    pub(crate) fn set_weights(
+        &mut self,
+        gpu: &Gpu,
+        opts: &CConvOptions,
+        kernel: &[f32],
+        bias: &[f32],
+    ) {
+        self.kernel = kernel.to_vec();
+        gpu.write(&self.bias, bias);
+        let (oc, cells) = (self.oc, opts.cells());
+        let zeros = vec![0.0f32; cells * oc];
+        for c in 0..self.gemms.len() {
+            let b = self.chunk_b(opts, c * oc, oc);
+            self.gemms[c].set_weights(gpu, &b, &zeros);
         }
     }
 
@@ -175,14 +198,25 @@ impl Transform {
             let zeros = vec![0.0f32; cells * oc];
             self.gemms = (0..cout)
                 .step_by(oc)
-                .map(|o0| Gemm::new(gpu, &self.chunk_b(opts, o0, oc), &zeros, cin, cells * oc))
+                .map(|o0| {
+                    let b = self.chunk_b(opts, o0, oc);
+                    let v = if self.tiled {
+                        GemmVariant::TILED
+                    } else {
+                        GemmVariant::for_gpu_and_width(gpu, cells * oc)
+                    };
+                    Gemm::with_variant(gpu, &b, &zeros, cin, cells * oc, v)
+                })
                 .collect();
             self.oc = oc;
         }
         let g_rows = n_in * cells * oc / 4;
         let texels = geometry.texels.is_some() && TexelRows::fits(gpu, g_rows);
-        // With texels and a register tile, the GEMM writes G's texels itself.
-        let direct = texels && !self.gemms[0].variant().tiled;
+        // A register tile reads A from the features' texels and, with texel geometry,
+        // writes G's texels itself; the tiled kernel (real GPUs) reads and writes buffers.
+        let register = !self.tiled;
+        let direct = texels && register;
+        let feat_texels = feat_texels.filter(|_| register);
         if !direct && self.g.len < n_in * cells * oc {
             self.g = gpu.zeros("cconv.transform.g", n_in * cells * oc);
         }

@@ -62,6 +62,7 @@ pub fn rel_err(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Everything one CConv call needs, on the host.
+#[derive(Clone)]
 pub struct ConvCase {
     pub opts: CConvOptions,
     pub inp_pos: Vec<[f32; 3]>,
