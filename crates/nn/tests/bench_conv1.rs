@@ -46,6 +46,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
 ",
 };
 
+/// A register tile `tm,tnv[,subgroup]`.
+fn gemm_tile(s: &str) -> GemmVariant {
+    let v: Vec<u32> = s.split(',').map(|x| x.trim().parse().unwrap()).collect();
+    GemmVariant::registers(v[0], v[1]).sharing_b(v.get(2).copied().unwrap_or(0))
+}
+
 #[test]
 #[ignore]
 fn conv1_timing() {
@@ -75,10 +81,7 @@ fn conv1_timing() {
     let feat = rng.vec(n * 96, -1.0, 1.0);
     let variant = std::env::var("LF_GEMM_TILE")
         .ok()
-        .map(|s| {
-            let v: Vec<u32> = s.split(',').map(|x| x.trim().parse().unwrap()).collect();
-            GemmVariant::registers(v[0], v[1]).sharing_b(v.get(2).copied().unwrap_or(0))
-        })
+        .map(|s| gemm_tile(&s))
         .unwrap_or(GemmVariant::for_gpu(&gpu));
     eprintln!("gemm tile {variant:?}");
     let mut layer = CConvLayer::with_gemm_variant(&gpu, opts.clone(), &kernel, &bias, variant);
@@ -136,7 +139,7 @@ fn conv1_timing() {
     a_texels.write(&gpu, &a_host);
     let mut gemm = Gemm::with_variant(&gpu, &kernel, &bias, opts.column_len(), 64, variant);
     let o2 = gpu.zeros::<f32>("o2", rows * 64);
-    let mut run_gemm = || {
+    let time_gemm = |gemm: &mut Gemm| {
         let t = Instant::now();
         let mut enc = gpu.encoder();
         {
@@ -159,45 +162,22 @@ fn conv1_timing() {
         gpu.wait();
         t.elapsed().as_secs_f64() * 1e3
     };
-    run_gemm();
-    let g: Vec<f64> = (0..3).map(|_| run_gemm()).collect();
+    time_gemm(&mut gemm);
+    let g: Vec<f64> = (0..3).map(|_| time_gemm(&mut gemm)).collect();
     // `LF_GEMM_COMPARE=tm,tnv,sg;...`: those tiles' GEMMs on the same A, timed in turn
     // for five rounds, so the host's drift hits them alike.
     if let Ok(list) = std::env::var("LF_GEMM_COMPARE") {
         let mut gemms: Vec<Gemm> = list
             .split(';')
-            .map(|t| {
-                let v: Vec<u32> = t.split(',').map(|x| x.trim().parse().unwrap()).collect();
-                let var =
-                    GemmVariant::registers(v[0], v[1]).sharing_b(v.get(2).copied().unwrap_or(0));
-                Gemm::with_variant(&gpu, &kernel, &bias, opts.column_len(), 64, var)
-            })
+            .map(gemm_tile)
+            .map(|v| Gemm::with_variant(&gpu, &kernel, &bias, opts.column_len(), 64, v))
             .collect();
         let mut times = vec![Vec::new(); gemms.len()];
         for round in 0..6 {
             for (gm, ts) in gemms.iter_mut().zip(&mut times) {
-                let t = Instant::now();
-                let mut enc = gpu.encoder();
-                {
-                    let mut pass = enc.begin_compute_pass(&Default::default());
-                    let a = AOperand::Texels {
-                        texels: &a_texels,
-                        stride: opts.column_len() as u32,
-                        offset: 0,
-                    };
-                    gm.record_operand(
-                        &gpu,
-                        &mut pass,
-                        a,
-                        rows,
-                        MatView::full(&o2, 64),
-                        &GemmEpilogue::default(),
-                    );
-                }
-                gpu.submit(enc);
-                gpu.wait();
+                let ms = time_gemm(gm);
                 if round > 0 {
-                    ts.push(t.elapsed().as_secs_f64() * 1e3);
+                    ts.push(ms);
                 }
             }
         }
@@ -322,7 +302,7 @@ fn conv1_timing() {
     });
     let (mut gt, mut kt) = (Vec::new(), vec![Vec::new(); kgs.len()]);
     for _ in 0..if kgs.is_empty() { 0 } else { 3 } {
-        gt.push(run_gemm());
+        gt.push(time_gemm(&mut gemm));
         for (kg, t) in kgs.iter_mut().zip(&mut kt) {
             t.push(time_kgrad(kg));
         }
