@@ -4,7 +4,9 @@
 //! Shared by the simulator's step and the training graph's forward.
 
 use lf_gpu::{Gpu, GpuBuf, wgpu};
-use lf_nn::{CConvGeometry, CConvInputs, CConvLayer, CConvOptions, Dense, GemmEpilogue, MatView};
+use lf_nn::{
+    CConvGeometry, CConvInputs, CConvLayer, CConvOptions, ConvPath, Dense, GemmEpilogue, MatView,
+};
 
 use crate::{NetworkConfig, Weights};
 
@@ -92,6 +94,15 @@ impl NetworkLayers {
     }
 
     /// Input channels of layer `i ≥ 1`.
+    /// Forces every conv's formulation (default [`ConvPath::Auto`]).
+    pub fn set_conv_path(&mut self, path: ConvPath) {
+        self.conv0_fluid.set_path(path);
+        self.conv0_obstacle.set_path(path);
+        for p in &mut self.pairs {
+            p.conv.set_path(path);
+        }
+    }
+
     pub fn inputs(config: &NetworkConfig, i: usize) -> usize {
         let ch = &config.layer_channels;
         if i == 1 { 3 * ch[0] } else { ch[i - 1] }

@@ -11,8 +11,8 @@
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_grid::{Grid, NeighborSearch, read_totals};
 use lf_nn::{
-    CConvBackward, CConvBackwardInputs, CConvGeometry, DenseBackward, DenseBackwardInputs,
-    GeometryInputs, MatView,
+    CConvBackward, CConvBackwardInputs, CConvGeometry, ConvPath, DenseBackward,
+    DenseBackwardInputs, GeometryInputs, MatView,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
 use lf_sim::loss::{STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss};
@@ -267,9 +267,14 @@ impl<'g> TrainGraph<'g> {
             )
         };
         let w0 = weights.get("dense0_fluid.weight");
+        // The forward sums in the columns order (Open3D's, and the CPU twin's): through
+        // two backward steps the transform path's other rounding grows to 4.5e-4 in
+        // conv0's gradient against the twin. Inference takes the faster path.
+        let mut forward = NetworkLayers::new(gpu, weights);
+        forward.set_conv_path(ConvPath::Columns);
         Self {
             gpu,
-            forward: NetworkLayers::new(gpu, weights),
+            forward,
             conv0_fluid: conv0("conv0_fluid", 4),
             conv0_obstacle: conv0("conv0_obstacle", 3),
             dense0_fluid: (
