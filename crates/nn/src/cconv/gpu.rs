@@ -526,13 +526,17 @@ impl CConvLayer {
             ConvPath::TransformGather => true,
             ConvPath::Auto => transform_pays(gpu, o, n_in, n_out, geometry.texels.is_some()),
         };
-        let texels = texel_features(gpu, o, &fv);
+        let transform_oc = chunk_channels(gpu, o, n_in).filter(|_| wants_transform);
+        // Feature texels for the fill, and for the transform GEMM where it is a register
+        // tile (the tiled kernel reads A from the buffer).
+        let texels =
+            texel_features(gpu, o, &fv) && !(transform_oc.is_some() && self.gemm.variant().tiled);
         if texels {
             let rows = fv.buf.len / 4;
             self.feat_texels.ensure(gpu, "cconv.feat_texels", rows);
             self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
         }
-        if let (true, Some(oc)) = (wants_transform, chunk_channels(gpu, o, n_in)) {
+        if let Some(oc) = transform_oc {
             let t = self
                 .transform
                 .as_mut()

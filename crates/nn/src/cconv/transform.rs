@@ -214,9 +214,11 @@ impl Transform {
         let texels = geometry.texels.is_some() && TexelRows::fits(gpu, g_rows);
         // A register tile reads A from the features' texels and, with texel geometry,
         // writes G's texels itself; the tiled kernel (real GPUs) reads and writes buffers.
-        let register = !self.tiled;
-        let direct = texels && register;
-        let feat_texels = feat_texels.filter(|_| register);
+        let direct = texels && !self.tiled;
+        assert!(
+            feat_texels.is_none() || !self.tiled,
+            "the tiled GEMM reads A from a buffer"
+        );
         if !direct && self.g.len < n_in * cells * oc {
             self.g = gpu.zeros("cconv.transform.g", n_in * cells * oc);
         }
