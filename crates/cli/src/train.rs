@@ -70,6 +70,11 @@ pub struct TrainArgs {
     /// The same on each input velocity, in m/s.
     #[arg(long)]
     noise_velocity: Option<f32>,
+    /// Share of the draws, in expectation, weighted by each window's departure from free
+    /// fall (mean |x₂ − 2x₁ + x₀ − g·dt²|, large at impacts) instead of uniform; kept in
+    /// the checkpoint. Default 0 (the paper's uniform draws).
+    #[arg(long)]
+    impact_share: Option<f32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
@@ -210,6 +215,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             ));
         }
     }
+    if let Some(s) = a.impact_share
+        && !(0.0..=1.0).contains(&s)
+    {
+        return Err(format!("--impact-share: {s} is not in [0, 1]"));
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -259,6 +269,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         );
     }
     trainer.noise = noise;
+    if let Some(s) = a.impact_share
+        && s != trainer.impact_share
+    {
+        eprintln!(
+            "impact-weighted draws: {s} of the batch (was {})",
+            trainer.impact_share
+        );
+        trainer.impact_share = s;
+    }
     let windows: usize = train.iter().map(|s| s.windows()).sum();
     eprintln!(
         "training {} → {} iterations, batch {}, {} scenes / {windows} windows ({} validation scenes), network {}",

@@ -290,6 +290,39 @@ fn noisy_training_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Impact-weighted draws: they change the run, and a resume without the flag keeps the
+/// checkpoint's share and ends with the same bits as an uninterrupted run.
+#[test]
+fn impact_weighted_training_resumes_exactly() {
+    let dir = scratch("impact");
+    let data = dataset(&dir);
+    let share = ["--impact-share", "0.75"];
+    let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
+    ok(train(&data, &clean, 3));
+    ok(train_with(&data, &whole, 3, &share));
+    ok(train_with(&data, &split, 2, &share));
+    ok(train(&data, &split, 3));
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert_eq!(model(&whole), model(&split));
+    assert_ne!(
+        model(&whole),
+        model(&clean),
+        "the weighted draws changed nothing"
+    );
+    let e = error_line(&train_with(
+        &data,
+        &dir.join("bad"),
+        1,
+        &["--impact-share", "1.5"],
+    ));
+    assert!(e.contains("--impact-share"), "{e}");
+    assert!(
+        !dir.join("bad").exists(),
+        "a refused run made its directory"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn bad_datasets_are_named() {
     let dir = scratch("bad");

@@ -378,6 +378,8 @@ fn set_weights_equals_a_new_layer() {
         let mut layer = CConvLayer::new(&gpu, c.opts.clone(), &c.kernel, &c.bias);
         layer.set_path(path);
         let before = run_layer(&gpu, &mut layer, &c);
+        // The path it took, as its CPU twin is told (`lf_sim::cpu::ConvOrder`).
+        assert_eq!(layer.took_transform(), path == ConvPath::TransformGather);
         layer.set_weights(&gpu, &kernel2, &bias2);
         let after = run_layer(&gpu, &mut layer, &c2);
         let fresh = run_gpu_path(&gpu, &c2, None, path);

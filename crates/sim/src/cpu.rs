@@ -3,7 +3,7 @@
 //! activation for the training graph's twin (`lf_train::graph_cpu`).
 
 use lf_grid::{Csr, neighbors_cpu};
-use lf_nn::{cconv_forward_cpu, dense_cpu};
+use lf_nn::{cconv_forward_cpu, cconv_forward_transform_cpu, dense_cpu};
 
 use crate::Weights;
 use crate::conv_options;
@@ -62,6 +62,14 @@ pub fn forward_step_cpu(
     forward_step_frozen_cpu(w, box_pos, box_normals, x, v, None)
 }
 
+/// The summation order of each conv: the named ones in the transform-then-gather order
+/// (as the GPU layer took it, [`crate::NetworkLayers::transform_convs`]), the rest in the
+/// columns order (the spec's and Open3D's). The default is columns everywhere.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ConvOrder {
+    pub transform: Vec<String>,
+}
+
 /// As [`forward_step_cpu`], but with `frozen`, the convolutions see `frozen`'s positions
 /// and neighbour lists instead of this step's own x*: the function whose exact derivative
 /// the paper's gradient is (none through the geometry), for finite-difference checks.
@@ -72,6 +80,19 @@ pub fn forward_step_frozen_cpu(
     x: &[[f32; 3]],
     v: &[[f32; 3]],
     frozen: Option<&StepTrace>,
+) -> StepTrace {
+    forward_step_ordered_cpu(w, box_pos, box_normals, x, v, frozen, &ConvOrder::default())
+}
+
+/// As [`forward_step_frozen_cpu`], each conv summed in `order`'s order.
+pub fn forward_step_ordered_cpu(
+    w: &Weights,
+    box_pos: &[[f32; 3]],
+    box_normals: &[[f32; 3]],
+    x: &[[f32; 3]],
+    v: &[[f32; 3]],
+    frozen: Option<&StepTrace>,
+    order: &ConvOrder,
 ) -> StepTrace {
     let cfg = &w.config;
     let ch = &cfg.layer_channels;
@@ -92,7 +113,12 @@ pub fn forward_step_frozen_cpu(
         .collect();
     let normals: Vec<f32> = box_normals.iter().flatten().copied().collect();
     let conv = |name: &str, cin, cout, inp_pos: &[[f32; 3]], feat: &[f32], csr| {
-        cconv_forward_cpu(
+        let f = if order.transform.iter().any(|t| t == name) {
+            cconv_forward_transform_cpu
+        } else {
+            cconv_forward_cpu
+        };
+        f(
             &conv_options(cfg, cin, cout),
             inp_pos,
             feat,

@@ -103,6 +103,26 @@ impl NetworkLayers {
         }
     }
 
+    /// The convs (by weight name) whose last forward summed in the transform-then-gather
+    /// order; the CPU twin takes the same order for them ([`crate::cpu::ConvOrder`]).
+    pub fn transform_convs(&self) -> crate::cpu::ConvOrder {
+        let mut names = Vec::new();
+        for (name, c) in [
+            ("conv0_fluid", &self.conv0_fluid),
+            ("conv0_obstacle", &self.conv0_obstacle),
+        ] {
+            if c.took_transform() {
+                names.push(name.to_string());
+            }
+        }
+        for (i, p) in self.pairs.iter().enumerate() {
+            if p.conv.took_transform() {
+                names.push(format!("conv{}", i + 1));
+            }
+        }
+        crate::cpu::ConvOrder { transform: names }
+    }
+
     pub fn inputs(config: &NetworkConfig, i: usize) -> usize {
         let ch = &config.layer_channels;
         if i == 1 { 3 * ch[0] } else { ch[i - 1] }

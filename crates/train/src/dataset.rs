@@ -62,6 +62,30 @@ impl Scene {
         self.positions.len() - 2
     }
 
+    /// How far window `k` is from free fall: the mean over particles of
+    /// `|x_{k+2} − 2·x_{k+1} + x_k − g·dt²|`, the part of the motion the network has to
+    /// supply (large at impacts on walls and between bodies, zero in free flight).
+    pub fn impact(&self, k: usize, dt: f32, gravity: [f32; 3]) -> f64 {
+        let (a, b, c) = (
+            &self.positions[k],
+            &self.positions[k + 1],
+            &self.positions[k + 2],
+        );
+        let g: [f64; 3] = gravity.map(|v| v as f64 * dt as f64 * dt as f64);
+        let sum: f64 = (0..a.len())
+            .map(|i| {
+                (0..3)
+                    .map(|d| {
+                        let e = c[i][d] as f64 - 2.0 * b[i][d] as f64 + a[i][d] as f64 - g[d];
+                        e * e
+                    })
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .sum();
+        sum / a.len() as f64
+    }
+
     /// The training sample starting at frame `k`.
     pub fn sample(&self, k: usize) -> Sample {
         Sample {
@@ -110,5 +134,35 @@ pub fn rotate_y(s: &Sample, angle: f32) -> Sample {
         x2_gt: r(&s.x2_gt),
         box_positions: r(&s.box_positions),
         box_normals: r(&s.box_normals),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Free fall has no impact; a particle stopped dead by a wall has its whole
+    /// `v·dt + g·dt²` of departure.
+    #[test]
+    fn impact_is_the_departure_from_free_fall() {
+        let (dt, g) = (0.02f32, [0.0f32, -9.81, 0.0]);
+        let fall = |k: usize, v: f32| {
+            let t = k as f32 * dt;
+            [0.1, 1.0 + v * t + 0.5 * g[1] * t * t, 0.0]
+        };
+        let mut scene = Scene {
+            path: PathBuf::from("test"),
+            positions: (0..3).map(|k| vec![fall(k, -2.0), fall(k, 0.5)]).collect(),
+            velocities: vec![vec![[0.0; 3]; 2]; 3],
+            box_positions: Vec::new(),
+            box_normals: Vec::new(),
+        };
+        assert!(scene.impact(0, dt, g) < 1e-6, "{}", scene.impact(0, dt, g));
+        // The first particle stops at frame 1: x₂ = x₁.
+        scene.positions[2][0] = scene.positions[1][0];
+        let x = &scene.positions;
+        let want = ((x[1][0][1] - x[0][0][1]) as f64 + (g[1] * dt * dt) as f64).abs() / 2.0;
+        let got = scene.impact(0, dt, g);
+        assert!((got - want).abs() < 1e-6, "{got} against {want}");
     }
 }

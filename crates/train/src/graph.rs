@@ -11,8 +11,8 @@
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_grid::{Grid, NeighborSearch, read_totals};
 use lf_nn::{
-    CConvBackward, CConvBackwardInputs, CConvGeometry, ConvPath, DenseBackward,
-    DenseBackwardInputs, GeometryInputs, MatView,
+    CConvBackward, CConvBackwardInputs, CConvGeometry, DenseBackward, DenseBackwardInputs,
+    GeometryInputs, MatView,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
 use lf_sim::loss::{STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss};
@@ -267,14 +267,9 @@ impl<'g> TrainGraph<'g> {
             )
         };
         let w0 = weights.get("dense0_fluid.weight");
-        // The forward sums in the columns order (Open3D's, and the CPU twin's): through
-        // two backward steps the transform path's other rounding grows to 4.5e-4 in
-        // conv0's gradient against the twin. Inference takes the faster path.
-        let mut forward = NetworkLayers::new(gpu, weights);
-        forward.set_conv_path(ConvPath::Columns);
         Self {
             gpu,
-            forward,
+            forward: NetworkLayers::new(gpu, weights),
             conv0_fluid: conv0("conv0_fluid", 4),
             conv0_obstacle: conv0("conv0_obstacle", 3),
             dense0_fluid: (
@@ -359,6 +354,17 @@ impl<'g> TrainGraph<'g> {
                 flat[off - len..off].to_vec()
             })
             .collect()
+    }
+
+    /// Each forward conv's summation order in the last sample (the adapter's choice per
+    /// layer, [`lf_nn::ConvPath::Auto`]); the CPU twin takes it to sum in the same order.
+    pub fn conv_order(&self) -> lf_sim::cpu::ConvOrder {
+        self.forward.transform_convs()
+    }
+
+    /// Step `k`'s activations in the last sample, `h0` to `h3` (blocking; for twin tests).
+    pub fn activations(&self, k: usize) -> Vec<Vec<f32>> {
+        self.steps[k].h.iter().map(|b| self.gpu.read(b)).collect()
     }
 
     /// The predictions of the last sample: `(x1, x2)` (blocking).

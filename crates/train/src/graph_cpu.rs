@@ -6,7 +6,9 @@
 use std::collections::BTreeMap;
 
 use lf_nn::{CpuView, cconv_backward_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
-pub use lf_sim::cpu::{StepTrace, forward_step_cpu, forward_step_frozen_cpu};
+pub use lf_sim::cpu::{
+    ConvOrder, StepTrace, forward_step_cpu, forward_step_frozen_cpu, forward_step_ordered_cpu,
+};
 use lf_sim::loss::{
     STEP_UPSTREAM, combine_sample_loss, counts_from_row_splits, step_loss_cpu, step_loss_grad_cpu,
 };
@@ -139,10 +141,20 @@ pub fn sample_traces_cpu(
     s: &Sample,
     frozen: Option<&[StepTrace; 2]>,
 ) -> [StepTrace; 2] {
+    sample_traces_ordered_cpu(w, s, frozen, &ConvOrder::default())
+}
+
+/// As [`sample_traces_cpu`], each conv summed in `order`'s order.
+pub fn sample_traces_ordered_cpu(
+    w: &Weights,
+    s: &Sample,
+    frozen: Option<&[StepTrace; 2]>,
+    order: &ConvOrder,
+) -> [StepTrace; 2] {
     let (bp, bn) = (&s.box_positions, &s.box_normals);
     let f = |k: usize| frozen.map(|f| &f[k]);
-    let t1 = forward_step_frozen_cpu(w, bp, bn, &s.x0, &s.v0, f(0));
-    let t2 = forward_step_frozen_cpu(w, bp, bn, &t1.x_new, &t1.v_new, f(1));
+    let t1 = forward_step_ordered_cpu(w, bp, bn, &s.x0, &s.v0, f(0), order);
+    let t2 = forward_step_ordered_cpu(w, bp, bn, &t1.x_new, &t1.v_new, f(1), order);
     [t1, t2]
 }
 
@@ -153,11 +165,18 @@ pub fn traces_loss_cpu(s: &Sample, t: &[StepTrace; 2]) -> f32 {
     combine_sample_loss(l(&t[0], &s.x1_gt), l(&t[1], &s.x2_gt))
 }
 
-/// The sample's loss and gradients on the CPU: the whole graph's twin.
+/// The sample's loss and gradients on the CPU: the whole graph's twin, its forward in
+/// the columns order.
 pub fn sample_grads_cpu(w: &Weights, s: &Sample) -> SampleGrads {
+    grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None))
+}
+
+/// The loss and gradients of the sample whose two forward steps are `traces` (the
+/// backward half of [`sample_grads_cpu`]).
+pub fn grads_from_traces_cpu(w: &Weights, s: &Sample, traces: &[StepTrace; 2]) -> SampleGrads {
     let cfg = &w.config;
     let (bp, bn) = (&s.box_positions, &s.box_normals);
-    let [t1, t2] = sample_traces_cpu(w, s, None);
+    let [t1, t2] = traces;
     let n1 = counts_from_row_splits(&t1.ff.row_splits);
     let n2 = counts_from_row_splits(&t2.ff.row_splits);
     let loss = combine_sample_loss(
@@ -169,13 +188,13 @@ pub fn sample_grads_cpu(w: &Weights, s: &Sample) -> SampleGrads {
     let g2 = flat(step_loss_grad_cpu(&t2.x_new, &s.x2_gt, &n2, STEP_UPSTREAM));
     let mut grads = BTreeMap::new();
     let dh3_2: Vec<f32> = g2.iter().map(|g| g * (1.0 / 128.0)).collect();
-    let df0 = backward_step_cpu(w, bp, bn, &t2, &dh3_2, &mut grads);
+    let df0 = backward_step_cpu(w, bp, bn, t2, &dh3_2, &mut grads);
     let dh3_1 = unroll_cpu(&g1, &g2, &df0, cfg.dt);
-    backward_step_cpu(w, bp, bn, &t1, &dh3_1, &mut grads);
+    backward_step_cpu(w, bp, bn, t1, &dh3_1, &mut grads);
     SampleGrads {
         loss,
-        x1_pred: t1.x_new,
-        x2_pred: t2.x_new,
+        x1_pred: t1.x_new.clone(),
+        x2_pred: t2.x_new.clone(),
         grads: cfg
             .parameter_shapes()
             .into_iter()

@@ -6,7 +6,8 @@
 //! (flat, `parameter_shapes` order), `checkpoint.state` (u64: iteration, Adam step,
 //! generator state, batch size, seed, the schedule's length (see
 //! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k), and the
-//! training noise's two deviations as f64 bits (absent in older checkpoints: none)) and
+//! training noise's two deviations and the impact share as f64 bits (absent in older
+//! checkpoints: none, 0)) and
 //! metadata `lfluids.config` (the network; the one metadata entry, so the bytes do not
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
@@ -74,7 +75,13 @@ pub struct Trainer<'g> {
     pub iteration: u64,
     /// Input noise per sample ([`TrainingNoise`]); none by default, as the paper.
     pub noise: TrainingNoise,
+    /// Share of the draws, in expectation, that pick a window with probability
+    /// proportional to its [`Scene::impact`] instead of uniformly; 0 (the paper's uniform
+    /// draws) by default.
+    pub impact_share: f32,
     rng: SplitMix64,
+    /// The windows' cumulative impact, for the scene set it was computed on.
+    impact_cdf: Option<(Vec<String>, Vec<f64>)>,
 }
 
 fn flatten(w: &Weights) -> Vec<f32> {
@@ -153,7 +160,9 @@ impl<'g> Trainer<'g> {
             seed,
             iteration,
             noise: TrainingNoise::default(),
+            impact_share: 0.0,
             rng,
+            impact_cdf: None,
         }
     }
 
@@ -163,9 +172,41 @@ impl<'g> Trainer<'g> {
         self.schedule = LrSchedule::paper_over(iterations);
     }
 
-    /// One iteration: `batch` windows drawn uniformly over all scenes' windows, each
-    /// rotated by a random angle about y (then noised, when `noise` is on); the summed
-    /// gradient; one Adam step.
+    /// A window index over all scenes' windows: uniform, or with probability
+    /// `impact_share` weighted by the windows' impact. A share of 0 draws one number, as
+    /// before the option existed.
+    fn draw(&mut self, scenes: &[Scene], total: usize) -> usize {
+        if self.impact_share > 0.0 && self.rng.next_f64() < self.impact_share as f64 {
+            let key: Vec<String> = scenes
+                .iter()
+                .map(|s| s.path.display().to_string())
+                .collect();
+            if self.impact_cdf.as_ref().is_none_or(|(k, _)| *k != key) {
+                let (dt, g) = (self.weights.config.dt, self.weights.config.gravity);
+                let mut acc = 0.0;
+                let cdf = scenes
+                    .iter()
+                    .flat_map(|s| (0..s.windows()).map(move |k| s.impact(k, dt, g)))
+                    .map(|w| {
+                        acc += w;
+                        acc
+                    })
+                    .collect();
+                self.impact_cdf = Some((key, cdf));
+            }
+            let cdf = &self.impact_cdf.as_ref().expect("just computed").1;
+            let last = *cdf.last().expect("total > 0");
+            if last > 0.0 {
+                let u = self.rng.next_f64() * last;
+                return cdf.partition_point(|&c| c <= u).min(total - 1);
+            }
+        }
+        (self.rng.next_u64() % total as u64) as usize
+    }
+
+    /// One iteration: `batch` windows drawn over all scenes' windows ([`Self::draw`]),
+    /// each rotated by a random angle about y (then noised, when `noise` is on); the
+    /// summed gradient; one Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
         let total: usize = scenes.iter().map(|s| s.windows()).sum();
         if total == 0 {
@@ -176,7 +217,7 @@ impl<'g> Trainer<'g> {
         let weight = 1.0 / self.batch as f32;
         let mut loss = 0.0f32;
         for b in 0..self.batch {
-            let mut pick = (self.rng.next_u64() % total as u64) as usize;
+            let mut pick = self.draw(scenes, total);
             let scene = scenes.iter().find(|s| {
                 let hit = pick < s.windows();
                 if !hit {
@@ -233,7 +274,7 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 8] = [
+        let state: [u64; 9] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -242,6 +283,7 @@ impl<'g> Trainer<'g> {
             self.schedule_iterations,
             (self.noise.position as f64).to_bits(),
             (self.noise.velocity as f64).to_bits(),
+            (self.impact_share as f64).to_bits(),
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -312,7 +354,7 @@ impl<'g> Trainer<'g> {
         };
         let (m, v) = (f32s_of("adam.m")?, f32s_of("adam.v")?);
         let s: Vec<u64> =
-            bytemuck::pod_collect_to_vec(tensor(STATE, safetensors::Dtype::U64, &[8, 6, 5])?);
+            bytemuck::pod_collect_to_vec(tensor(STATE, safetensors::Dtype::U64, &[9, 8, 6, 5])?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
             gpu,
@@ -332,6 +374,14 @@ impl<'g> Trainer<'g> {
         t.noise
             .validate()
             .map_err(|e| format!("{}: tensor `{STATE}`: {e}", path.display()))?;
+        t.impact_share = sigma(8);
+        if !(0.0..=1.0).contains(&t.impact_share) {
+            return Err(format!(
+                "{}: tensor `{STATE}`: impact share {} is not in [0, 1]",
+                path.display(),
+                t.impact_share
+            ));
+        }
         Ok(t)
     }
 }

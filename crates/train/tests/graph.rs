@@ -8,7 +8,10 @@ mod common;
 use common::{gpu, rel_l2, sample};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::chain::{Block, GradOps, axpy_cpu, relu_mask_cpu, unroll_cpu};
-use lf_train::graph_cpu::{sample_grads_cpu, sample_traces_cpu, traces_loss_cpu};
+use lf_train::graph_cpu::{
+    grads_from_traces_cpu, sample_grads_cpu, sample_traces_cpu, sample_traces_ordered_cpu,
+    traces_loss_cpu,
+};
 use lf_train::{SceneBoundary, SplitMix64, TrainGraph, init_weights};
 
 fn small_config() -> NetworkConfig {
@@ -150,10 +153,27 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
     )
     .expect("pretrained weights");
     let s = sample(7, 4);
-    let twin = sample_grads_cpu(&w, &s);
     let boundary = SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
     let mut graph = TrainGraph::new(&gpu, &w);
     let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    // The twin sums each forward conv in the order the adapter's layer took, and its
+    // activations match the GPU's to f32 rounding.
+    let order = graph.conv_order();
+    let mut traces = sample_traces_ordered_cpu(&w, &s, None, &order);
+    for (k, t) in traces.iter_mut().enumerate() {
+        for (i, (g, h)) in graph.activations(k).into_iter().zip(&mut t.h).enumerate() {
+            let e = rel_l2(&g, h);
+            eprintln!("step {} h{i}: rel L2 {e:.2e}", k + 1);
+            assert!(e <= 1e-5, "step {} h{i}: {e:.3e}", k + 1);
+            // The backward is compared at the GPU's activations: ReLU's derivative jumps
+            // at 0, and an activation within rounding of 0 (the pretrained network on
+            // this sample has a dozen below 1e-5) may take the other side in either
+            // order, which moves a gradient by that unit's whole upstream (one such
+            // flip in step 2's h0 moved conv0's kernel gradient by 4.5e-4).
+            *h = g;
+        }
+    }
+    let twin = grads_from_traces_cpu(&w, &s, &traces);
     let grads = graph.read_grads();
     let (x1, x2) = graph.predictions();
     let flat = |v: &[[f32; 3]]| -> Vec<f32> { v.iter().flatten().copied().collect() };

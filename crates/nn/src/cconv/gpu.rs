@@ -283,6 +283,9 @@ pub struct CConvLayer {
     /// The transform-then-gather path, for layers whose C_out is small against C_in.
     transform: Option<Transform>,
     path: ConvPath,
+    /// Whether the last [`CConvLayer::record`] took the transform path (its CPU twin
+    /// follows the same order).
+    took_transform: bool,
 }
 
 /// A chunk's columns scratch, written by a fill and read by the GEMM (or the kernel
@@ -432,6 +435,7 @@ impl CConvLayer {
             geometry: None,
             transform: Some(Transform::new(gpu, kernel, bias, variant.tiled)),
             path: ConvPath::Auto,
+            took_transform: false,
             opts,
         }
     }
@@ -447,6 +451,12 @@ impl CConvLayer {
     /// Forces a formulation (tests compare both); the default is [`ConvPath::Auto`].
     pub fn set_path(&mut self, path: ConvPath) {
         self.path = path;
+    }
+
+    /// Whether the last recorded forward summed in the transform-then-gather order
+    /// ([`crate::cconv_forward_transform_cpu`] is its twin) rather than the columns order.
+    pub fn took_transform(&self) -> bool {
+        self.took_transform
     }
 
     /// Writes the columns as texels or to a buffer (tests compare both; the default is
@@ -527,6 +537,7 @@ impl CConvLayer {
             ConvPath::Auto => transform_pays(gpu, o, n_in, n_out, geometry.texels.is_some()),
         };
         let transform_oc = chunk_channels(gpu, o, n_in).filter(|_| wants_transform);
+        self.took_transform = transform_oc.is_some();
         // Feature texels for the fill, and for the transform GEMM where it is a register
         // tile (the tiled kernel reads A from the buffer).
         let texels =
