@@ -66,7 +66,8 @@ fn gradients_match_open3d_training_step() {
             bytemuck::pod_collect_to_vec(st.tensor(&format!("grad.{name}")).unwrap().data());
         let e = rel_l2(&g, &want);
         eprintln!("grad.{name}: rel L2 {e:.2e}");
-        if !(e <= worst.0) {
+        // A NaN becomes the worst, so the assertion below fails on it.
+        if e.is_nan() || e > worst.0 {
             worst = (e, name.clone());
         }
     }

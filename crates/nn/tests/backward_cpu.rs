@@ -7,7 +7,9 @@ use lf_nn::{
     CConvOptions, CoordinateMapping, Interpolation, Window, cconv_backward_cpu, cconv_forward_cpu,
 };
 
-fn grads(c: &Case) -> lf_nn::CConvGrads {
+/// With `grad_features` the kernel gradient comes from the transposed columns, else from
+/// the forward's columns (and no feature gradient).
+fn grads_gf(c: &Case, grad_features: bool) -> lf_nn::CConvGrads {
     cconv_backward_cpu(
         &c.opts,
         &c.inp_pos,
@@ -16,7 +18,12 @@ fn grads(c: &Case) -> lf_nn::CConvGrads {
         &c.csr,
         &c.kernel,
         &c.upstream,
+        grad_features,
     )
+}
+
+fn grads(c: &Case) -> lf_nn::CConvGrads {
+    grads_gf(c, true)
 }
 
 #[test]
@@ -35,6 +42,14 @@ fn fixture_gradients() {
             e[0], e[1], e[2]
         );
         assert!(e.iter().all(|&e| e <= 1e-4), "{name}: {e:?}");
+        // The kernel gradient from the forward's columns (the GPU's without features).
+        let gc = grads_gf(&c, false);
+        let ek = rel_err(&gc.kernel, wk);
+        eprintln!("{name}: CPU rel err kernel from the forward's columns {ek:.3e}");
+        assert!(
+            ek <= 1e-4 && gc.bias == g.bias && gc.inp_features.is_empty(),
+            "{name}: {ek}"
+        );
     }
 }
 
@@ -121,6 +136,8 @@ fn finite_differences() {
             c.opts.coordinate_mapping, c.opts.interpolation
         );
         assert!(ek <= 1e-5 && eb <= 1e-5 && ef <= 1e-5, "{ek} {eb} {ef}");
+        let ekc = rel_err(&grads_gf(&c, false).kernel, &fd(0, c.kernel.len()));
+        assert!(ekc <= 1e-5, "kernel from the forward's columns: {ekc}");
         assert!(g.inp_features.iter().any(|v| *v != 0.0) && c.csr.index.len() > 16);
     }
 }

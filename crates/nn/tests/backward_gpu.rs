@@ -19,7 +19,8 @@ fn vec4(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|q| [q[0], q[1], q[2], 0.0]).collect()
 }
 
-fn cpu(c: &Case) -> CConvGrads {
+/// The CPU twin; `grad_features` picks the kernel gradient's formulation as the GPU's.
+fn cpu_gf(c: &Case, grad_features: bool) -> CConvGrads {
     cconv_backward_cpu(
         &c.opts,
         &c.inp_pos,
@@ -28,11 +29,18 @@ fn cpu(c: &Case) -> CConvGrads {
         &c.csr,
         &c.kernel,
         &c.upstream,
+        grad_features,
     )
 }
 
+/// Both formulations of the kernel gradient: from the transposed columns (with the
+/// feature gradient) and from the refilled forward columns (without).
+const BOTH: [bool; 2] = [true, false];
+
 /// One backward on the GPU; features optionally as a channel slice of a wider buffer.
 /// With `shared`, the geometry is recorded by the caller (as a forward would) and passed in.
+/// Without `grad_features` the result's feature gradient is empty, as the twin's.
+#[allow(clippy::too_many_arguments)]
 fn run_opts(
     gpu: &Gpu,
     bwd: &mut CConvBackward,
@@ -40,6 +48,7 @@ fn run_opts(
     slice: Option<(usize, usize)>,
     shared: bool,
     relu: bool,
+    grad_features: bool,
 ) -> CConvGrads {
     let cin = c.opts.in_channels;
     let inp_pos = gpu.upload("inp_pos", &vec4(&c.inp_pos));
@@ -77,24 +86,38 @@ fn run_opts(
         index: &idx,
         n_pairs: c.csr.index.len(),
         upstream: &g,
-        grad_features: true,
+        grad_features,
         geometry: shared.then_some(&geo),
     };
     bwd.record(gpu, &mut enc, &inputs);
     gpu.submit(enc);
-    bwd.read(gpu, c.inp_pos.len())
+    let mut grads = bwd.read(gpu, c.inp_pos.len());
+    if !grad_features {
+        grads.inp_features.clear();
+    }
+    grads
 }
 
-fn run(gpu: &Gpu, bwd: &mut CConvBackward, c: &Case, slice: Option<(usize, usize)>) -> CConvGrads {
-    run_opts(gpu, bwd, c, slice, false, false)
+fn run_gf(
+    gpu: &Gpu,
+    bwd: &mut CConvBackward,
+    c: &Case,
+    slice: Option<(usize, usize)>,
+    grad_features: bool,
+) -> CConvGrads {
+    run_opts(gpu, bwd, c, slice, false, false, grad_features)
 }
 
-fn run_new(gpu: &Gpu, c: &Case, chunk_rows: Option<usize>) -> CConvGrads {
+fn run_new_gf(gpu: &Gpu, c: &Case, chunk_rows: Option<usize>, grad_features: bool) -> CConvGrads {
     let mut bwd = CConvBackward::new(gpu, c.opts.clone(), &c.kernel);
     if let Some(r) = chunk_rows {
         bwd.set_chunk_rows(r);
     }
-    run(gpu, &mut bwd, c, None)
+    run_gf(gpu, &mut bwd, c, None, grad_features)
+}
+
+fn run_new(gpu: &Gpu, c: &Case, chunk_rows: Option<usize>) -> CConvGrads {
+    run_new_gf(gpu, c, chunk_rows, true)
 }
 
 fn errs(a: &CConvGrads, b: &CConvGrads) -> [f32; 3] {
@@ -147,22 +170,24 @@ fn fixture_gradients() {
     for name in CASES {
         let c = fixture(name);
         let [wk, wb, wf] = c.want.clone().unwrap();
-        let want = CConvGrads {
-            kernel: wk,
-            bias: wb,
-            inp_features: wf,
-        };
-        let twin = cpu(&c);
-        let dev = run_new(&gpu, &c, None);
-        let (e, et) = (errs(&dev, &want), errs(&dev, &twin));
-        eprintln!(
-            "{name}: GPU rel err vs Open3D kernel {:.3e}, bias {:.3e}, inp_features {:.3e}; \
-             vs CPU twin {:.3e}, {:.3e}, {:.3e}",
-            e[0], e[1], e[2], et[0], et[1], et[2]
-        );
-        assert!(e.iter().all(|&e| e <= 1e-4), "{name} vs Open3D: {e:?}");
-        assert!(et.iter().all(|&e| e <= 1e-5), "{name} vs twin: {et:?}");
-        assert_eq!(bits(&dev.bias), bits(&twin.bias), "{name}: bias order");
+        for gf in BOTH {
+            let want = CConvGrads {
+                kernel: wk.clone(),
+                bias: wb.clone(),
+                inp_features: if gf { wf.clone() } else { Vec::new() },
+            };
+            let twin = cpu_gf(&c, gf);
+            let dev = run_new_gf(&gpu, &c, None, gf);
+            let (e, et) = (errs(&dev, &want), errs(&dev, &twin));
+            eprintln!(
+                "{name}, grad_features {gf}: GPU rel err vs Open3D kernel {:.3e}, bias {:.3e}, \
+                 inp_features {:.3e}; vs CPU twin {:.3e}, {:.3e}, {:.3e}",
+                e[0], e[1], e[2], et[0], et[1], et[2]
+            );
+            assert!(e.iter().all(|&e| e <= 1e-4), "{name} vs Open3D: {e:?}");
+            assert!(et.iter().all(|&e| e <= 1e-5), "{name} vs twin: {et:?}");
+            assert_eq!(bits(&dev.bias), bits(&twin.bias), "{name}: bias order");
+        }
     }
 }
 
@@ -173,29 +198,34 @@ fn deterministic_and_chunk_independent() {
     let mut opts = CConvOptions::dlf(6, 5);
     opts.normalize = true;
     let c = random_case(&mut rng, opts, 300, 600);
-    let whole = run_new(&gpu, &c, None);
-    assert!(
-        same_bits(&whole, &run_new(&gpu, &c, None)),
-        "two runs differ"
-    );
-    for rows in [1, 37, 256] {
+    for gf in BOTH {
+        let whole = run_new_gf(&gpu, &c, None, gf);
         assert!(
-            same_bits(&whole, &run_new(&gpu, &c, Some(rows))),
-            "chunk {rows} differs"
+            same_bits(&whole, &run_new_gf(&gpu, &c, None, gf)),
+            "two runs differ"
         );
+        for rows in [1, 37, 256] {
+            assert!(
+                same_bits(&whole, &run_new_gf(&gpu, &c, Some(rows), gf)),
+                "chunk {rows} differs ({gf})"
+            );
+        }
+        // A reused object, features as a channel slice of a wider buffer.
+        let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
+        bwd.set_chunk_rows(100);
+        assert!(same_bits(
+            &whole,
+            &run_gf(&gpu, &mut bwd, &c, Some((11, 3)), gf)
+        ));
+        assert!(same_bits(&whole, &run_gf(&gpu, &mut bwd, &c, None, gf)));
+        // The geometry brought by the caller (shared with the forward).
+        assert!(same_bits(
+            &whole,
+            &run_opts(&gpu, &mut bwd, &c, None, true, false, gf)
+        ));
+        let e = errs(&whole, &cpu_gf(&c, gf));
+        assert!(e.iter().all(|&e| e <= 1e-5), "{gf}: {e:?}");
     }
-    // A reused object, features as a channel slice of a wider buffer.
-    let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
-    bwd.set_chunk_rows(100);
-    assert!(same_bits(&whole, &run(&gpu, &mut bwd, &c, Some((11, 3)))));
-    assert!(same_bits(&whole, &run(&gpu, &mut bwd, &c, None)));
-    // The geometry brought by the caller (shared with the forward).
-    assert!(same_bits(
-        &whole,
-        &run_opts(&gpu, &mut bwd, &c, None, true, false)
-    ));
-    let e = errs(&whole, &cpu(&c));
-    assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
 }
 
 #[test]
@@ -231,11 +261,13 @@ fn random_options_match_cpu() {
                     ..CConvOptions::dlf(cin, cout)
                 };
                 let c = random_case(&mut rng, opts, 80, 60);
-                let e = errs(&run_new(&gpu, &c, Some(25)), &cpu(&c));
-                for (w, e) in worst.iter_mut().zip(e) {
-                    *w = w.max(e);
+                for gf in BOTH {
+                    let e = errs(&run_new_gf(&gpu, &c, Some(25), gf), &cpu_gf(&c, gf));
+                    for (w, e) in worst.iter_mut().zip(e) {
+                        *w = w.max(e);
+                    }
+                    assert!(e.iter().all(|&e| e <= 1e-5), "{:?}, {gf}: {e:?}", c.opts);
                 }
-                assert!(e.iter().all(|&e| e <= 1e-5), "{:?}: {e:?}", c.opts);
                 n += 1;
             }
         }
@@ -258,8 +290,11 @@ fn empty_neighbourhoods() {
         *p = [-5.0, -5.0, -5.0];
     }
     c.csr = lf_grid::neighbors_cpu(&c.inp_pos, &c.out_pos, c.opts.radius(), true);
-    let (want, got) = (cpu(&c), run_new(&gpu, &c, None));
-    assert!(errs(&got, &want).iter().all(|&e| e <= 1e-5));
+    for gf in BOTH {
+        let (want, got) = (cpu_gf(&c, gf), run_new_gf(&gpu, &c, None, gf));
+        assert!(errs(&got, &want).iter().all(|&e| e <= 1e-5), "{gf}");
+    }
+    let got = run_new(&gpu, &c, None);
     assert!(got.inp_features[25 * 4..].iter().all(|&v| v == 0.0));
 }
 
@@ -275,17 +310,19 @@ fn relu_features_match_relu_applied_by_caller() {
     let mut relu_case = c.clone();
     relu_case.inp_feat.iter_mut().for_each(|f| *f = f.max(0.0));
     let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
-    let fused = run_opts(&gpu, &mut bwd, &c, None, false, true);
-    let applied = run_opts(&gpu, &mut bwd, &relu_case, None, false, false);
-    assert!(same_bits(&fused, &applied));
-    let plain = run_opts(&gpu, &mut bwd, &c, None, false, false);
-    assert_ne!(
-        bits(&fused.kernel),
-        bits(&plain.kernel),
-        "ReLU had no effect"
-    );
-    let e = errs(&fused, &cpu(&relu_case));
-    assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
+    for gf in BOTH {
+        let fused = run_opts(&gpu, &mut bwd, &c, None, false, true, gf);
+        let applied = run_opts(&gpu, &mut bwd, &relu_case, None, false, false, gf);
+        assert!(same_bits(&fused, &applied), "{gf}");
+        let plain = run_opts(&gpu, &mut bwd, &c, None, false, false, gf);
+        assert_ne!(
+            bits(&fused.kernel),
+            bits(&plain.kernel),
+            "ReLU had no effect ({gf})"
+        );
+        let e = errs(&fused, &cpu_gf(&relu_case, gf));
+        assert!(e.iter().all(|&e| e <= 1e-5), "{gf}: {e:?}");
+    }
 }
 
 /// The kernel gradient's register tile changes the schedule, never the sums: every tile
@@ -297,31 +334,33 @@ fn kernel_grad_tiles_agree() {
     let mut rng = Rng(25);
     for (cin, cout) in [(8, 12), (3, 6)] {
         let c = random_case(&mut rng, CConvOptions::dlf(cin, cout), 250, 301);
-        let whole = run_new(&gpu, &c, None);
-        let e = errs(&whole, &cpu(&c));
-        assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
-        // G's loads made by every lane, and shared across the subgroup where there is one.
-        let shares = [0].into_iter().chain(gpu.subgroup_size());
-        for subgroup in shares {
-            for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (4, 3, 2), (8, 8, 4)] {
-                for rows in [None, Some(37)] {
-                    let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
-                    let tile = KernelGradTile {
-                        tm,
-                        tnv,
-                        unroll,
-                        subgroup,
-                    };
-                    bwd.set_kernel_grad_tile(&gpu, tile);
-                    if let Some(r) = rows {
-                        bwd.set_chunk_rows(r);
+        for gf in BOTH {
+            let whole = run_new_gf(&gpu, &c, None, gf);
+            let e = errs(&whole, &cpu_gf(&c, gf));
+            assert!(e.iter().all(|&e| e <= 1e-5), "{e:?}");
+            // G's loads made by every lane, and shared across the subgroup where there is one.
+            let shares = [0].into_iter().chain(gpu.subgroup_size());
+            for subgroup in shares {
+                for (tm, tnv, unroll) in [(1, 1, 1), (3, 2, 4), (2, 5, 2), (4, 3, 2), (8, 8, 4)] {
+                    for rows in [None, Some(37)] {
+                        let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
+                        let tile = KernelGradTile {
+                            tm,
+                            tnv,
+                            unroll,
+                            subgroup,
+                        };
+                        bwd.set_kernel_grad_tile(&gpu, tile);
+                        if let Some(r) = rows {
+                            bwd.set_chunk_rows(r);
+                        }
+                        let got = run_gf(&gpu, &mut bwd, &c, None, gf);
+                        assert_eq!(
+                            bits(&got.kernel),
+                            bits(&whole.kernel),
+                            "C_out {cout}, {tile:?}, chunk {rows:?}, grad_features {gf}"
+                        );
                     }
-                    let got = run(&gpu, &mut bwd, &c, None);
-                    assert_eq!(
-                        bits(&got.kernel),
-                        bits(&whole.kernel),
-                        "C_out {cout}, {tile:?}, chunk {rows:?}"
-                    );
                 }
             }
         }
@@ -335,18 +374,21 @@ fn texel_and_buffer_operands_give_the_same_bits() {
     let gpu = gpu();
     let mut rng = Rng(26);
     let c = random_case(&mut rng, CConvOptions::dlf(8, 12), 250, 301);
-    for rows in [None, Some(37)] {
+    for (rows, gf) in [None, Some(37)]
+        .into_iter()
+        .flat_map(|r| BOTH.map(|g| (r, g)))
+    {
         let grads = |texels: bool| {
             let mut bwd = CConvBackward::new(&gpu, c.opts.clone(), &c.kernel);
             bwd.set_texels(&gpu, texels);
             if let Some(r) = rows {
                 bwd.set_chunk_rows(r);
             }
-            run(&gpu, &mut bwd, &c, None)
+            run_gf(&gpu, &mut bwd, &c, None, gf)
         };
         let (t, b) = (grads(true), grads(false));
         assert!(
-            b.inp_features.iter().any(|v| *v != 0.0),
+            !gf || b.inp_features.iter().any(|v| *v != 0.0),
             "a vacuous gradient"
         );
         assert_eq!(bits(&t.kernel), bits(&b.kernel), "kernel, chunk {rows:?}");

@@ -61,7 +61,7 @@ pub fn backward_step_cpu(
         let r = relu(prev);
         let opts = conv_options(cfg, cin, cout);
         let kernel = w.get(&format!("conv{i}.kernel"));
-        let g = cconv_backward_cpu(&opts, &t.x_star, &r, &t.x_star, &t.ff, kernel, &dh);
+        let g = cconv_backward_cpu(&opts, &t.x_star, &r, &t.x_star, &t.ff, kernel, &dh, true);
         add(format!("conv{i}.kernel"), &g.kernel);
         add(format!("conv{i}.bias"), &g.bias);
         let dense = format!("dense{i}");
@@ -99,6 +99,7 @@ pub fn backward_step_cpu(
         &t.bf,
         w.get("conv0_obstacle.kernel"),
         &g_obstacle,
+        false,
     );
     add("conv0_obstacle.kernel".into(), &go.kernel);
     add("conv0_obstacle.bias".into(), &go.bias);
@@ -110,6 +111,7 @@ pub fn backward_step_cpu(
         &t.ff,
         w.get("conv0_fluid.kernel"),
         &g_fluid,
+        true,
     );
     add("conv0_fluid.kernel".into(), &gf.kernel);
     add("conv0_fluid.bias".into(), &gf.bias);

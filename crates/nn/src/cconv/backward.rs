@@ -8,13 +8,16 @@
 //!    the caller brings the forward's;
 //! 3. `cconv_backward_scale.wgsl`: `G'_i = G_i/ψ_i` (normalize) or `G_i`;
 //! 4. `cconv_backward_bias.wgsl`: chunk sums of G, then the chunk sums in order;
-//! 5. per chunk of output points, the forward's column fill (`cconv_columns.wgsl`), then
-//!    `cconv_backward_kernel.wgsl` continues each `grad_kernel[t,o]` running sum over it
-//!    (register-tiled, [`super::grad_kernel`]);
-//! 6. the feature gradient as Open3D's transposed conv: `cconv_backward_permute.wgsl`
-//!    puts the pairs' geometry in inverted-list order, the forward's column fill walks the
-//!    inverted lists with `G'` as features (columns `[N_in, cells·C_out]`, chunked), and
-//!    the shared GEMM multiplies them with the transposed kernel `[cells·C_out, C_in]`.
+//! 5. without the feature gradient: per chunk of output points, the forward's column fill
+//!    (`cconv_columns.wgsl`), then `cconv_backward_kernel.wgsl` continues each
+//!    `grad_kernel[t,o]` running sum over it (register-tiled, [`super::grad_kernel`]);
+//! 6. with it, as Open3D's transposed conv: `cconv_backward_permute.wgsl` puts the pairs'
+//!    geometry in inverted-list order, the forward's column fill walks the inverted lists
+//!    with `G'` as features (transposed columns `T [N_in, cells·C_out]`, chunked), and the
+//!    shared GEMM multiplies them with the transposed kernel `[cells·C_out, C_in]`. The
+//!    kernel gradient is then `Σ_j f_j ⊗ T_j` over the same chunks
+//!    (`cconv_backward_kernel.wgsl` with T as its columns, `cconv_backward_kernel_t.wgsl`
+//!    around it), so step 5's refill of the forward's columns is not needed.
 //!
 //! CPU twins: [`super::backward_cpu`].
 
@@ -37,6 +40,19 @@ use crate::gemm::{Gemm, GemmEpilogue, Rows};
 const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
 const BIAS: Shader = lf_gpu::shader!("cconv_backward_bias");
 const PERMUTE: Shader = lf_gpu::shader!("cconv_backward_permute");
+const KERNEL_T: Shader = lf_gpu::shader!("cconv_backward_kernel_t");
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct KernelTParams {
+    n: u32,
+    cin: u32,
+    cout: u32,
+    stride: u32,
+    offset: u32,
+    relu: u32,
+    _pad: [u32; 2],
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
@@ -129,6 +145,14 @@ pub struct CConvBackward {
     geom_t_texels_allowed: bool,
     g_texels: TexelRows,
     kernel_grad: KernelGrad,
+    /// The kernel gradient from the transposed columns (`[cells·C_out, C_in]`, then laid
+    /// out as the kernel): its G' is the features as the forward read them, contiguous.
+    kernel_grad_t: KernelGrad,
+    grad_kernel_t: GpuBuf<f32>,
+    feat_plain: GpuBuf<f32>,
+    feat_plain_texels: TexelRows,
+    kernel_t_pipes: [wgpu::ComputePipeline; 2],
+    kernel_t_slots: [ParamSlot<KernelTParams>; 2],
     scale_slot: ParamSlot<ScaleParams>,
     bias_slots: [ParamSlot<BiasParams>; 2],
     fill_slots: Vec<ParamSlot<FillParams>>,
@@ -140,6 +164,16 @@ pub struct CConvBackward {
 /// tile of whole texels (4 rows).
 fn refill_as_texels(gpu: &Gpu, o: &CConvOptions, tile: KernelGradTile, chunk_rows: usize) -> bool {
     tile.tm.is_multiple_of(4) && Columns::texels_fit(gpu, o, chunk_rows * o.column_len())
+}
+
+/// A kernel-gradient tile that can read texel columns (rows a multiple of 4) where
+/// `texels`.
+fn texel_tile(tile: KernelGradTile, texels: bool) -> KernelGradTile {
+    if texels && !tile.tm.is_multiple_of(4) {
+        KernelGradTile { tm: 4, ..tile }
+    } else {
+        tile
+    }
 }
 
 /// The transposed conv's options: `C_in`, `C_out` swapped (its columns are `cells·C_out`).
@@ -174,6 +208,8 @@ impl CConvBackward {
         let t_texels =
             Columns::texels_apply(gpu, &ot, gemm_t.variant(), chunk_rows_t * ot.column_len());
         let kernel_grad = KernelGrad::new(gpu, l, cout, KernelGradTile::for_gpu(gpu, cout));
+        let tile_t = texel_tile(KernelGradTile::for_gpu(gpu, cin), t_texels);
+        let kernel_grad_t = KernelGrad::new(gpu, ot.column_len(), cin, tile_t);
         let chunk_rows = ((cap / (4 * l as u64)) as usize).max(1);
         let refill_texels = refill_as_texels(gpu, &opts, kernel_grad.tile(), chunk_rows);
         Self {
@@ -202,6 +238,18 @@ impl CConvBackward {
             geom_t_texels_allowed: true,
             g_texels: TexelRows::new(gpu, "cconv.bwd.g_texels", 0),
             kernel_grad,
+            kernel_grad_t,
+            grad_kernel_t: gpu.zeros("cconv.bwd.grad_kernel_t", l * cout),
+            feat_plain: gpu.zeros("cconv.bwd.feat_plain", 1),
+            feat_plain_texels: TexelRows::new(gpu, "cconv.bwd.feat_plain_texels", 0),
+            kernel_t_pipes: [
+                gpu.pipeline(&KERNEL_T, "features"),
+                gpu.pipeline(&KERNEL_T, "to_kernel"),
+            ],
+            kernel_t_slots: [
+                ParamSlot::new(gpu, "cconv.bwd.kernel_t", KernelTParams::zeroed()),
+                ParamSlot::new(gpu, "cconv.bwd.kernel_t", KernelTParams::zeroed()),
+            ],
             scale_slot: ParamSlot::new(gpu, "cconv.bwd.scale", ScaleParams::zeroed()),
             bias_slots: [
                 ParamSlot::new(gpu, "cconv.bwd.bias", BiasParams::zeroed()),
@@ -233,6 +281,14 @@ impl CConvBackward {
         );
         self.columns = Columns::new(gpu, on);
         self.columns_t = Columns::new(gpu, on);
+        let tile_t = texel_tile(self.kernel_grad_t.tile(), on);
+        if tile_t != self.kernel_grad_t.tile() {
+            let (lt, cin) = (
+                transposed_opts(&self.opts).column_len(),
+                self.opts.in_channels,
+            );
+            self.kernel_grad_t = KernelGrad::new(gpu, lt, cin, tile_t);
+        }
         self.geometry.set_texels(on);
         self.geom_t_texels_allowed = on;
         if !on {
@@ -240,12 +296,24 @@ impl CConvBackward {
         }
     }
 
-    /// The kernel gradient's register tile (any tile gives the same bits).
+    /// The register tile of both kernel-gradient stages (any tile gives the same bits);
+    /// columns are texels only where the tile reads them so.
     pub fn set_kernel_grad_tile(&mut self, gpu: &Gpu, tile: KernelGradTile) {
-        let (l, cout) = (self.opts.column_len(), self.opts.out_channels);
+        let o = &self.opts;
+        let (l, cout, cin) = (o.column_len(), o.out_channels, o.in_channels);
         self.kernel_grad = KernelGrad::new(gpu, l, cout, tile);
-        let texels = refill_as_texels(gpu, &self.opts, tile, self.chunk_rows);
+        let texels = refill_as_texels(gpu, o, tile, self.chunk_rows);
         self.columns = Columns::new(gpu, texels);
+        let ot = transposed_opts(o);
+        self.kernel_grad_t = KernelGrad::new(gpu, ot.column_len(), cin, tile);
+        let t_texels = tile.tm.is_multiple_of(4)
+            && Columns::texels_apply(
+                gpu,
+                &ot,
+                self.gemm_t.variant(),
+                self.chunk_rows_t * ot.column_len(),
+            );
+        self.columns_t = Columns::new(gpu, t_texels);
     }
 
     pub fn kernel_grad_tile(&self) -> KernelGradTile {
@@ -309,8 +377,14 @@ impl CConvBackward {
             inp.n_pairs,
         );
 
-        let chunks: Vec<usize> = (0..n_out).step_by(self.chunk_rows).collect();
-        if chunks.is_empty() {
+        // With the feature gradient, the kernel gradient comes from its transposed columns.
+        let from_t = inp.grad_features && n_in > 0;
+        let chunks: Vec<usize> = if from_t {
+            Vec::new()
+        } else {
+            (0..n_out).step_by(self.chunk_rows).collect()
+        };
+        if chunks.is_empty() && !from_t {
             // No output points: the kernel gradient is an empty sum.
             encoder.clear_buffer(&self.grad_kernel.buffer, 0, None);
         }
@@ -388,7 +462,7 @@ impl CConvBackward {
         // grad_kernel: column fill then the running sums, chunk by chunk.
         // Window, alignment and ReLU as the forward; no ψ write.
         let fill_flags = window | (o.align_corners as u32) << 1 | (inp.relu as u32) << 3;
-        let texels = texel_features(gpu, o, &fv);
+        let texels = !from_t && texel_features(gpu, o, &fv);
         if texels {
             let rows = fv.buf.len / 4;
             self.feat_texels.ensure(gpu, "cconv.bwd.feat_texels", rows);
@@ -447,7 +521,7 @@ impl CConvBackward {
         }
 
         // grad_inp_features: the transposed conv over the inverted lists.
-        if inp.grad_features && n_in > 0 {
+        if from_t {
             if self.geom_t.len < inp.n_pairs {
                 self.geom_t =
                     gpu.zeros("cconv.bwd.geom_t", inp.n_pairs.max(self.geom_t.len * 3 / 2));
@@ -492,6 +566,38 @@ impl CConvBackward {
             };
             let (geom_t, geom_t_texels) =
                 geometry_binding(&ot, &self.geom_t, self.geom_t_texels.as_ref());
+            // The kernel gradient's G': the features as the forward read them.
+            grow(
+                gpu,
+                &mut self.feat_plain,
+                n_in * cin,
+                "cconv.bwd.feat_plain",
+            );
+            let [p_feat, p_layout] = &self.kernel_t_pipes;
+            let kp = KernelTParams {
+                n: n_in as u32,
+                cin: cin as u32,
+                cout: cout as u32,
+                stride: fv.stride,
+                offset: fv.offset,
+                relu: inp.relu as u32,
+                _pad: [0; 2],
+            };
+            self.kernel_t_slots[0].set(gpu, kp);
+            let b = self.kernel_t_slots[0].bind(
+                gpu,
+                p_feat,
+                &[fv.buf.binding(), self.feat_plain.binding()],
+            );
+            dispatch(&mut pass, p_feat, b, (n_in * cin) as u32);
+            let f_rows = n_in * cin / 4;
+            let f_texels = cin.is_multiple_of(4) && TexelRows::fits(gpu, f_rows);
+            if f_texels {
+                self.feat_plain_texels
+                    .ensure(gpu, "cconv.bwd.feat_plain_texels", f_rows);
+                self.feat_plain_texels
+                    .record_pack(gpu, &mut pass, 0, &self.feat_plain, 0, f_rows);
+            }
             let p_fill_t = &fill_pipeline(
                 gpu,
                 &ot,
@@ -534,7 +640,29 @@ impl CConvBackward {
                 };
                 self.gemm_t
                     .record_rows(gpu, &mut pass, c, &r, &GemmEpilogue::default());
+                let chunk = KernelGradChunk {
+                    columns: self.columns_t.as_ref(),
+                    g_scaled: &self.feat_plain,
+                    g_texels: f_texels.then_some(&self.feat_plain_texels),
+                    grad_kernel: &self.grad_kernel_t,
+                    row0,
+                    rows,
+                    first: c == 0,
+                };
+                self.kernel_grad_t.record(gpu, &mut pass, c, &chunk);
             }
+            // [cells·C_out, C_in] → the kernel's [cells, C_in, C_out].
+            let kp = KernelTParams {
+                n: l as u32 * cout as u32,
+                ..kp
+            };
+            self.kernel_t_slots[1].set(gpu, kp);
+            let b = self.kernel_t_slots[1].bind(
+                gpu,
+                p_layout,
+                &[self.grad_kernel_t.binding(), self.grad_kernel.binding()],
+            );
+            dispatch(&mut pass, p_layout, b, (l * cout) as u32);
         }
     }
 

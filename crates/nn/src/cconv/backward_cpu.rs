@@ -115,28 +115,22 @@ pub fn cconv_grad_kernel_cpu(
     grad
 }
 
-/// The adjoint of the forward w.r.t. the input features (spec §7.2):
-/// `∂L/∂f_j[c] = Σ_{i: j∈N(i)} Σ_k w_k · a_ij · Σ_o W[s_k,c,o]·G'_i[o]`, computed as the
-/// GPU does, like Open3D's transposed conv: per input point j the transposed column
-/// `T_j[s·C_out + o] = Σ_i Σ_k w_k·(G'_i[o]·a_ij)` over j's inverted list (ascending i,
-/// then k), then `∂L/∂f_j[c] = Σ_t T_j[t]·Wᵀ[t, c]` in ascending t (the GEMM's order).
-pub fn cconv_grad_inp_features_cpu(
+/// The transposed columns of the feature gradient (spec §7.2), like Open3D's transposed
+/// conv: per input point j, `T_j[s·C_out + o] = Σ_i Σ_k w_k·(G'_i[o]·a_ij)` over j's
+/// inverted list (ascending i, then k). `[N_in, cells·C_out]`.
+pub fn cconv_transposed_columns_cpu(
     opts: &CConvOptions,
     inp_pos: &[[f32; 3]],
     out_pos: &[[f32; 3]],
     transposed: &TransposedCsr,
-    kernel: &[f32],
     g_scaled: &[f32],
 ) -> Vec<f32> {
-    let (cin, cout, cells) = (opts.in_channels, opts.out_channels, opts.cells());
-    assert_eq!(kernel.len(), opts.column_len() * cout);
+    let (cout, lt) = (opts.out_channels, opts.cells() * opts.out_channels);
     assert_eq!(transposed.rows(), inp_pos.len());
     let ex = ExtentScalars::new(opts.extent);
-    let wt = transposed_kernel(kernel, cells, cin, cout);
-    let mut grad = vec![0.0f32; inp_pos.len() * cin];
-    let mut col = vec![0.0f32; cells * cout];
+    let mut cols = vec![0.0f32; inp_pos.len() * lt];
     for (j, x) in inp_pos.iter().enumerate() {
-        col.fill(0.0);
+        let col = &mut cols[j * lt..][..lt];
         for (i, _nb) in transposed.entries(j) {
             let (a, pairs) = neighbor_geometry(opts, &ex, *x, out_pos[i as usize]);
             let gi = &g_scaled[i as usize * cout..][..cout];
@@ -147,7 +141,26 @@ pub fn cconv_grad_inp_features_cpu(
                 }
             }
         }
-        let row = &mut grad[j * cin..][..cin];
+    }
+    cols
+}
+
+/// The adjoint of the forward w.r.t. the input features (spec §7.2):
+/// `∂L/∂f_j[c] = Σ_{i: j∈N(i)} Σ_k w_k · a_ij · Σ_o W[s_k,c,o]·G'_i[o]`, computed as the
+/// GPU does: `∂L/∂f_j[c] = Σ_t T_j[t]·Wᵀ[t, c]` in ascending t (the GEMM's order) over
+/// the transposed columns `t_cols` of [`cconv_transposed_columns_cpu`].
+pub fn cconv_grad_inp_features_cpu(
+    opts: &CConvOptions,
+    kernel: &[f32],
+    t_cols: &[f32],
+) -> Vec<f32> {
+    let (cin, cout, cells) = (opts.in_channels, opts.out_channels, opts.cells());
+    assert_eq!(kernel.len(), opts.column_len() * cout);
+    let lt = cells * cout;
+    let wt = transposed_kernel(kernel, cells, cin, cout);
+    let n_in = t_cols.len() / lt;
+    let mut grad = vec![0.0f32; n_in * cin];
+    for (col, row) in t_cols.chunks_exact(lt).zip(grad.chunks_exact_mut(cin)) {
         for (c, r) in row.iter_mut().enumerate() {
             let mut acc = 0.0f32;
             for (t, &v) in col.iter().enumerate() {
@@ -157,6 +170,44 @@ pub fn cconv_grad_inp_features_cpu(
         }
     }
     grad
+}
+
+/// The kernel gradient from the transposed columns the feature gradient fills anyway:
+/// `grad_kernel[s,c,o] = Σ_j f_j[c]·T_j[s·C_out + o]`, one sequential sum per entry in
+/// ascending j (the order of `cconv_backward_kernel.wgsl` run with `T` as its columns and
+/// the features as its `G'`), the same sum as [`cconv_grad_kernel_cpu`]'s in another
+/// order, without rebuilding the forward's columns.
+pub fn cconv_grad_kernel_transposed_cpu(
+    opts: &CConvOptions,
+    inp_feat: &[f32],
+    t_cols: &[f32],
+) -> Vec<f32> {
+    let (cin, cout, cells) = (opts.in_channels, opts.out_channels, opts.cells());
+    let lt = cells * cout;
+    assert_eq!(inp_feat.len() / cin.max(1), t_cols.len() / lt.max(1));
+    // [cells·C_out, C_in], as the GPU sums it, then in the kernel's layout.
+    let mut grad_t = vec![0.0f32; lt * cin];
+    for (col, f) in t_cols.chunks_exact(lt).zip(inp_feat.chunks_exact(cin)) {
+        for (&ct, r) in col.iter().zip(grad_t.chunks_exact_mut(cin)) {
+            for (r, &fc) in r.iter_mut().zip(f) {
+                *r += ct * fc;
+            }
+        }
+    }
+    kernel_layout(&grad_t, cells, cin, cout)
+}
+
+/// `[cells, C_in, C_out]` of a `[cells, C_out, C_in]` gradient (`cconv_backward_layout.wgsl`).
+pub fn kernel_layout(grad_t: &[f32], cells: usize, cin: usize, cout: usize) -> Vec<f32> {
+    let mut k = vec![0.0f32; cells * cin * cout];
+    for s in 0..cells {
+        for c in 0..cin {
+            for o in 0..cout {
+                k[(s * cin + c) * cout + o] = grad_t[(s * cout + o) * cin + c];
+            }
+        }
+    }
+    k
 }
 
 /// `Wᵀ [cells·C_out, C_in]` of a kernel `[cells·C_in, C_out]`: per cell, the transposed
@@ -173,7 +224,11 @@ pub fn transposed_kernel(kernel: &[f32], cells: usize, cin: usize, cout: usize) 
     wt
 }
 
-/// All three gradients (the inverted lists built with [`lf_grid::transpose_csr_cpu`]).
+/// The gradients as the GPU computes them (the inverted lists built with
+/// [`lf_grid::transpose_csr_cpu`]): with `grad_features`, the feature gradient and the
+/// kernel gradient from its transposed columns; without (or with no input points), the
+/// kernel gradient from the forward's columns and no feature gradient (empty).
+#[allow(clippy::too_many_arguments)]
 pub fn cconv_backward_cpu(
     opts: &CConvOptions,
     inp_pos: &[[f32; 3]],
@@ -182,12 +237,23 @@ pub fn cconv_backward_cpu(
     csr: &Csr,
     kernel: &[f32],
     upstream: &[f32],
+    grad_features: bool,
 ) -> CConvGrads {
     let g = cconv_scaled_upstream_cpu(opts, inp_pos, out_pos, csr, upstream);
-    let t = lf_grid::transpose_csr_cpu(csr, inp_pos.len());
-    CConvGrads {
-        kernel: cconv_grad_kernel_cpu(opts, inp_pos, inp_feat, out_pos, csr, &g),
-        bias: cconv_grad_bias_cpu(opts.out_channels, upstream),
-        inp_features: cconv_grad_inp_features_cpu(opts, inp_pos, out_pos, &t, kernel, &g),
+    let bias = cconv_grad_bias_cpu(opts.out_channels, upstream);
+    if grad_features && !inp_pos.is_empty() {
+        let t = lf_grid::transpose_csr_cpu(csr, inp_pos.len());
+        let t_cols = cconv_transposed_columns_cpu(opts, inp_pos, out_pos, &t, &g);
+        CConvGrads {
+            kernel: cconv_grad_kernel_transposed_cpu(opts, inp_feat, &t_cols),
+            bias,
+            inp_features: cconv_grad_inp_features_cpu(opts, kernel, &t_cols),
+        }
+    } else {
+        CConvGrads {
+            kernel: cconv_grad_kernel_cpu(opts, inp_pos, inp_feat, out_pos, csr, &g),
+            bias,
+            inp_features: Vec::new(),
+        }
     }
 }
