@@ -689,17 +689,21 @@ impl<'g> TrainGraph<'g> {
         );
         add(ops, &mut enc, oslots[0], &ob.grad_kernel);
         add(ops, &mut enc, oslots[1], &ob.grad_bias);
+        // ∂L/∂F0 = fluid conv's feature gradient + the dense branch's (step 2 only: step
+        // 1's F0 depends on the sample's v0 alone, so step 1 skips the conv's transposed
+        // fill and takes its kernel gradient from the forward's 4-channel columns).
+        let want_df0 = k == 1;
         let (fb, fslots) = &mut self.conv0_fluid;
         fb.record(
             gpu,
             &mut enc,
-            &fluid_lists(MatView::full(&st.feat0, 4), false, &bufs.d_fluid),
+            &CConvBackwardInputs {
+                grad_features: want_df0,
+                ..fluid_lists(MatView::full(&st.feat0, 4), false, &bufs.d_fluid)
+            },
         );
         add(ops, &mut enc, fslots[0], &fb.grad_kernel);
         add(ops, &mut enc, fslots[1], &fb.grad_bias);
-        // ∂L/∂F0 = fluid conv's feature gradient + the dense branch's (step 2 only: step
-        // 1's F0 depends on the sample's v0 alone).
-        let want_df0 = k == 1;
         if want_df0 {
             ops.axpy(
                 gpu,

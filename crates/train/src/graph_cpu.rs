@@ -37,7 +37,9 @@ fn columns(m: &[f32], w: usize, off: usize, c: usize) -> Vec<f32> {
 }
 
 /// Backward of one step from `dh3 = ∂L/∂h3 [n, 3]`: adds every parameter's gradient into
-/// `grads` (by name) and returns `∂L/∂F0 [n, 4]`.
+/// `grads` (by name) and, with `want_df0` (step 2: step 1's F0 is the sample's own),
+/// returns `∂L/∂F0 [n, 4]` (else nothing, and the fluid conv's kernel gradient comes
+/// from its forward's columns, as on the GPU).
 pub fn backward_step_cpu(
     w: &Weights,
     box_pos: &[[f32; 3]],
@@ -45,6 +47,7 @@ pub fn backward_step_cpu(
     t: &StepTrace,
     dh3: &[f32],
     grads: &mut BTreeMap<String, Vec<f32>>,
+    want_df0: bool,
 ) -> Vec<f32> {
     let cfg: &NetworkConfig = &w.config;
     let ch = &cfg.layer_channels;
@@ -111,7 +114,7 @@ pub fn backward_step_cpu(
         &t.ff,
         w.get("conv0_fluid.kernel"),
         &g_fluid,
-        true,
+        want_df0,
     );
     add("conv0_fluid.kernel".into(), &gf.kernel);
     add("conv0_fluid.bias".into(), &gf.bias);
@@ -119,6 +122,9 @@ pub fn backward_step_cpu(
     let dp = dense_grad_params_cpu(view(&t.feat0, 4, 0), up, n, 4, c0, false);
     add("dense0_fluid.weight".into(), &dp.weight);
     add("dense0_fluid.bias".into(), &dp.bias);
+    if !want_df0 {
+        return Vec::new();
+    }
     let mut df0 = gf.inp_features;
     dense_grad_input_cpu(
         view(&t.feat0, 4, 0),
@@ -190,9 +196,9 @@ pub fn grads_from_traces_cpu(w: &Weights, s: &Sample, traces: &[StepTrace; 2]) -
     let g2 = flat(step_loss_grad_cpu(&t2.x_new, &s.x2_gt, &n2, STEP_UPSTREAM));
     let mut grads = BTreeMap::new();
     let dh3_2: Vec<f32> = g2.iter().map(|g| g * (1.0 / 128.0)).collect();
-    let df0 = backward_step_cpu(w, bp, bn, t2, &dh3_2, &mut grads);
+    let df0 = backward_step_cpu(w, bp, bn, t2, &dh3_2, &mut grads, true);
     let dh3_1 = unroll_cpu(&g1, &g2, &df0, cfg.dt);
-    backward_step_cpu(w, bp, bn, t1, &dh3_1, &mut grads);
+    backward_step_cpu(w, bp, bn, t1, &dh3_1, &mut grads, false);
     SampleGrads {
         loss,
         x1_pred: t1.x_new.clone(),
