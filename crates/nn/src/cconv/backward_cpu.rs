@@ -194,20 +194,9 @@ pub fn cconv_grad_kernel_transposed_cpu(
             }
         }
     }
-    kernel_layout(&grad_t, cells, cin, cout)
-}
-
-/// `[cells, C_in, C_out]` of a `[cells, C_out, C_in]` gradient (`cconv_backward_layout.wgsl`).
-pub fn kernel_layout(grad_t: &[f32], cells: usize, cin: usize, cout: usize) -> Vec<f32> {
-    let mut k = vec![0.0f32; cells * cin * cout];
-    for s in 0..cells {
-        for c in 0..cin {
-            for o in 0..cout {
-                k[(s * cin + c) * cout + o] = grad_t[(s * cout + o) * cin + c];
-            }
-        }
-    }
-    k
+    // The inverse of the kernel's transposition is the transposition with C_in and C_out
+    // swapped (`cconv_backward_kernel_t.wgsl`'s `to_kernel`).
+    transposed_kernel(&grad_t, cells, cout, cin)
 }
 
 /// `Wᵀ [cells·C_out, C_in]` of a kernel `[cells·C_in, C_out]`: per cell, the transposed

@@ -15,7 +15,7 @@ pub use backward::{CConvBackward, CConvBackwardInputs};
 pub use backward_cpu::{
     BIAS_CHUNK, CConvGrads, cconv_backward_cpu, cconv_grad_bias_cpu, cconv_grad_inp_features_cpu,
     cconv_grad_kernel_cpu, cconv_grad_kernel_transposed_cpu, cconv_scaled_upstream_cpu,
-    cconv_transposed_columns_cpu, kernel_layout,
+    cconv_transposed_columns_cpu,
 };
 pub use cpu::{cconv_forward_cpu, cconv_forward_transform_cpu};
 pub use geometry::{CConvGeometry, GeometryInputs};
