@@ -15,6 +15,7 @@ use std::time::Instant;
 use glam::Vec3;
 use lf_gpu::Gpu;
 use lf_scene::Scene;
+use lf_sim::reference::ContainerBox;
 use lf_sim::{Simulator, Weights};
 use lf_sph::DfsphConfig;
 use serde_json::{Value, json};
@@ -275,10 +276,7 @@ struct Failure {
 }
 
 /// The container: the boundary points' bounding box.
-struct Container {
-    lo: [f32; 3],
-    hi: [f32; 3],
-}
+struct Container(ContainerBox);
 
 impl Container {
     /// Why the frame counts as a failure, if it does.
@@ -286,10 +284,7 @@ impl Container {
         if let Some(i) = x.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
             return Some(format!("particle {i} is not finite"));
         }
-        let outside = x
-            .iter()
-            .filter(|p| (0..3).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a]))
-            .count();
+        let outside = self.0.count_outside(x);
         (outside as f64 > MAX_OUTSIDE_FRACTION * x.len() as f64).then(|| {
             format!(
                 "{outside} of {} particles left the container's bounding box",
@@ -438,8 +433,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let inputs = read_inputs(&a)?;
     let gpu = open_gpu(adapter)?;
     let boundary = inputs.scene.boundary();
-    let (lo, hi) = crate::compare::bounds(&boundary.positions);
-    let container = Container { lo, hi };
+    let container = Container(ContainerBox::of(&boundary.positions));
     let radius = inputs.scene.particle_radius as f32;
     let n_fluid = inputs.particles.1.len();
     eprintln!(

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use lf_sim::reference::{RolloutFixture, max_position_error, mean_nearest_distance};
+use lf_sim::reference::{ContainerBox, RolloutFixture, max_position_error, mean_nearest_distance};
 use lf_sim::{Simulator, Weights};
 
 use crate::{CliResult, fixture, open_gpu};
@@ -21,25 +21,12 @@ pub struct Args {
     steps: Option<i32>,
 }
 
-/// Axis-aligned bounds of a point set.
-pub fn bounds(p: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
-    p.iter().fold(
-        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-        |(lo, hi), q| {
-            (
-                std::array::from_fn(|a| lo[a].min(q[a])),
-                std::array::from_fn(|a| hi[a].max(q[a])),
-            )
-        },
-    )
-}
-
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let fx = RolloutFixture::load(&a.fixture).map_err(|e| e.to_string())?;
     let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
     let gpu = open_gpu(adapter)?;
     let last = a.steps.unwrap_or(*fx.trajectory_steps.last().unwrap_or(&0));
-    let (lo, hi) = bounds(&fx.box_positions);
+    let container = ContainerBox::of(&fx.box_positions);
     let mut sim = Simulator::new(
         &gpu,
         &weights,
@@ -60,10 +47,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         if x.iter().flatten().any(|c| !c.is_finite()) {
             failed.get_or_insert(format!("non-finite positions at step {step}"));
         }
-        let outside = x
-            .iter()
-            .filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]))
-            .count();
+        let outside = container.count_outside(&x);
         if outside > 0 {
             failed.get_or_insert(format!(
                 "{outside} particles outside the container at step {step}"

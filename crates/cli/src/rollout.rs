@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use indicatif::{ProgressBar, ProgressStyle};
 use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
 use lf_scene::{Fluid, REMOVAL_INTERVAL, Scene, remove_out_of_scene};
+use lf_sim::reference::ContainerBox;
 use lf_sim::{Simulator, Weights};
 
 use crate::{CliResult, open_gpu, workspace_path};
@@ -36,18 +37,6 @@ fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
     v.iter()
         .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
         .collect()
-}
-
-/// Particles beyond each face of the box `lo..hi`: x−, x+, y−, y+, z−, z+.
-fn crossed_faces(x: &[[f32; 3]], lo: [f32; 3], hi: [f32; 3]) -> [usize; 6] {
-    let mut c = [0; 6];
-    for p in x {
-        for a in 0..3 {
-            c[2 * a] += (p[a] < lo[a]) as usize;
-            c[2 * a + 1] += (p[a] > hi[a]) as usize;
-        }
-    }
-    c
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
@@ -139,7 +128,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     )
     .map_err(|e| e.to_string())?;
     // Stability: particles outside the boundary's bounding box (the container), per frame.
-    let (lo, hi) = crate::compare::bounds(&boundary.positions);
+    let container = ContainerBox::of(&boundary.positions);
     let mut worst_outside = (0usize, 0u32, [0usize; 6]);
     let mut first_outside: Option<(u32, usize)> = None;
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
@@ -173,13 +162,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 i / 3
             ));
         }
-        let outside = fluid
-            .positions
-            .iter()
-            .filter(|p| (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]))
-            .count();
+        let outside = container.count_outside(&fluid.positions);
         if outside > worst_outside.0 {
-            worst_outside = (outside, frame, crossed_faces(&fluid.positions, lo, hi));
+            worst_outside = (outside, frame, container.crossed_faces(&fluid.positions));
         }
         if outside > 0 && first_outside.is_none() {
             first_outside = Some((frame, outside));

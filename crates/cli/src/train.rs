@@ -9,7 +9,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
-use lf_train::metrics::{WindowErrors, pool, sequence_distance, window_errors};
+use lf_train::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
 use lf_train::{Trainer, TrainingNoise, atomic_write, init_weights};
 
 use crate::{CliResult, open_gpu};
@@ -59,7 +59,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 10)]
     valid_stride: usize,
     /// Frames of each validation scene's whole-sequence rollout (0: skip), scored by the
-    /// mean distance from each ground-truth particle to the nearest predicted one.
+    /// mean distance from each ground-truth particle to the nearest predicted one and by
+    /// the most particles outside the container in any frame.
     #[arg(long, default_value_t = 50)]
     valid_frames: usize,
     /// Training noise (Sanchez-Gonzalez et al. 2020): the standard deviation in m of
@@ -188,6 +189,13 @@ fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), String> {
         })
         .collect();
     lf_data::write_json_log(out, "/train/metrics", &records).map_err(|e| e.to_string())
+}
+
+/// The mean over scenes of their sequence distances, and the sum over scenes of each
+/// one's most particles outside the container in any frame (0: every rollout stayed in).
+fn sequence_summary(d: &[SequenceScore]) -> (f64, usize) {
+    let mean = d.iter().map(|s| s.mean_nearest).sum::<f64>() / d.len() as f64;
+    (mean, d.iter().map(|s| s.max_outside).sum())
 }
 
 fn validation_json(e: &WindowErrors) -> serde_json::Value {
@@ -319,14 +327,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             let mut j = validation_json(&v);
             let mut seq = String::new();
             if a.valid_frames > 1 {
-                let d: Vec<f64> = valid
+                let d: Vec<SequenceScore> = valid
                     .iter()
-                    .map(|sc| sequence_distance(&gpu, &trainer.weights, sc, a.valid_frames))
+                    .map(|sc| sequence_rollout(&gpu, &trainer.weights, sc, a.valid_frames))
                     .collect::<Result<_, _>>()
                     .map_err(|e| e.to_string())?;
-                let mean = d.iter().sum::<f64>() / d.len() as f64;
+                let (mean, outside) = sequence_summary(&d);
                 j["sequence_mean_nearest_distance"] = mean.into();
-                seq = format!(", sequence {mean:.3e} m");
+                j["sequence_most_outside"] = outside.into();
+                seq = format!(", sequence {mean:.3e} m, {outside} particles outside at worst");
             }
             bar.println(format!(
                 "iteration {}: validation n+1 {:.3e} m, n+2 {:.3e} m (gravity only {:.3e}, {:.3e}){seq}",
@@ -381,17 +390,21 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     let mut rows = Vec::new();
     for sc in &scenes {
         let e = window_errors(&gpu, &weights, sc, a.stride).map_err(|e| e.to_string())?;
-        let d = sequence_distance(&gpu, &weights, sc, a.max_frames).map_err(|e| e.to_string())?;
+        let d = sequence_rollout(&gpu, &weights, sc, a.max_frames).map_err(|e| e.to_string())?;
         let mut j = validation_json(&e);
         j["scene"] = sc.path.display().to_string().into();
-        j["sequence_mean_nearest_distance"] = d.into();
+        j["sequence_frames"] = d.frames.into();
+        j["sequence_mean_nearest_distance"] = d.mean_nearest.into();
+        j["sequence_most_outside"] = d.max_outside.into();
+        j["sequence_first_outside_frame"] = d.first_outside.into();
         rows.push(j);
         per.push((e, d));
     }
     let all = pool(&per.iter().map(|p| p.0).collect::<Vec<_>>());
     let mut overall = validation_json(&all);
-    overall["sequence_mean_nearest_distance"] =
-        (per.iter().map(|p| p.1).sum::<f64>() / per.len() as f64).into();
+    let (mean, outside) = sequence_summary(&per.iter().map(|p| p.1).collect::<Vec<_>>());
+    overall["sequence_mean_nearest_distance"] = mean.into();
+    overall["sequence_most_outside"] = outside.into();
     let report = serde_json::json!({
         "model": a.model.display().to_string(),
         "network": weights.config.to_json(),

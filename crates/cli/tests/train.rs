@@ -187,6 +187,21 @@ fn resume_is_exact_and_eval_reports_metrics() {
             "{k}: {r}"
         );
     }
+    // Stability of each scene's sequence rollout: the most particles outside in a frame,
+    // the first frame with one (null when none left), and their sum overall.
+    let mut outside = 0;
+    for sc in r["scenes"].as_array().unwrap() {
+        assert_eq!(sc["sequence_frames"].as_u64(), Some(5), "{sc}");
+        let most = sc["sequence_most_outside"].as_u64().unwrap();
+        assert_eq!(
+            most == 0,
+            sc["sequence_first_outside_frame"].is_null(),
+            "{sc}"
+        );
+        outside += most;
+    }
+    assert_eq!(o["sequence_most_outside"].as_u64(), Some(outside), "{r}");
+    assert!(lines[2]["validation"]["sequence_most_outside"].is_u64());
     assert_eq!(
         r["network"]["layer_channels"],
         serde_json::json!([8, 16, 16, 3])

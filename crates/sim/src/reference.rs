@@ -141,3 +141,73 @@ pub fn mean_nearest_distance(reference: &[[f32; 3]], predicted: &[[f32; 3]]) -> 
     }
     total / reference.len() as f64
 }
+
+/// The container as rollouts judge stability: the bounding box of its boundary particles.
+/// A fluid particle beyond any face has left it (the box is exact for box containers and
+/// lenient for rounded or sloped ones).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContainerBox {
+    pub lo: [f32; 3],
+    pub hi: [f32; 3],
+}
+
+impl ContainerBox {
+    /// The bounding box of `boundary` (an empty boundary gives an empty box: every
+    /// particle is outside it).
+    pub fn of(boundary: &[[f32; 3]]) -> Self {
+        let (lo, hi) = boundary.iter().fold(
+            ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+            |(lo, hi), q| {
+                (
+                    std::array::from_fn(|a| lo[a].min(q[a])),
+                    std::array::from_fn(|a| hi[a].max(q[a])),
+                )
+            },
+        );
+        ContainerBox { lo, hi }
+    }
+
+    /// Whether `p` lies beyond a face (a non-finite coordinate does not count here;
+    /// callers check finiteness first).
+    pub fn is_outside(&self, p: &[f32; 3]) -> bool {
+        (0..3).any(|a| p[a] < self.lo[a] || p[a] > self.hi[a])
+    }
+
+    /// How many of `x` lie outside.
+    pub fn count_outside(&self, x: &[[f32; 3]]) -> usize {
+        x.iter().filter(|p| self.is_outside(p)).count()
+    }
+
+    /// Particles beyond each face: x−, x+, y−, y+, z−, z+ (one particle may count twice).
+    pub fn crossed_faces(&self, x: &[[f32; 3]]) -> [usize; 6] {
+        let mut c = [0; 6];
+        for p in x {
+            for a in 0..3 {
+                c[2 * a] += (p[a] < self.lo[a]) as usize;
+                c[2 * a + 1] += (p[a] > self.hi[a]) as usize;
+            }
+        }
+        c
+    }
+}
+
+#[cfg(test)]
+mod container_tests {
+    use super::ContainerBox;
+
+    #[test]
+    fn outside_is_beyond_a_face_of_the_boundary_box() {
+        let b = ContainerBox::of(&[[-1.0, 0.0, -1.0], [1.0, 4.0, 1.0], [0.0, 2.0, 0.5]]);
+        assert_eq!((b.lo, b.hi), ([-1.0, 0.0, -1.0], [1.0, 4.0, 1.0]));
+        let x = [
+            [0.0, 0.0, 0.0],   // on the floor: inside (faces are inclusive)
+            [1.0, 4.0, 1.0],   // the far corner: inside
+            [0.0, -1e-3, 0.0], // below the floor
+            [1.5, 5.0, 0.0],   // beyond x+ and y+
+            [0.0, 1.0, -1.01], // beyond z−
+        ];
+        assert_eq!(b.count_outside(&x), 3);
+        assert_eq!(b.crossed_faces(&x), [0, 1, 1, 1, 1, 0]);
+        assert_eq!(ContainerBox::of(&[]).count_outside(&x[..1]), 1);
+    }
+}

@@ -5,7 +5,7 @@
 
 use lf_gpu::Gpu;
 use lf_sim::integrate::integrate_cpu;
-use lf_sim::reference::mean_nearest_distance;
+use lf_sim::reference::{ContainerBox, mean_nearest_distance};
 use lf_sim::{SimError, Simulator, Weights};
 
 use crate::dataset::Scene;
@@ -91,14 +91,28 @@ pub fn pool(errors: &[WindowErrors]) -> WindowErrors {
     out
 }
 
-/// Rolls the scene out from its first frame for up to `max_frames` frames and returns the
-/// mean over frames of the mean ground-truth-to-nearest-prediction distance (m).
-pub fn sequence_distance(
+/// A whole-sequence rollout of a scene from its first frame, scored.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SequenceScore {
+    /// Mean over the rolled frames of the mean distance from each ground-truth particle
+    /// to the nearest predicted one (m).
+    pub mean_nearest: f64,
+    /// Frames rolled after the first.
+    pub frames: usize,
+    /// Stability: the most predicted particles outside the container (its boundary's
+    /// bounding box) in any frame, and the first frame with one (`None`: none left).
+    pub max_outside: usize,
+    pub first_outside: Option<usize>,
+}
+
+/// Rolls the scene out from its first frame for up to `max_frames` frames (at least one
+/// step) and scores every frame against the ground truth.
+pub fn sequence_rollout(
     gpu: &Gpu,
     w: &Weights,
     scene: &Scene,
     max_frames: usize,
-) -> Result<f64, SimError> {
+) -> Result<SequenceScore, SimError> {
     let mut sim = Simulator::new(
         gpu,
         w,
@@ -107,11 +121,24 @@ pub fn sequence_distance(
         &scene.positions[0],
         &scene.velocities[0],
     )?;
+    let container = ContainerBox::of(&scene.box_positions);
     let frames = scene.positions.len().min(max_frames.max(2));
     let mut total = 0.0;
+    let (mut max_outside, mut first_outside) = (0, None);
     for k in 1..frames {
         sim.step()?;
-        total += mean_nearest_distance(&scene.positions[k], &sim.positions());
+        let x = sim.positions();
+        total += mean_nearest_distance(&scene.positions[k], &x);
+        let outside = container.count_outside(&x);
+        max_outside = max_outside.max(outside);
+        if outside > 0 {
+            first_outside.get_or_insert(k);
+        }
     }
-    Ok(total / (frames - 1) as f64)
+    Ok(SequenceScore {
+        mean_nearest: total / (frames - 1) as f64,
+        frames: frames - 1,
+        max_outside,
+        first_outside,
+    })
 }
