@@ -1,5 +1,5 @@
-//! The Open3D reference rollouts (`fixtures/dlf/dlf_rollout_*.safetensors`) and the
-//! paper's rollout metric.
+//! The Open3D reference rollouts (`fixtures/dlf/dlf_rollout_*.safetensors`), the
+//! paper's rollout metric, and the container box rollouts are judged stable against.
 
 use std::path::Path;
 
