@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
 use lf_train::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
-use lf_train::{Trainer, TrainingNoise, atomic_write, init_weights};
+use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, atomic_write, init_weights};
 
 use crate::{CliResult, open_gpu};
 
@@ -76,6 +76,12 @@ pub struct TrainArgs {
     /// the checkpoint. Default 0 (the paper's uniform draws).
     #[arg(long)]
     impact_share: Option<f32>,
+    /// Pushforward steps (Brandstetter et al. 2022): each window's input state is the
+    /// network's own rollout of this many steps (no gradient) from the ground truth
+    /// before it, so the loss teaches the answer to the states rollouts drift into; kept
+    /// in the checkpoint. Default 0 (the paper: clean ground-truth inputs).
+    #[arg(long)]
+    pushforward: Option<u32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
@@ -228,6 +234,13 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     {
         return Err(format!("--impact-share: {s} is not in [0, 1]"));
     }
+    if let Some(k) = a.pushforward
+        && k > MAX_PUSHFORWARD
+    {
+        return Err(format!(
+            "--pushforward: {k} steps; at most {MAX_PUSHFORWARD}"
+        ));
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -285,6 +298,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             trainer.impact_share
         );
         trainer.impact_share = s;
+    }
+    if let Some(k) = a.pushforward
+        && k != trainer.pushforward
+    {
+        eprintln!(
+            "pushforward: {k} steps of the network's own rollout before each window (was {})",
+            trainer.pushforward
+        );
+        trainer.pushforward = k;
     }
     let windows: usize = train.iter().map(|s| s.windows()).sum();
     eprintln!(

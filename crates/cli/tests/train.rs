@@ -338,6 +338,40 @@ fn impact_weighted_training_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Pushforward: inputs from the network's own rollout change the run, and a resume
+/// without the flag keeps the checkpoint's steps and ends with the same bits as an
+/// uninterrupted run.
+#[test]
+fn pushforward_training_resumes_exactly() {
+    let dir = scratch("pushforward");
+    let data = dataset(&dir);
+    let push = ["--pushforward", "2"];
+    let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
+    ok(train(&data, &clean, 3));
+    ok(train_with(&data, &whole, 3, &push));
+    ok(train_with(&data, &split, 2, &push));
+    ok(train(&data, &split, 3));
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert_eq!(model(&whole), model(&split));
+    assert_ne!(
+        model(&whole),
+        model(&clean),
+        "the pushforward changed nothing"
+    );
+    let e = error_line(&train_with(
+        &data,
+        &dir.join("bad"),
+        1,
+        &["--pushforward", "17"],
+    ));
+    assert!(e.contains("--pushforward"), "{e}");
+    assert!(
+        !dir.join("bad").exists(),
+        "a refused run made its directory"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn bad_datasets_are_named() {
     let dir = scratch("bad");

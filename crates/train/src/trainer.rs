@@ -6,8 +6,8 @@
 //! (flat, `parameter_shapes` order), `checkpoint.state` (u64: iteration, Adam step,
 //! generator state, batch size, seed, the schedule's length (see
 //! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k), and the
-//! training noise's two deviations and the impact share as f64 bits (absent in older
-//! checkpoints: none, 0)) and
+//! training noise's two deviations and the impact share as f64 bits, then the
+//! pushforward steps (each absent in older checkpoints: none, 0, 0)) and
 //! metadata `lfluids.config` (the network; the one metadata entry, so the bytes do not
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
@@ -17,14 +17,19 @@ use std::path::Path;
 
 use lf_gpu::{Gpu, GpuBuf};
 use lf_sim::CONFIG_KEY;
-use lf_sim::{NetworkConfig, Weights};
+use lf_sim::{NetworkConfig, SimError, Simulator, Weights};
 
 use crate::dataset::{Scene, rotate_y};
 use crate::{
-    Adam, AdamConfig, AdamState, LrSchedule, SceneBoundary, SplitMix64, TrainGraph, TrainingNoise,
+    Adam, AdamConfig, AdamState, LrSchedule, Sample, SceneBoundary, SplitMix64, TrainGraph,
+    TrainingNoise,
 };
 
 const STATE: &str = "checkpoint.state";
+
+/// The most pushforward steps a run may take ([`Trainer::pushforward`]): each costs a
+/// network step per sample, and a window needs that many frames before it.
+pub const MAX_PUSHFORWARD: u32 = 16;
 
 /// Why an iteration could not be taken.
 #[derive(Debug)]
@@ -79,6 +84,11 @@ pub struct Trainer<'g> {
     /// proportional to its [`Scene::impact`] instead of uniformly; 0 (the paper's uniform
     /// draws) by default.
     pub impact_share: f32,
+    /// Steps of the network's own rollout, without gradient, that make a window's input
+    /// state (the pushforward trick, Brandstetter et al. 2022): the loss then scores the
+    /// answer to the states rollouts drift into, not only to clean ground truth. 0 (the
+    /// paper) by default. See [`Trainer::window_sample`].
+    pub pushforward: u32,
     rng: SplitMix64,
     /// The windows' cumulative impact, for the scene set it was computed on.
     impact_cdf: Option<(Vec<String>, Vec<f64>)>,
@@ -161,6 +171,7 @@ impl<'g> Trainer<'g> {
             iteration,
             noise: TrainingNoise::default(),
             impact_share: 0.0,
+            pushforward: 0,
             rng,
             impact_cdf: None,
         }
@@ -204,9 +215,38 @@ impl<'g> Trainer<'g> {
         (self.rng.next_u64() % total as u64) as usize
     }
 
+    /// Window `k` of `scene` rotated by `angle` about y. With `pushforward` > 0 its input
+    /// state `(x0, v0)` is instead the network's own rollout (the current weights, no
+    /// gradient) of `min(pushforward, k)` steps from ground-truth frame `k − steps`,
+    /// rotated the same way; the targets stay the ground truth's frames `k+1` and `k+2`,
+    /// so the loss asks the network to bring its own drift back. Windows at the start of
+    /// a scene get fewer steps (none at frame 0).
+    pub fn window_sample(&self, scene: &Scene, k: usize, angle: f32) -> Result<Sample, SimError> {
+        let mut sample = rotate_y(&scene.sample(k), angle);
+        let steps = (self.pushforward as usize).min(k);
+        if steps > 0 {
+            let start = rotate_y(&scene.sample(k - steps), angle);
+            let mut sim = Simulator::new(
+                self.gpu,
+                &self.weights,
+                &sample.box_positions,
+                &sample.box_normals,
+                &start.x0,
+                &start.v0,
+            )?;
+            for _ in 0..steps {
+                sim.step()?;
+            }
+            sample.x0 = sim.positions();
+            sample.v0 = sim.velocities();
+        }
+        Ok(sample)
+    }
+
     /// One iteration: `batch` windows drawn over all scenes' windows ([`Self::draw`]),
-    /// each rotated by a random angle about y (then noised, when `noise` is on); the
-    /// summed gradient; one Adam step.
+    /// each rotated by a random angle about y, its input pushed forward
+    /// ([`Self::window_sample`]) and noised when those are on; the summed gradient; one
+    /// Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
         let total: usize = scenes.iter().map(|s| s.windows()).sum();
         if total == 0 {
@@ -227,7 +267,12 @@ impl<'g> Trainer<'g> {
             });
             let scene = scene.expect("pick < total");
             let angle = (self.rng.next_f64() * std::f64::consts::TAU) as f32;
-            let mut sample = rotate_y(&scene.sample(pick), angle);
+            let mut sample = self.window_sample(scene, pick, angle).map_err(|e| {
+                TrainError::Other(format!(
+                    "{} frame {pick}: pushforward rollout: {e}",
+                    scene.path.display()
+                ))
+            })?;
             self.noise.apply(&mut sample, &mut self.rng);
             let boundary = SceneBoundary::new(
                 self.gpu,
@@ -274,7 +319,7 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 9] = [
+        let state: [u64; 10] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -284,6 +329,7 @@ impl<'g> Trainer<'g> {
             (self.noise.position as f64).to_bits(),
             (self.noise.velocity as f64).to_bits(),
             (self.impact_share as f64).to_bits(),
+            self.pushforward as u64,
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -326,7 +372,7 @@ impl<'g> Trainer<'g> {
         let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        // `lens`: the accepted lengths (the state has 5 or 6 entries in older checkpoints).
+        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8 or 9 entries).
         let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
             let t = st.tensor(name).map_err(|_| {
                 format!(
@@ -353,8 +399,11 @@ impl<'g> Trainer<'g> {
             )?))
         };
         let (m, v) = (f32s_of("adam.m")?, f32s_of("adam.v")?);
-        let s: Vec<u64> =
-            bytemuck::pod_collect_to_vec(tensor(STATE, safetensors::Dtype::U64, &[9, 8, 6, 5])?);
+        let s: Vec<u64> = bytemuck::pod_collect_to_vec(tensor(
+            STATE,
+            safetensors::Dtype::U64,
+            &[10, 9, 8, 6, 5],
+        )?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
             gpu,
@@ -382,6 +431,15 @@ impl<'g> Trainer<'g> {
                 t.impact_share
             ));
         }
+        t.pushforward = match s.get(9).copied().unwrap_or(0) {
+            k if k <= MAX_PUSHFORWARD as u64 => k as u32,
+            k => {
+                return Err(format!(
+                    "{}: tensor `{STATE}`: {k} pushforward steps (at most {MAX_PUSHFORWARD})",
+                    path.display()
+                ));
+            }
+        };
         Ok(t)
     }
 }

@@ -5,8 +5,8 @@
 mod common;
 
 use common::{gpu, sample};
-use lf_sim::NetworkConfig;
-use lf_train::dataset::Scene;
+use lf_sim::{NetworkConfig, Simulator};
+use lf_train::dataset::{Scene, rotate_y};
 use lf_train::{TrainError, Trainer, init_weights};
 
 fn scene(seed: u64) -> Scene {
@@ -63,4 +63,102 @@ fn same_seed_same_steps_and_non_finite_loss_stops() {
         "the failed iteration updated the weights"
     );
     assert_eq!(a.iteration, it);
+}
+
+/// `k` frames of a scene that moves: each frame's positions shifted and the boundary of
+/// `sample`, so a rollout from frame k−1 differs from frame k.
+fn moving_scene(frames: usize, seed: u64) -> Scene {
+    let s = sample(4, seed);
+    let positions: Vec<Vec<[f32; 3]>> = (0..frames)
+        .map(|f| {
+            s.x0.iter()
+                .map(|p| [p[0] + 0.004 * f as f32, p[1] - 0.002 * (f * f) as f32, p[2]])
+                .collect()
+        })
+        .collect();
+    let velocities = (0..frames)
+        .map(|f| vec![[0.2, -0.2 * f as f32, 0.0]; s.x0.len()])
+        .collect();
+    Scene {
+        path: format!("moving-{seed}").into(),
+        positions,
+        velocities,
+        box_positions: s.box_positions,
+        box_normals: s.box_normals,
+    }
+}
+
+#[test]
+fn pushforward_inputs_are_the_networks_own_rollout() {
+    let gpu = gpu();
+    let scene = moving_scene(7, 5);
+    let w = init_weights(&config(), 7);
+    let mut t = Trainer::new(&gpu, w.clone(), 2, 11);
+    let angle = 0.7;
+    let clean = rotate_y(&scene.sample(4), angle);
+    assert_eq!(
+        t.window_sample(&scene, 4, angle).unwrap(),
+        clean,
+        "pushforward 0 is the paper's sample"
+    );
+
+    t.pushforward = 2;
+    let got = t.window_sample(&scene, 4, angle).unwrap();
+    let start = rotate_y(&scene.sample(2), angle);
+    let mut sim = Simulator::new(
+        &gpu,
+        &w,
+        &clean.box_positions,
+        &clean.box_normals,
+        &start.x0,
+        &start.v0,
+    )
+    .unwrap();
+    sim.step().unwrap();
+    sim.step().unwrap();
+    assert_eq!(got.x0, sim.positions());
+    assert_eq!(got.v0, sim.velocities());
+    assert_ne!(
+        got.x0, clean.x0,
+        "the rollout reproduced the ground truth: a vacuous check"
+    );
+    assert_eq!(
+        (&got.x1_gt, &got.x2_gt, &got.box_positions, &got.box_normals),
+        (
+            &clean.x1_gt,
+            &clean.x2_gt,
+            &clean.box_positions,
+            &clean.box_normals
+        ),
+        "the targets and the boundary stay the ground truth's"
+    );
+    // Window 1 has one frame before it, window 0 none.
+    let one = t.window_sample(&scene, 1, angle).unwrap();
+    let from0 = rotate_y(&scene.sample(0), angle);
+    let mut sim = Simulator::new(
+        &gpu,
+        &w,
+        &clean.box_positions,
+        &clean.box_normals,
+        &from0.x0,
+        &from0.v0,
+    )
+    .unwrap();
+    sim.step().unwrap();
+    assert_eq!(one.x0, sim.positions());
+    assert_eq!(t.window_sample(&scene, 0, angle).unwrap(), from0);
+
+    // Training with it is seeded like any other run, and the checkpoint keeps the steps.
+    let scenes = [scene];
+    t.step(&scenes).unwrap();
+    let dir = std::env::temp_dir().join(format!("lf-pushforward-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("checkpoint.safetensors");
+    t.save(&path).unwrap();
+    let mut back = Trainer::load(&gpu, &path, Some(&config())).unwrap();
+    assert_eq!(back.pushforward, 2);
+    let (a, b) = (t.step(&scenes).unwrap(), back.step(&scenes).unwrap());
+    assert_eq!(a.loss.to_bits(), b.loss.to_bits());
+    assert_eq!(t.weights, back.weights);
+    std::fs::remove_dir_all(&dir).unwrap();
 }
