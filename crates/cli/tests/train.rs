@@ -272,32 +272,25 @@ fn resume_is_exact_and_eval_reports_metrics() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Training noise: a noisy run differs from a clean one, and resuming it without the
-/// flags keeps the checkpoint's noise and ends with the same bits as an uninterrupted run.
-#[test]
-fn noisy_training_resumes_exactly() {
-    let dir = scratch("noise");
+/// A training option kept in the checkpoint: `flags` change the run, a resume without
+/// them keeps the checkpoint's setting and ends with the same bits as an uninterrupted
+/// run, and `bad` is refused, naming `flag`, before a run directory is made.
+fn option_resumes_exactly(name: &str, flags: &[&str], bad: &[&str], flag: &str) {
+    let dir = scratch(name);
     let data = dataset(&dir);
-    let noise = ["--noise-position", "0.002", "--noise-velocity", "0.05"];
     let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
     ok(train(&data, &clean, 3));
-    ok(train_with(&data, &whole, 3, &noise));
-    ok(train_with(&data, &split, 2, &noise));
+    ok(train_with(&data, &whole, 3, flags));
+    ok(train_with(&data, &split, 2, flags));
     let resumed = train(&data, &split, 3);
     assert!(String::from_utf8_lossy(&resumed.stderr).contains("resuming"));
     ok(resumed);
-    let read = |p: &Path| std::fs::read(p).unwrap();
-    let model = |d: &Path| read(&d.join("model.safetensors"));
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert_eq!(model(&whole), model(&split));
-    assert_ne!(model(&whole), model(&clean), "the noise changed nothing");
+    assert_ne!(model(&whole), model(&clean), "{flags:?} changed nothing");
 
-    let e = error_line(&train_with(
-        &data,
-        &dir.join("bad"),
-        1,
-        &["--noise-velocity=-1"],
-    ));
-    assert!(e.contains("--noise-velocity"), "{e}");
+    let e = error_line(&train_with(&data, &dir.join("bad"), 1, bad));
+    assert!(e.contains(flag), "{e}");
     assert!(
         !dir.join("bad").exists(),
         "a refused run made its directory"
@@ -305,71 +298,37 @@ fn noisy_training_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Impact-weighted draws: they change the run, and a resume without the flag keeps the
-/// checkpoint's share and ends with the same bits as an uninterrupted run.
+/// Training noise.
+#[test]
+fn noisy_training_resumes_exactly() {
+    option_resumes_exactly(
+        "noise",
+        &["--noise-position", "0.002", "--noise-velocity", "0.05"],
+        &["--noise-velocity=-1"],
+        "--noise-velocity",
+    );
+}
+
+/// Impact-weighted draws.
 #[test]
 fn impact_weighted_training_resumes_exactly() {
-    let dir = scratch("impact");
-    let data = dataset(&dir);
-    let share = ["--impact-share", "0.75"];
-    let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
-    ok(train(&data, &clean, 3));
-    ok(train_with(&data, &whole, 3, &share));
-    ok(train_with(&data, &split, 2, &share));
-    ok(train(&data, &split, 3));
-    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
-    assert_eq!(model(&whole), model(&split));
-    assert_ne!(
-        model(&whole),
-        model(&clean),
-        "the weighted draws changed nothing"
-    );
-    let e = error_line(&train_with(
-        &data,
-        &dir.join("bad"),
-        1,
+    option_resumes_exactly(
+        "impact",
+        &["--impact-share", "0.75"],
         &["--impact-share", "1.5"],
-    ));
-    assert!(e.contains("--impact-share"), "{e}");
-    assert!(
-        !dir.join("bad").exists(),
-        "a refused run made its directory"
+        "--impact-share",
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Pushforward: inputs from the network's own rollout change the run, and a resume
-/// without the flag keeps the checkpoint's steps and ends with the same bits as an
-/// uninterrupted run.
+/// Pushforward: inputs from the network's own rollout.
 #[test]
 fn pushforward_training_resumes_exactly() {
-    let dir = scratch("pushforward");
-    let data = dataset(&dir);
-    let push = ["--pushforward", "2"];
-    let (clean, whole, split) = (dir.join("clean"), dir.join("whole"), dir.join("split"));
-    ok(train(&data, &clean, 3));
-    ok(train_with(&data, &whole, 3, &push));
-    ok(train_with(&data, &split, 2, &push));
-    ok(train(&data, &split, 3));
-    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
-    assert_eq!(model(&whole), model(&split));
-    assert_ne!(
-        model(&whole),
-        model(&clean),
-        "the pushforward changed nothing"
-    );
-    let e = error_line(&train_with(
-        &data,
-        &dir.join("bad"),
-        1,
+    option_resumes_exactly(
+        "pushforward",
+        &["--pushforward", "2"],
         &["--pushforward", "17"],
-    ));
-    assert!(e.contains("--pushforward"), "{e}");
-    assert!(
-        !dir.join("bad").exists(),
-        "a refused run made its directory"
+        "--pushforward",
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

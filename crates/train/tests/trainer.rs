@@ -102,22 +102,25 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
         "pushforward 0 is the paper's sample"
     );
 
+    // The network's own rollout of `steps` from frame `from`, rotated like the sample.
+    let rollout = |from: usize, steps: usize| {
+        let start = rotate_y(&scene.sample(from), angle);
+        let mut sim = Simulator::new(
+            &gpu,
+            &w,
+            &clean.box_positions,
+            &clean.box_normals,
+            &start.x0,
+            &start.v0,
+        )
+        .unwrap();
+        (0..steps).for_each(|_| sim.step().unwrap());
+        (sim.positions(), sim.velocities())
+    };
+
     t.pushforward = 2;
     let got = t.window_sample(&scene, 4, angle).unwrap();
-    let start = rotate_y(&scene.sample(2), angle);
-    let mut sim = Simulator::new(
-        &gpu,
-        &w,
-        &clean.box_positions,
-        &clean.box_normals,
-        &start.x0,
-        &start.v0,
-    )
-    .unwrap();
-    sim.step().unwrap();
-    sim.step().unwrap();
-    assert_eq!(got.x0, sim.positions());
-    assert_eq!(got.v0, sim.velocities());
+    assert_eq!((got.x0.clone(), got.v0.clone()), rollout(2, 2));
     assert_ne!(
         got.x0, clean.x0,
         "the rollout reproduced the ground truth: a vacuous check"
@@ -134,19 +137,11 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
     );
     // Window 1 has one frame before it, window 0 none.
     let one = t.window_sample(&scene, 1, angle).unwrap();
-    let from0 = rotate_y(&scene.sample(0), angle);
-    let mut sim = Simulator::new(
-        &gpu,
-        &w,
-        &clean.box_positions,
-        &clean.box_normals,
-        &from0.x0,
-        &from0.v0,
-    )
-    .unwrap();
-    sim.step().unwrap();
-    assert_eq!(one.x0, sim.positions());
-    assert_eq!(t.window_sample(&scene, 0, angle).unwrap(), from0);
+    assert_eq!((one.x0, one.v0), rollout(0, 1));
+    assert_eq!(
+        t.window_sample(&scene, 0, angle).unwrap(),
+        rotate_y(&scene.sample(0), angle)
+    );
 
     // Training with it is seeded like any other run, and the checkpoint keeps the steps.
     let scenes = [scene];
