@@ -11,6 +11,9 @@ use lf_sim::{Simulator, Weights};
 
 use crate::{CliResult, open_gpu, workspace_path};
 
+/// The container's faces in `ContainerBox::crossed_faces` order.
+const FACES: [&str; 6] = ["x-", "x+", "y-", "y+", "z-", "z+"];
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Scene JSON in the CConv release's format.
@@ -130,7 +133,10 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     // Stability: particles outside the boundary's bounding box (the container), per frame.
     let container = ContainerBox::of(&boundary.positions);
     let mut worst_outside = (0usize, 0u32, [0usize; 6]);
-    let mut first_outside: Option<(u32, usize)> = None;
+    // The first frame with a particle outside, how many, and one of them: its index, the
+    // face it crossed and its speed towards that face when the step began (how fast a
+    // particle the model failed to stop).
+    let mut first_outside: Option<(u32, usize, usize, &str, f32)> = None;
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -148,7 +154,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         }
         sim.step().map_err(|e| e.to_string())?;
         fluid.positions = sim.positions();
-        fluid.velocities = sim.velocities();
+        // The velocities the step began with, for the first leaver's speed.
+        let before = std::mem::replace(&mut fluid.velocities, sim.velocities());
         let frame = step + 1;
         if let Some(i) = fluid
             .positions
@@ -167,7 +174,12 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             worst_outside = (outside, frame, container.crossed_faces(&fluid.positions));
         }
         if outside > 0 && first_outside.is_none() {
-            first_outside = Some((frame, outside));
+            let (i, (a, upper)) = (fluid.positions.iter())
+                .enumerate()
+                .find_map(|(i, p)| container.face_crossed(p).map(|f| (i, f)))
+                .expect("a particle is outside");
+            let towards = if upper { before[i][a] } else { -before[i][a] };
+            first_outside = Some((frame, outside, i, FACES[2 * a + upper as usize], towards));
         }
         out.write_frame(
             FLUID_TOPIC,
@@ -186,8 +198,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             eprintln!("stable: every frame finite, every particle inside the container")
         }
         (k, f, faces) => {
-            let (f0, k0) = first_outside.expect("some frame had particles outside");
-            let sides: Vec<String> = ["x-", "x+", "y-", "y+", "z-", "z+"]
+            let (f0, k0, i, face, towards) =
+                first_outside.expect("some frame had particles outside");
+            let sides: Vec<String> = FACES
                 .iter()
                 .zip(faces)
                 .filter(|(_, c)| *c > 0)
@@ -195,7 +208,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 .collect();
             eprintln!(
                 "{k} particles outside the container at frame {f} (the most of any frame: {}); \
-                 the first left at frame {f0} ({k0})",
+                 the first left at frame {f0} ({k0}; particle {i} through {face}, \
+                 {towards:.2} m/s towards it before that step)",
                 sides.join(", ")
             )
         }

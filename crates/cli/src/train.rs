@@ -209,6 +209,7 @@ fn validation_json(e: &WindowErrors) -> serde_json::Value {
         "windows": e.windows,
         "n1": e.n1, "n2": e.n2,
         "n1_gravity_only": e.n1_gravity, "n2_gravity_only": e.n2_gravity,
+        "n1_outside": e.n1_outside, "n1_outside_gravity_only": e.n1_outside_gravity,
     })
 }
 
@@ -360,8 +361,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
                 seq = format!(", sequence {mean:.3e} m, {outside} particles outside at worst");
             }
             bar.println(format!(
-                "iteration {}: validation n+1 {:.3e} m, n+2 {:.3e} m (gravity only {:.3e}, {:.3e}){seq}",
-                s.iteration, v.n1, v.n2, v.n1_gravity, v.n2_gravity
+                "iteration {}: validation n+1 {:.3e} m, n+2 {:.3e} m (gravity only {:.3e}, {:.3e}), \
+                 {} outside after one step (gravity only {}){seq}",
+                s.iteration,
+                v.n1,
+                v.n2,
+                v.n1_gravity,
+                v.n2_gravity,
+                v.n1_outside,
+                v.n1_outside_gravity
             ));
             line["validation"] = j;
         }

@@ -190,6 +190,7 @@ fn resume_is_exact_and_eval_reports_metrics() {
     // Stability of each scene's sequence rollout: the most particles outside in a frame,
     // the first frame with one (null when none left), and their sum overall.
     let mut outside = 0;
+    let mut one_step = std::collections::BTreeMap::new();
     for sc in r["scenes"].as_array().unwrap() {
         assert_eq!(sc["sequence_frames"].as_u64(), Some(5), "{sc}");
         let most = sc["sequence_most_outside"].as_u64().unwrap();
@@ -199,9 +200,17 @@ fn resume_is_exact_and_eval_reports_metrics() {
             "{sc}"
         );
         outside += most;
+        for k in ["n1_outside", "n1_outside_gravity_only"] {
+            *one_step.entry(k).or_insert(0) += sc[k].as_u64().unwrap();
+        }
     }
     assert_eq!(o["sequence_most_outside"].as_u64(), Some(outside), "{r}");
+    // One step's outside counts from ground-truth states: summed over the scenes.
+    for (k, n) in one_step {
+        assert_eq!(o[k].as_u64(), Some(n), "{k}: {r}");
+    }
     assert!(lines[2]["validation"]["sequence_most_outside"].is_u64());
+    assert!(lines[2]["validation"]["n1_outside"].is_u64());
     assert_eq!(
         r["network"]["layer_channels"],
         serde_json::json!([8, 16, 16, 3])

@@ -178,6 +178,14 @@ impl ContainerBox {
         x.iter().filter(|p| self.is_outside(p)).count()
     }
 
+    /// The first face `p` lies beyond, in the order x−, x+, y−, y+, z−, z+: its axis and
+    /// whether it is the upper one.
+    pub fn face_crossed(&self, p: &[f32; 3]) -> Option<(usize, bool)> {
+        (0..3).find_map(|a| {
+            (p[a] < self.lo[a] || p[a] > self.hi[a]).then_some((a, p[a] > self.hi[a]))
+        })
+    }
+
     /// Particles beyond each face: x−, x+, y−, y+, z−, z+ (one particle may count twice).
     pub fn crossed_faces(&self, x: &[[f32; 3]]) -> [usize; 6] {
         let mut c = [0; 6];
@@ -208,6 +216,17 @@ mod container_tests {
         ];
         assert_eq!(b.count_outside(&x), 3);
         assert_eq!(b.crossed_faces(&x), [0, 1, 1, 1, 1, 0]);
+        let faces: Vec<_> = x.iter().map(|p| b.face_crossed(p)).collect();
+        assert_eq!(
+            faces,
+            [
+                None,
+                None,
+                Some((1, false)),
+                Some((0, true)),
+                Some((2, false))
+            ]
+        );
         assert_eq!(ContainerBox::of(&[]).count_outside(&x[..1]), 1);
     }
 }

@@ -20,6 +20,11 @@ pub struct WindowErrors {
     /// The same for gravity-only integration.
     pub n1_gravity: f64,
     pub n2_gravity: f64,
+    /// One step's stability from ground-truth states: predicted particles outside the
+    /// container after one step, summed over the windows, and the same for gravity-only
+    /// integration (the particles fast enough to cross a wall within the step).
+    pub n1_outside: usize,
+    pub n1_outside_gravity: usize,
 }
 
 impl WindowErrors {
@@ -37,6 +42,8 @@ impl WindowErrors {
         self.n1_gravity = mix(self.n1_gravity, o.n1_gravity);
         self.n2_gravity = mix(self.n2_gravity, o.n2_gravity);
         self.windows += o.windows;
+        self.n1_outside += o.n1_outside;
+        self.n1_outside_gravity += o.n1_outside_gravity;
     }
 }
 
@@ -54,7 +61,7 @@ fn mean_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
     s / a.len() as f64
 }
 
-/// n+1 / n+2 errors over every `stride`-th window of `scene`.
+/// n+1 / n+2 errors and the one-step outside counts over every `stride`-th window of `scene`.
 pub fn window_errors(
     gpu: &Gpu,
     w: &Weights,
@@ -62,6 +69,7 @@ pub fn window_errors(
     stride: usize,
 ) -> Result<WindowErrors, SimError> {
     let cfg = &w.config;
+    let container = ContainerBox::of(&scene.box_positions);
     let mut out = WindowErrors::default();
     for k in (0..scene.windows()).step_by(stride.max(1)) {
         let (x0, v0) = (&scene.positions[k], &scene.velocities[k]);
@@ -78,6 +86,8 @@ pub fn window_errors(
             n2: mean_error(&x2, &scene.positions[k + 2]),
             n1_gravity: mean_error(&g1, &scene.positions[k + 1]),
             n2_gravity: mean_error(&g2, &scene.positions[k + 2]),
+            n1_outside: container.count_outside(&x1),
+            n1_outside_gravity: container.count_outside(&g1),
         };
         out.add(&one);
     }

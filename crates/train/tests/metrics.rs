@@ -3,7 +3,8 @@
 //! corrects nothing, so its rollout is the integrator's free fall (its CPU twins with a zero
 //! correction); with that free fall as
 //! the ground truth the distance is rounding, and the particles leave through the floor
-//! of the container at frames the CPU integrator predicts.
+//! of the container at frames the CPU integrator predicts, in the rollout and in the
+//! one-step counts of the window metrics.
 
 mod common;
 
@@ -12,7 +13,7 @@ use lf_sim::NetworkConfig;
 use lf_sim::integrate::{correct_cpu, integrate_cpu};
 use lf_train::dataset::Scene;
 use lf_train::init_weights;
-use lf_train::metrics::sequence_rollout;
+use lf_train::metrics::{sequence_rollout, window_errors};
 
 #[test]
 fn free_fall_leaves_through_the_floor_when_the_integrator_says() {
@@ -62,6 +63,18 @@ fn free_fall_leaves_through_the_floor_when_the_integrator_says() {
     assert!(s.mean_nearest < 1e-6, "{s:?}");
     assert_eq!(s.first_outside, Some(first), "{below:?}");
     assert_eq!(s.max_outside, below[frames - 1], "{below:?}");
+
+    // One step from each ground-truth frame: the network (no correction) and gravity
+    // alone both put exactly the next frame's leavers outside.
+    let e = window_errors(&gpu, &w, &scene, 1).unwrap();
+    assert_eq!(e.windows, frames - 2);
+    let leavers: usize = below[1..frames - 1].iter().sum();
+    assert!(leavers > 0);
+    assert_eq!(
+        (e.n1_outside, e.n1_outside_gravity),
+        (leavers, leavers),
+        "{below:?}"
+    );
 
     // Stopped before the first particle leaves: stable.
     let s = sequence_rollout(&gpu, &w, &scene, first).unwrap();
