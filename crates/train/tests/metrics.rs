@@ -75,6 +75,31 @@ fn free_fall_leaves_through_the_floor_when_the_integrator_says() {
         (leavers, leavers),
         "{below:?}"
     );
+    // A correction lifting every particle 1 cm per step (the last dense layer's bias
+    // alone) keeps some of them in: the network's count is its own, not gravity's.
+    let lift = 0.01;
+    w.tensors.get_mut("dense3.bias").unwrap()[1] = lift * 128.0;
+    let kept_below: usize = (0..frames - 2)
+        .map(|k| {
+            let (x_star, _) = integrate_cpu(
+                &scene.positions[k],
+                &scene.velocities[k],
+                config.dt,
+                config.gravity,
+            );
+            let y: Vec<f32> = x_star.iter().map(|p| p[1] + lift).collect();
+            assert!(y.iter().all(|y| y.abs() > 1e-5));
+            y.iter().filter(|&&y| y < 0.0).count()
+        })
+        .sum();
+    assert!(kept_below < leavers);
+    let e = window_errors(&gpu, &w, &scene, 1).unwrap();
+    assert_eq!(
+        (e.n1_outside, e.n1_outside_gravity),
+        (kept_below, leavers),
+        "{below:?}"
+    );
+    w.tensors.get_mut("dense3.bias").unwrap()[1] = 0.0;
 
     // Stopped before the first particle leaves: stable.
     let s = sequence_rollout(&gpu, &w, &scene, first).unwrap();
