@@ -1,7 +1,9 @@
 // Per-particle parts of the CConv training loss (spec cconv.md §9.3), one invocation per
 // particle. With d = p_i − gt_i, d² = (dx² + dy²) + dz² (torch's order), r = d² + 1e−9,
 // s = sqrt(r), q = sqrt(s) and the importance w = exp(−n_i/40), n_i = row_splits[i+1] −
-// row_splits[i] (fluid neighbours at x*, self excluded):
+// row_splits[i] (fluid neighbours at x*, self excluded), times 1 + wall_weight where the
+// particle has boundary neighbours at x* (times exactly 1 otherwise; CPU twin:
+// loss::loss_weights_cpu):
 //   `terms`: term_i = w·q   (torch: sqrt, then pow 0.5)       CPU twin: loss::step_terms_cpu
 //   `grad`:  ∂(upstream·mean term)/∂p_a = ((upstream/N)·w)·0.5/(s·q)·d_a   (r^0.75 = s·q;
 //            no gradient through n), written or added (flags bit 0) as [N, 3] rows.
@@ -12,15 +14,16 @@ struct Params {
     n: u32,
     flags: u32,     // grad: 1 adds into `out`, else overwrites
     upstream: f32,  // grad only
-    _pad: u32,
+    wall_weight: f32,
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
 @group(0) @binding(1) var<storage, read> pred: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> gt: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> row_splits: array<u32>;
+@group(0) @binding(4) var<storage, read> boundary_row_splits: array<u32>;
 // `terms`: [N]; `grad`: [N, 3].
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out: array<f32>;
 
 struct Point {
     d: vec3<f32>,
@@ -32,7 +35,9 @@ fn point(i: u32) -> Point {
     let d = pred[i].xyz - gt[i].xyz;
     let d2 = (d.x * d.x + d.y * d.y) + d.z * d.z;
     let nf = f32(row_splits[i + 1u] - row_splits[i]);
-    return Point(d, exp(-nf / 40.0), sqrt(d2 + 1e-9));
+    let at_wall = boundary_row_splits[i + 1u] > boundary_row_splits[i];
+    let w = exp(-nf / 40.0) * select(1.0, 1.0 + P.wall_weight, at_wall);
+    return Point(d, w, sqrt(d2 + 1e-9));
 }
 
 @compute @workgroup_size(64)

@@ -1,6 +1,6 @@
 //! The CConv paper's training loss (spec cconv.md §9.3): CPU twin and GPU against the
 //! torch fixture (fixtures/dlf/dlf_train_step.safetensors), GPU against twin, the twin's
-//! gradient against finite differences, and determinism.
+//! gradient against finite differences, the wall weight, and determinism.
 
 mod common;
 
@@ -12,7 +12,8 @@ use lfluids::sim::NetworkConfig;
 use lfluids::sim::integrate::{correct_cpu, integrate_cpu};
 use lfluids::sim::loss::{
     STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss, counts_from_row_splits,
-    sample_loss_cpu, step_loss_chunked_cpu, step_loss_cpu, step_loss_f64, step_loss_grad_cpu,
+    loss_weights_cpu, sample_loss_cpu, step_loss_chunked_cpu, step_loss_cpu, step_loss_f64,
+    step_loss_grad_cpu, step_terms_cpu,
 };
 use lfluids::sim::reference::rows;
 
@@ -26,6 +27,26 @@ struct Case {
     /// Fluid search row splits at step 1's and step 2's x* (self excluded).
     rs1: Vec<u32>,
     rs2: Vec<u32>,
+    /// Boundary search row splits there (empty rows: no fluid reaches the walls at the
+    /// fixture's frames).
+    brs1: Vec<u32>,
+    brs2: Vec<u32>,
+}
+
+impl Case {
+    /// Step k's (1 or 2) loss weights with the wall weight A.
+    fn weights(&self, k: usize, wall_weight: f32) -> Vec<f32> {
+        let (rs, brs) = if k == 1 {
+            (&self.rs1, &self.brs1)
+        } else {
+            (&self.rs2, &self.brs2)
+        };
+        loss_weights_cpu(
+            &counts_from_row_splits(rs),
+            &counts_from_row_splits(brs),
+            wall_weight,
+        )
+    }
 }
 
 fn case() -> &'static Case {
@@ -42,12 +63,16 @@ fn case() -> &'static Case {
         // Step 2 is fed (x1_pred, v1_pred): v1_pred = (x1_pred − x0)/dt exactly as the
         // network's correction computes it (correct_cpu with h = 0 leaves x_new = x1_pred).
         let (_, v1_pred) = correct_cpu(&x0, &x1_pred, &vec![0.0; 3 * x0.len()], dt);
+        let walls = get("box_positions");
         let search = |x: &[[f32; 3]], v: &[[f32; 3]]| {
             let (xs, _) = integrate_cpu(x, v, dt, g);
-            neighbors_cpu(&xs, &xs, r, true).row_splits
+            (
+                neighbors_cpu(&xs, &xs, r, true).row_splits,
+                neighbors_cpu(&walls, &xs, r, false).row_splits,
+            )
         };
-        let rs1 = search(&x0, &v0);
-        let rs2 = search(&x1_pred, &v1_pred);
+        let (rs1, brs1) = search(&x0, &v0);
+        let (rs2, brs2) = search(&x1_pred, &v1_pred);
         Case {
             x1_gt: get("x1_gt"),
             x2_gt: get("x2_gt"),
@@ -56,6 +81,8 @@ fn case() -> &'static Case {
             loss: rows::<f32, 1>(&st, &path, "loss").expect("loss")[0][0],
             rs1,
             rs2,
+            brs1,
+            brs2,
         }
     })
 }
@@ -64,19 +91,23 @@ fn v4(x: &[[f32; 3]]) -> Vec<[f32; 4]> {
     x.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
 }
 
-/// One step's buffers on the GPU.
+/// One step's buffers on the GPU, and the wall weight.
 struct StepBufs {
     pred: GpuBuf<[f32; 4]>,
     gt: GpuBuf<[f32; 4]>,
     rs: GpuBuf<u32>,
+    brs: GpuBuf<u32>,
+    wall_weight: f32,
 }
 
 impl StepBufs {
-    fn new(gpu: &Gpu, pred: &[[f32; 3]], gt: &[[f32; 3]], rs: &[u32]) -> Self {
+    fn new(gpu: &Gpu, pred: &[[f32; 3]], gt: &[[f32; 3]], rs: &[u32], brs: &[u32]) -> Self {
         Self {
             pred: gpu.upload("pred", &v4(pred)),
             gt: gpu.upload("gt", &v4(gt)),
             rs: gpu.upload("row_splits", rs),
+            brs: gpu.upload("boundary_row_splits", brs),
+            wall_weight: 0.0,
         }
     }
 
@@ -85,6 +116,8 @@ impl StepBufs {
             pred: &self.pred,
             gt: &self.gt,
             row_splits: &self.rs,
+            boundary_row_splits: &self.brs,
+            wall_weight: self.wall_weight,
         }
     }
 }
@@ -116,16 +149,13 @@ fn rel(a: f32, b: f32) -> f64 {
 #[test]
 fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
     let c = case();
-    let (n1, n2) = (
-        counts_from_row_splits(&c.rs1),
-        counts_from_row_splits(&c.rs2),
-    );
+    let (n1, n2) = (c.weights(1, 0.0), c.weights(2, 0.0));
     let cpu = sample_loss_cpu(&c.x1_pred, &c.x1_gt, &n1, &c.x2_pred, &c.x2_gt, &n2);
     let gpu = common::gpu();
     let n = c.x1_pred.len();
     let zeros = vec![0.0; 3 * n];
-    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1);
-    let s2 = StepBufs::new(&gpu, &c.x2_pred, &c.x2_gt, &c.rs2);
+    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
+    let s2 = StepBufs::new(&gpu, &c.x2_pred, &c.x2_gt, &c.rs2, &c.brs2);
     let (l1, _) = gpu_step(
         &gpu,
         &s1,
@@ -146,7 +176,7 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
     let (e_cpu, e_gpu) = (rel(cpu, c.loss), rel(on_gpu, c.loss));
     eprintln!(
         "loss: fixture {:e}, cpu {cpu:e} (rel {e_cpu:.2e}), gpu {on_gpu:e} (rel {e_gpu:.2e}); \
-         mean n1 {:.2}, n2 {:.2}",
+         mean weight step 1 {:.4}, step 2 {:.4}",
         c.loss,
         n1.iter().sum::<f32>() / n as f32,
         n2.iter().sum::<f32>() / n as f32
@@ -165,9 +195,9 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
 #[test]
 fn multi_level_reduction_matches_its_twin() {
     let c = case();
-    let n1 = counts_from_row_splits(&c.rs1);
+    let n1 = c.weights(1, 0.0);
     let gpu = common::gpu();
-    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1);
+    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
     let zeros = vec![0.0; 3 * c.x1_pred.len()];
     // Chunk 5: 8,000 → 1,600 → 320 → 64 → 13 → 3 → 1, six levels.
     let (l, _) = gpu_step(&gpu, &s1, 5, 1.0, &zeros, false);
@@ -183,13 +213,10 @@ fn multi_level_reduction_matches_its_twin() {
 #[test]
 fn gpu_gradient_matches_cpu_twin() {
     let c = case();
-    let (n1, n2) = (
-        counts_from_row_splits(&c.rs1),
-        counts_from_row_splits(&c.rs2),
-    );
+    let (n1, n2) = (c.weights(1, 0.0), c.weights(2, 0.0));
     let gpu = common::gpu();
     let n = c.x1_pred.len();
-    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1);
+    let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
     let twin1: Vec<f32> = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &n1, STEP_UPSTREAM)
         .into_iter()
         .flatten()
@@ -226,7 +253,7 @@ fn gpu_gradient_matches_cpu_twin() {
 #[test]
 fn gradient_matches_central_differences() {
     let c = case();
-    let n1 = counts_from_row_splits(&c.rs1);
+    let n1 = c.weights(1, 0.0);
     let grad = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &n1, 1.0);
     let mut p: Vec<[f64; 3]> = c.x1_pred.iter().map(|q| q.map(|v| v as f64)).collect();
     let n = p.len();
@@ -253,7 +280,7 @@ fn same_inputs_same_bits() {
     let c = case();
     let gpu = common::gpu();
     let zeros = vec![0.0; 3 * c.x2_pred.len()];
-    let s2 = StepBufs::new(&gpu, &c.x2_pred, &c.x2_gt, &c.rs2);
+    let s2 = StepBufs::new(&gpu, &c.x2_pred, &c.x2_gt, &c.rs2, &c.brs2);
     let (l_a, g_a) = gpu_step(&gpu, &s2, 256, STEP_UPSTREAM, &zeros, false);
     let (l_b, g_b) = gpu_step(&gpu, &s2, 256, STEP_UPSTREAM, &zeros, false);
     assert_eq!(
@@ -261,15 +288,90 @@ fn same_inputs_same_bits() {
         l_b.to_bits(),
         "loss bits differ between runs"
     );
-    let bits = |g: &[f32]| g.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
     assert!(
         bits(&g_a) == bits(&g_b),
         "gradient bits differ between runs"
     );
     // The twin is deterministic by construction; check it too.
-    let n2 = counts_from_row_splits(&c.rs2);
+    let n2 = c.weights(2, 0.0);
     assert_eq!(
         step_loss_cpu(&c.x2_pred, &c.x2_gt, &n2).to_bits(),
         step_loss_cpu(&c.x2_pred, &c.x2_gt, &n2).to_bits()
     );
+}
+
+/// The wall weight A scales exactly the terms of the particles with boundary neighbours
+/// by 1 + A, on the GPU as in the twin, and A = 0 is the paper's loss bit for bit. The
+/// fixture's fluid does not reach its walls, so the boundary lists here are synthetic:
+/// every third particle gets one boundary neighbour.
+#[test]
+fn wall_weight_scales_the_particles_at_the_walls() {
+    let c = case();
+    assert!(
+        c.brs1.iter().all(|&e| e == 0) && c.brs2.iter().all(|&e| e == 0),
+        "the fixture's fluid reaches its walls: the paper's loss tests would see A"
+    );
+    let n = c.x1_pred.len();
+    let brs: Vec<u32> = (0..=n as u32).map(|i| i.div_ceil(3)).collect();
+    let at_wall = |i: usize| brs[i + 1] > brs[i];
+    assert!(at_wall(0) && !at_wall(1) && !at_wall(2) && at_wall(3));
+    let fluid = counts_from_row_splits(&c.rs1);
+    let wall_counts = counts_from_row_splits(&brs);
+    let a = 3.0;
+    let (paper, walled) = (
+        loss_weights_cpu(&fluid, &wall_counts, 0.0),
+        loss_weights_cpu(&fluid, &wall_counts, a),
+    );
+    assert_eq!(
+        bits(&paper),
+        bits(&c.weights(1, 0.0)),
+        "A = 0 sees the walls"
+    );
+    let (tp, tw) = (
+        step_terms_cpu(&c.x1_pred, &c.x1_gt, &paper),
+        step_terms_cpu(&c.x1_pred, &c.x1_gt, &walled),
+    );
+    for i in 0..n {
+        let want = if at_wall(i) { tp[i] * (1.0 + a) } else { tp[i] };
+        assert!(rel(tw[i], want) <= 1e-6, "term {i}: {} vs {want}", tw[i]);
+    }
+
+    let gpu = common::gpu();
+    let zeros = vec![0.0; 3 * n];
+    let mut bufs = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &brs);
+    let (l0, g0) = gpu_step(&gpu, &bufs, 256, STEP_UPSTREAM, &zeros, false);
+    let plain = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
+    let (lp, gp) = gpu_step(&gpu, &plain, 256, STEP_UPSTREAM, &zeros, false);
+    assert_eq!(
+        l0.to_bits(),
+        lp.to_bits(),
+        "A = 0: the walls changed the loss"
+    );
+    assert_eq!(
+        bits(&g0),
+        bits(&gp),
+        "A = 0: the walls changed the gradient"
+    );
+
+    bufs.wall_weight = a;
+    let (l, g) = gpu_step(&gpu, &bufs, 256, STEP_UPSTREAM, &zeros, false);
+    let twin = step_loss_cpu(&c.x1_pred, &c.x1_gt, &walled);
+    eprintln!("A = {a}: gpu {l:e}, twin {twin:e}; A = 0: {l0:e}");
+    assert!(rel(l, twin) <= 1e-6, "gpu {l:e} vs twin {twin:e}");
+    assert!(rel(l, l0) > 0.1, "A = {a} left the loss at {l:e}");
+    let want: Vec<f32> = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &walled, STEP_UPSTREAM)
+        .into_iter()
+        .flatten()
+        .collect();
+    let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    for (i, (g, w)) in g.iter().zip(&want).enumerate() {
+        assert!(
+            (g - w).abs() <= 4e-6 * w.abs() + 1e-6 * scale,
+            "gradient entry {i}: gpu {g:e} vs twin {w:e}"
+        );
+    }
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
 }

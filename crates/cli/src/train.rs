@@ -82,6 +82,12 @@ pub struct TrainArgs {
     /// in the checkpoint. Default 0 (the paper: clean ground-truth inputs).
     #[arg(long)]
     pushforward: Option<u32>,
+    /// The loss's wall weight A (beyond the paper): a particle with boundary neighbours
+    /// at x* weighs 1 + A times its importance exp(−n/40), so the particles a step throws
+    /// at a wall count more than their share; kept in the checkpoint. Default 0 (the
+    /// paper's loss).
+    #[arg(long)]
+    wall_weight: Option<f32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
@@ -242,6 +248,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             "--pushforward: {k} steps; at most {MAX_PUSHFORWARD}"
         ));
     }
+    if let Some(w) = a.wall_weight
+        && !(w.is_finite() && w >= 0.0)
+    {
+        return Err(format!("--wall-weight: {w} is not a finite A ≥ 0"));
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -308,6 +319,16 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             trainer.pushforward
         );
         trainer.pushforward = k;
+    }
+    if let Some(w) = a.wall_weight
+        && w != trainer.wall_weight
+    {
+        eprintln!(
+            "wall weight: particles at the walls weigh {} in the loss (was {})",
+            1.0 + w,
+            1.0 + trainer.wall_weight
+        );
+        trainer.wall_weight = w;
     }
     let windows: usize = train.iter().map(|s| s.windows()).sum();
     eprintln!(

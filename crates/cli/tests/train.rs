@@ -340,6 +340,17 @@ fn pushforward_training_resumes_exactly() {
     );
 }
 
+/// The loss's wall weight.
+#[test]
+fn wall_weighted_training_resumes_exactly() {
+    option_resumes_exactly(
+        "wall",
+        &["--wall-weight", "4"],
+        &["--wall-weight=-1"],
+        "--wall-weight",
+    );
+}
+
 #[test]
 fn bad_datasets_are_named() {
     let dir = scratch("bad");

@@ -1,8 +1,13 @@
 //! The CConv paper's training loss (spec cconv.md §9.3) on the GPU, with CPU twins.
 //!
-//! Per step, `ℓ = mean_i[exp(−n_i/40) · sqrt(‖p_i − gt_i‖² + 1e−9)^0.5]`, n_i the fluid
-//! neighbours of particle i at that step's x* (self excluded, f32, no gradient through
-//! n); per sample `L = 128 · (0.5·ℓ1 + 0.5·ℓ2)` (a batch divides by its size later).
+//! Per step, `ℓ = mean_i[w_i · sqrt(‖p_i − gt_i‖² + 1e−9)^0.5]` with the importance
+//! `w_i = exp(−n_i/40)`, n_i the fluid neighbours of particle i at that step's x* (self
+//! excluded, f32, no gradient through n); per sample `L = 128 · (0.5·ℓ1 + 0.5·ℓ2)` (a
+//! batch divides by its size later).
+//!
+//! An option beyond the paper, the wall weight A: a particle with boundary neighbours at
+//! x* weighs `w_i·(1 + A)`, so the few particles a rollout throws at a wall count more
+//! than their share. A = 0 (the paper's loss) multiplies by exactly 1: the same bits.
 //!
 //! Float order (CPU twins and shaders alike, all f32): `d = p − gt`,
 //! `d² = (dx² + dy²) + dz²`, `s = sqrt(d² + 1e−9)`, term `= exp(−n/40) · sqrt(s)` (torch
@@ -15,7 +20,8 @@
 //! GPU stages: `shaders/loss_point.wgsl` (`terms`: per-particle terms; `grad`: ∂(u·ℓ)/∂p
 //! for an upstream scalar u, into a caller's `[N, 3]` buffer) and `shaders/loss_reduce.wgsl`
 //! (one level of the chunked sum per dispatch). n comes from a neighbour
-//! search's `row_splits` (`n_i = rs[i+1] − rs[i]`).
+//! search's `row_splits` (`n_i = rs[i+1] − rs[i]`), the boundary neighbours likewise from
+//! the boundary search's.
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
@@ -37,6 +43,18 @@ pub fn importance(n: f32) -> f32 {
     (-n / 40.0).exp()
 }
 
+/// The per-particle weights `w_i` from the fluid and boundary neighbour counts at x* and
+/// the wall weight A: `exp(−n/40)`, times `1 + A` where the particle has boundary
+/// neighbours (`loss_point.wgsl`'s `point`).
+pub fn loss_weights_cpu(fluid: &[f32], boundary: &[f32], wall_weight: f32) -> Vec<f32> {
+    assert_eq!(fluid.len(), boundary.len());
+    fluid
+        .iter()
+        .zip(boundary)
+        .map(|(&n, &nb)| importance(n) * if nb > 0.0 { 1.0 + wall_weight } else { 1.0 })
+        .collect()
+}
+
 /// Neighbour counts from a CSR's `row_splits` (length N + 1), as f32.
 pub fn counts_from_row_splits(row_splits: &[u32]) -> Vec<f32> {
     row_splits
@@ -50,16 +68,17 @@ fn diff(p: &[f32; 3], g: &[f32; 3]) -> ([f32; 3], f32) {
     (d, (d[0] * d[0] + d[1] * d[1]) + d[2] * d[2])
 }
 
-/// CPU twin of `loss_point.wgsl`'s `terms`: the per-particle terms `exp(−n/40)·sqrt(sqrt(d² + ε))`.
-pub fn step_terms_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> Vec<f32> {
+/// CPU twin of `loss_point.wgsl`'s `terms`: the per-particle terms `w·sqrt(sqrt(d² + ε))`,
+/// `w` from [`loss_weights_cpu`].
+pub fn step_terms_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], w: &[f32]) -> Vec<f32> {
     assert_eq!(pred.len(), gt.len());
-    assert_eq!(pred.len(), n.len());
+    assert_eq!(pred.len(), w.len());
     pred.iter()
         .zip(gt)
-        .zip(n)
-        .map(|((p, g), &n)| {
+        .zip(w)
+        .map(|((p, g), &w)| {
             let (_, d2) = diff(p, g);
-            importance(n) * (d2 + EPS).sqrt().sqrt()
+            w * (d2 + EPS).sqrt().sqrt()
         })
         .collect()
 }
@@ -83,36 +102,37 @@ pub fn chunked_sum_cpu(values: &[f32], chunk: usize) -> f32 {
 
 /// One step's loss ℓ with an explicit reduction chunk (the GPU's, for tests forcing
 /// several levels).
-pub fn step_loss_chunked_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32], chunk: usize) -> f32 {
+pub fn step_loss_chunked_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], w: &[f32], chunk: usize) -> f32 {
     assert!(!pred.is_empty(), "the mean of no particles");
-    chunked_sum_cpu(&step_terms_cpu(pred, gt, n), chunk) / pred.len() as f32
+    chunked_sum_cpu(&step_terms_cpu(pred, gt, w), chunk) / pred.len() as f32
 }
 
-/// CPU twin of [`StepLoss::record_forward`]: one step's loss ℓ.
-pub fn step_loss_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], n: &[f32]) -> f32 {
-    step_loss_chunked_cpu(pred, gt, n, LOSS_CHUNK)
+/// CPU twin of [`StepLoss::record_forward`]: one step's loss ℓ, `w` from
+/// [`loss_weights_cpu`].
+pub fn step_loss_cpu(pred: &[[f32; 3]], gt: &[[f32; 3]], w: &[f32]) -> f32 {
+    step_loss_chunked_cpu(pred, gt, w, LOSS_CHUNK)
 }
 
 /// CPU twin of `loss_point.wgsl`'s `grad`: `∂(upstream·ℓ)/∂pred` as `[N, 3]` rows (no gradient
-/// through n). With r = d² + ε, s = sqrt(r), q = sqrt(s):
+/// through the weights). With r = d² + ε, s = sqrt(r), q = sqrt(s):
 /// `((upstream / N)·w)·0.5 / (s·q) · d_a`, since `∂ r^¼/∂p_a = ½·d_a / r^¾`.
 pub fn step_loss_grad_cpu(
     pred: &[[f32; 3]],
     gt: &[[f32; 3]],
-    n: &[f32],
+    w: &[f32],
     upstream: f32,
 ) -> Vec<[f32; 3]> {
     assert_eq!(pred.len(), gt.len());
-    assert_eq!(pred.len(), n.len());
+    assert_eq!(pred.len(), w.len());
     let count = pred.len() as f32;
     pred.iter()
         .zip(gt)
-        .zip(n)
-        .map(|((p, g), &n)| {
+        .zip(w)
+        .map(|((p, g), &w)| {
             let (d, d2) = diff(p, g);
             let s = (d2 + EPS).sqrt();
             let q = s.sqrt();
-            let coef = ((upstream / count) * importance(n)) * 0.5 / (s * q);
+            let coef = ((upstream / count) * w) * 0.5 / (s * q);
             d.map(|da| coef * da)
         })
         .collect()
@@ -123,30 +143,31 @@ pub fn combine_sample_loss(l1: f32, l2: f32) -> f32 {
     LOSS_SCALE * (STEP_WEIGHT * l1 + STEP_WEIGHT * l2)
 }
 
-/// One sample's loss from both steps' predictions, ground truth and neighbour counts.
+/// One sample's loss from both steps' predictions, ground truth and weights.
 pub fn sample_loss_cpu(
     x1_pred: &[[f32; 3]],
     x1_gt: &[[f32; 3]],
-    n1: &[f32],
+    w1: &[f32],
     x2_pred: &[[f32; 3]],
     x2_gt: &[[f32; 3]],
-    n2: &[f32],
+    w2: &[f32],
 ) -> f32 {
     combine_sample_loss(
-        step_loss_cpu(x1_pred, x1_gt, n1),
-        step_loss_cpu(x2_pred, x2_gt, n2),
+        step_loss_cpu(x1_pred, x1_gt, w1),
+        step_loss_cpu(x2_pred, x2_gt, w2),
     )
 }
 
-/// ℓ evaluated in f64 throughout (a reference for finite-difference checks).
-pub fn step_loss_f64(pred: &[[f64; 3]], gt: &[[f32; 3]], n: &[f32]) -> f64 {
+/// ℓ evaluated in f64 throughout, with the weights `w` as given (a reference for
+/// finite-difference checks).
+pub fn step_loss_f64(pred: &[[f64; 3]], gt: &[[f32; 3]], w: &[f32]) -> f64 {
     let total: f64 = pred
         .iter()
         .zip(gt)
-        .zip(n)
-        .map(|((p, g), &n)| {
+        .zip(w)
+        .map(|((p, g), &w)| {
             let d2: f64 = (0..3).map(|a| (p[a] - g[a] as f64).powi(2)).sum();
-            (-(n as f64) / 40.0).exp() * (d2 + 1e-9).sqrt().sqrt()
+            w as f64 * (d2 + 1e-9).sqrt().sqrt()
         })
         .sum();
     total / pred.len() as f64
@@ -163,20 +184,23 @@ struct ReduceParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
-/// `loss_point.wgsl`'s parameters (`terms` reads only `n`).
+/// `loss_point.wgsl`'s parameters (`terms` reads `n` and `wall_weight`).
 struct PointParams {
     n: u32,
     flags: u32,
     upstream: f32,
-    _pad: u32,
+    wall_weight: f32,
 }
 
 /// What the loss reads: predicted and ground-truth positions (`[N]` vec4, w ignored, as
-/// the simulator's state buffers) and the fluid search's `row_splits` (≥ N + 1 entries).
+/// the simulator's state buffers), the fluid and the boundary search's `row_splits` at
+/// x* (≥ N + 1 entries each) and the wall weight A (0: the paper's loss).
 pub struct StepLossInputs<'a> {
     pub pred: &'a GpuBuf<[f32; 4]>,
     pub gt: &'a GpuBuf<[f32; 4]>,
     pub row_splits: &'a GpuBuf<u32>,
+    pub boundary_row_splits: &'a GpuBuf<u32>,
+    pub wall_weight: f32,
 }
 
 /// One step's loss ℓ and its gradient for N particles. Results: [`StepLoss::loss`]
@@ -242,6 +266,15 @@ impl StepLoss {
             inp.row_splits.len > self.n,
             "row_splits needs N + 1 entries"
         );
+        assert!(
+            inp.boundary_row_splits.len > self.n,
+            "boundary_row_splits needs N + 1 entries"
+        );
+        assert!(
+            inp.wall_weight.is_finite() && inp.wall_weight >= 0.0,
+            "wall weight {} is not a finite A ≥ 0",
+            inp.wall_weight
+        );
     }
 
     /// Records the terms and the reduction to ℓ in [`StepLoss::loss`]. Uniforms are
@@ -260,6 +293,7 @@ impl StepLoss {
             gpu,
             PointParams {
                 n,
+                wall_weight: inp.wall_weight,
                 ..PointParams::zeroed()
             },
         );
@@ -270,6 +304,7 @@ impl StepLoss {
                 inp.pred.binding(),
                 inp.gt.binding(),
                 inp.row_splits.binding(),
+                inp.boundary_row_splits.binding(),
                 self.terms.binding(),
             ],
         );
@@ -323,7 +358,7 @@ impl StepLoss {
                 n,
                 flags: accumulate as u32,
                 upstream,
-                _pad: 0,
+                wall_weight: inp.wall_weight,
             },
         );
         let b = self.grad_slot.bind(
@@ -333,6 +368,7 @@ impl StepLoss {
                 inp.pred.binding(),
                 inp.gt.binding(),
                 inp.row_splits.binding(),
+                inp.boundary_row_splits.binding(),
                 grad.binding(),
             ],
         );

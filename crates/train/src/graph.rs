@@ -249,6 +249,8 @@ pub struct TrainGraph<'g> {
     bufs: Option<GradBufs>,
     laps: Option<Laps>,
     profile: Vec<(String, f64)>,
+    /// The loss's wall weight A (`lf_sim::loss`; 0, the paper's loss, by default).
+    pub wall_weight: f32,
 }
 
 impl<'g> TrainGraph<'g> {
@@ -290,6 +292,7 @@ impl<'g> TrainGraph<'g> {
             bufs: None,
             laps: None,
             profile: Vec::new(),
+            wall_weight: 0.0,
             config,
         }
     }
@@ -455,6 +458,8 @@ impl<'g> TrainGraph<'g> {
                 pred: &self.steps[k].x,
                 gt: &bufs.gt[k],
                 row_splits: self.steps[k].ff.row_splits(),
+                boundary_row_splits: self.steps[k].bf.row_splits(),
+                wall_weight: self.wall_weight,
             };
             bufs.loss[k].record_forward(gpu, &mut enc, &inp);
             bufs.loss[k].record_backward(gpu, &mut enc, &inp, upstream, &bufs.g[k], false);

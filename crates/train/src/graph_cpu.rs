@@ -10,7 +10,8 @@ pub use lf_sim::cpu::{
     ConvOrder, StepTrace, forward_step_cpu, forward_step_frozen_cpu, forward_step_ordered_cpu,
 };
 use lf_sim::loss::{
-    STEP_UPSTREAM, combine_sample_loss, counts_from_row_splits, step_loss_cpu, step_loss_grad_cpu,
+    STEP_UPSTREAM, combine_sample_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
+    step_loss_grad_cpu,
 };
 use lf_sim::{NetworkConfig, Weights, conv_options};
 
@@ -166,34 +167,47 @@ pub fn sample_traces_ordered_cpu(
     [t1, t2]
 }
 
-/// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` of two traces, n from each step's lists.
-pub fn traces_loss_cpu(s: &Sample, t: &[StepTrace; 2]) -> f32 {
-    let l =
-        |t: &StepTrace, gt| step_loss_cpu(&t.x_new, gt, &counts_from_row_splits(&t.ff.row_splits));
+/// A step's loss weights from its trace's fluid and boundary lists at x*.
+fn step_weights(t: &StepTrace, wall_weight: f32) -> Vec<f32> {
+    loss_weights_cpu(
+        &counts_from_row_splits(&t.ff.row_splits),
+        &counts_from_row_splits(&t.bf.row_splits),
+        wall_weight,
+    )
+}
+
+/// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` of two traces, the weights from each step's lists.
+pub fn traces_loss_cpu(s: &Sample, t: &[StepTrace; 2], wall_weight: f32) -> f32 {
+    let l = |t: &StepTrace, gt| step_loss_cpu(&t.x_new, gt, &step_weights(t, wall_weight));
     combine_sample_loss(l(&t[0], &s.x1_gt), l(&t[1], &s.x2_gt))
 }
 
 /// The sample's loss and gradients on the CPU: the whole graph's twin, its forward in
-/// the columns order.
-pub fn sample_grads_cpu(w: &Weights, s: &Sample) -> SampleGrads {
-    grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None))
+/// the columns order; `wall_weight` is the loss's A (0: the paper's).
+pub fn sample_grads_cpu(w: &Weights, s: &Sample, wall_weight: f32) -> SampleGrads {
+    grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None), wall_weight)
 }
 
 /// The loss and gradients of the sample whose two forward steps are `traces` (the
 /// backward half of [`sample_grads_cpu`]).
-pub fn grads_from_traces_cpu(w: &Weights, s: &Sample, traces: &[StepTrace; 2]) -> SampleGrads {
+pub fn grads_from_traces_cpu(
+    w: &Weights,
+    s: &Sample,
+    traces: &[StepTrace; 2],
+    wall_weight: f32,
+) -> SampleGrads {
     let cfg = &w.config;
     let (bp, bn) = (&s.box_positions, &s.box_normals);
     let [t1, t2] = traces;
-    let n1 = counts_from_row_splits(&t1.ff.row_splits);
-    let n2 = counts_from_row_splits(&t2.ff.row_splits);
+    let w1 = step_weights(t1, wall_weight);
+    let w2 = step_weights(t2, wall_weight);
     let loss = combine_sample_loss(
-        step_loss_cpu(&t1.x_new, &s.x1_gt, &n1),
-        step_loss_cpu(&t2.x_new, &s.x2_gt, &n2),
+        step_loss_cpu(&t1.x_new, &s.x1_gt, &w1),
+        step_loss_cpu(&t2.x_new, &s.x2_gt, &w2),
     );
     let flat = |v: Vec<[f32; 3]>| -> Vec<f32> { v.into_iter().flatten().collect() };
-    let g1 = flat(step_loss_grad_cpu(&t1.x_new, &s.x1_gt, &n1, STEP_UPSTREAM));
-    let g2 = flat(step_loss_grad_cpu(&t2.x_new, &s.x2_gt, &n2, STEP_UPSTREAM));
+    let g1 = flat(step_loss_grad_cpu(&t1.x_new, &s.x1_gt, &w1, STEP_UPSTREAM));
+    let g2 = flat(step_loss_grad_cpu(&t2.x_new, &s.x2_gt, &w2, STEP_UPSTREAM));
     let mut grads = BTreeMap::new();
     let dh3_2: Vec<f32> = g2.iter().map(|g| g * (1.0 / 128.0)).collect();
     let df0 = backward_step_cpu(w, bp, bn, t2, &dh3_2, &mut grads, true);

@@ -7,7 +7,8 @@
 //! generator state, batch size, seed, the schedule's length (see
 //! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k), and the
 //! training noise's two deviations and the impact share as f64 bits, then the
-//! pushforward steps (each absent in older checkpoints: none, 0, 0)) and
+//! pushforward steps, then the loss's wall weight as f64 bits (each absent in older
+//! checkpoints: none, 0, 0, 0)) and
 //! metadata `lfluids.config` (the network; the one metadata entry, so the bytes do not
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
@@ -89,6 +90,9 @@ pub struct Trainer<'g> {
     /// answer to the states rollouts drift into, not only to clean ground truth. 0 (the
     /// paper) by default. See [`Trainer::window_sample`].
     pub pushforward: u32,
+    /// The loss's wall weight A (`lf_sim::loss`): particles with boundary neighbours at
+    /// x* weigh `1 + A` times the paper's importance. 0 (the paper's loss) by default.
+    pub wall_weight: f32,
     rng: SplitMix64,
     /// The windows' cumulative impact, for the scene set it was computed on.
     impact_cdf: Option<(Vec<String>, Vec<f64>)>,
@@ -172,6 +176,7 @@ impl<'g> Trainer<'g> {
             noise: TrainingNoise::default(),
             impact_share: 0.0,
             pushforward: 0,
+            wall_weight: 0.0,
             rng,
             impact_cdf: None,
         }
@@ -255,6 +260,7 @@ impl<'g> Trainer<'g> {
             ));
         }
         let weight = 1.0 / self.batch as f32;
+        self.graph.wall_weight = self.wall_weight;
         let mut loss = 0.0f32;
         for b in 0..self.batch {
             let mut pick = self.draw(scenes, total);
@@ -319,7 +325,7 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 10] = [
+        let state: [u64; 11] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -330,6 +336,7 @@ impl<'g> Trainer<'g> {
             (self.noise.velocity as f64).to_bits(),
             (self.impact_share as f64).to_bits(),
             self.pushforward as u64,
+            (self.wall_weight as f64).to_bits(),
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -372,7 +379,8 @@ impl<'g> Trainer<'g> {
         let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8 or 9 entries).
+        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9 or 10
+        // entries).
         let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
             let t = st.tensor(name).map_err(|_| {
                 format!(
@@ -402,7 +410,7 @@ impl<'g> Trainer<'g> {
         let s: Vec<u64> = bytemuck::pod_collect_to_vec(tensor(
             STATE,
             safetensors::Dtype::U64,
-            &[10, 9, 8, 6, 5],
+            &[11, 10, 9, 8, 6, 5],
         )?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
@@ -440,6 +448,14 @@ impl<'g> Trainer<'g> {
                 ));
             }
         };
+        t.wall_weight = sigma(10);
+        if !(t.wall_weight.is_finite() && t.wall_weight >= 0.0) {
+            return Err(format!(
+                "{}: tensor `{STATE}`: wall weight {} is not a finite A ≥ 0",
+                path.display(),
+                t.wall_weight
+            ));
+        }
         Ok(t)
     }
 }

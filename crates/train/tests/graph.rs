@@ -115,9 +115,23 @@ fn twin_gradient_matches_finite_differences() {
         }
     }
     let s = sample(5, 3);
-    let base = sample_grads_cpu(&w, &s);
+    // With the loss's wall weight on (A = 2): the sample's particles near the floor and
+    // walls weigh 3, the rest 1, so the weighted and the plain terms are both checked.
+    let wall_weight = 2.0;
+    let base = sample_grads_cpu(&w, &s, wall_weight);
     let frozen = sample_traces_cpu(&w, &s, None);
-    assert_eq!(traces_loss_cpu(&s, &frozen), base.loss);
+    assert_eq!(traces_loss_cpu(&s, &frozen, wall_weight), base.loss);
+    let at_walls = |t: &lf_train::graph_cpu::StepTrace| {
+        t.bf.row_splits.windows(2).filter(|r| r[1] > r[0]).count()
+    };
+    for t in &frozen {
+        let k = at_walls(t);
+        assert!(
+            k > 0 && k < t.x_new.len(),
+            "{k} of {} at the walls",
+            t.x_new.len()
+        );
+    }
     let mut rng = SplitMix64::new(17);
     let mut worst = 0.0f64;
     for ((name, _), g) in cfg.parameter_shapes().iter().zip(&base.grads) {
@@ -127,7 +141,7 @@ fn twin_gradient_matches_finite_differences() {
             let mut wp: Weights = w.clone();
             let t = wp.tensors.get_mut(name).unwrap();
             t.iter_mut().zip(&d).for_each(|(p, di)| *p += eps * di);
-            traces_loss_cpu(&s, &sample_traces_cpu(&wp, &s, Some(&frozen))) as f64
+            traces_loss_cpu(&s, &sample_traces_cpu(&wp, &s, Some(&frozen)), wall_weight) as f64
         };
         let central = |eps: f32| (loss_at(eps) - loss_at(-eps)) / (2.0 * eps as f64);
         // f32 positions (x* + Δx rounded to ~3e-8 m) put a noise floor of a few 1e-3
@@ -173,7 +187,7 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
             *h = g;
         }
     }
-    let twin = grads_from_traces_cpu(&w, &s, &traces);
+    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
     let grads = graph.read_grads();
     let (x1, x2) = graph.predictions();
     let flat = |v: &[[f32; 3]]| -> Vec<f32> { v.iter().flatten().copied().collect() };
@@ -198,6 +212,34 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
         worst = worst.max(e);
     }
     assert!(worst <= 1e-4, "worst {worst:.3e}");
+
+    // The loss's wall weight reaches the GPU graph as the twin's (the activations do not
+    // depend on it), and changes the loss (this sample has particles at the walls).
+    let mut walled = TrainGraph::new(&gpu, &w);
+    walled.wall_weight = 2.0;
+    let wl = walled.accumulate(&boundary, &s, 1.0, true).unwrap();
+    let wtwin = grads_from_traces_cpu(&w, &s, &traces, 2.0);
+    let wlerr = ((wl.loss - wtwin.loss) / wtwin.loss).abs();
+    eprintln!(
+        "wall weight 2: loss GPU {} twin {} (rel {wlerr:.2e})",
+        wl.loss, wtwin.loss
+    );
+    assert!(wlerr <= 1e-5);
+    assert!(
+        wl.loss > 1.05 * loss.loss,
+        "{} against {}",
+        wl.loss,
+        loss.loss
+    );
+    for ((name, _), (g, t)) in w
+        .config
+        .parameter_shapes()
+        .iter()
+        .zip(walled.read_grads().iter().zip(&wtwin.grads))
+    {
+        let e = rel_l2(g, t);
+        assert!(e <= 1e-4, "wall weight 2: {name}: {e:.3e}");
+    }
 
     // Same inputs, same bits; a batch of two at weight ½ each is the mean of the two.
     let again = TrainGraph::new(&gpu, &w);
