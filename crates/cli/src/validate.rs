@@ -869,6 +869,11 @@ fn centre_of_mass(x: &[Vec3]) -> DVec3 {
     x.iter().map(|p| p.as_dvec3()).sum::<DVec3>() / x.len().max(1) as f64
 }
 
+/// The largest particle speed, m/s.
+fn max_speed(v: &[Vec3]) -> f32 {
+    v.iter().map(|v| v.length()).fold(0.0, f32::max)
+}
+
 fn kinetic_energy(mass: f64, v: &[Vec3]) -> f64 {
     0.5 * mass * v.iter().map(|v| v.as_dvec3().length_squared()).sum::<f64>()
 }
@@ -984,7 +989,7 @@ fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
     let mut its = Iterations::default();
     println!(
         "frame     t   com_y ours  com_y peer  |Δcom| m   KE ours J  KE peer J  ΔKE/KE_max  \
-         ρ̄ ours   ρ̄ peer   Δρ̄/ρ0   nearest m"
+         ρ̄ ours   ρ̄ peer   Δρ̄/ρ0   nearest m  v_max ours  v_max peer"
     );
     #[derive(Default)]
     struct Worst {
@@ -993,6 +998,9 @@ fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         rho: f64,
         nearest_sum: f64,
         nearest_max: f64,
+        /// The fastest particle's speed and its frame, ours and the peer's.
+        speed: (f32, usize),
+        peer_speed: (f32, usize),
     }
     let mut w = Worst::default();
     let ke_max = peer
@@ -1024,10 +1032,17 @@ fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         w.rho = w.rho.max(drho.abs());
         w.nearest_sum += nearest;
         w.nearest_max = w.nearest_max.max(nearest);
+        let (so, sp) = (max_speed(&vo), max_speed(vp));
+        if so > w.speed.0 {
+            w.speed = (so, k);
+        }
+        if sp > w.peer_speed.0 {
+            w.peer_speed = (sp, k);
+        }
         if k % every == 0 || k == frames {
             println!(
                 "{k:>5}  {:4.2}  {:10.4}  {:10.4}  {dcom:9.2e}  {ko:10.3}  {kp:9.3}  {:+9.2}%  \
-                 {ro:7.1}  {rp:7.1}  {:+6.2}%  {nearest:9.2e}",
+                 {ro:7.1}  {rp:7.1}  {:+6.2}%  {nearest:9.2e}  {so:10.2}  {sp:10.2}",
                 k as f64 / FPS,
                 co.y,
                 cp.y,
@@ -1039,13 +1054,18 @@ fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
     println!("ours: {} in {wall:.1} s", its.summary());
     println!(
         "over {} frames: max |Δcom| {:.3} m, max |ΔKE| {:.1}% of the peak KE ({ke_max:.2} J), \
-         max |Δρ̄| {:.2}% of ρ0, mean nearest-particle distance {:.4} m (max {:.4} m)",
+         max |Δρ̄| {:.2}% of ρ0, mean nearest-particle distance {:.4} m (max {:.4} m); \
+         fastest particle ours {:.2} m/s (frame {}), peer {:.2} m/s (frame {})",
         frames + 1,
         w.com,
         100.0 * w.ke,
         100.0 * w.rho,
         w.nearest_sum / (frames + 1) as f64,
-        w.nearest_max
+        w.nearest_max,
+        w.speed.0,
+        w.speed.1,
+        w.peer_speed.0,
+        w.peer_speed.1
     );
     println!(
         "wall s per simulated s: ours {:.1}, SPlisHSPlasH {:.1} (this run)",
