@@ -149,8 +149,8 @@ fn rel(a: f32, b: f32) -> f64 {
 #[test]
 fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
     let c = case();
-    let (n1, n2) = (c.weights(1, 0.0), c.weights(2, 0.0));
-    let cpu = sample_loss_cpu(&c.x1_pred, &c.x1_gt, &n1, &c.x2_pred, &c.x2_gt, &n2);
+    let (w1, w2) = (c.weights(1, 0.0), c.weights(2, 0.0));
+    let cpu = sample_loss_cpu(&c.x1_pred, &c.x1_gt, &w1, &c.x2_pred, &c.x2_gt, &w2);
     let gpu = common::gpu();
     let n = c.x1_pred.len();
     let zeros = vec![0.0; 3 * n];
@@ -178,15 +178,15 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
         "loss: fixture {:e}, cpu {cpu:e} (rel {e_cpu:.2e}), gpu {on_gpu:e} (rel {e_gpu:.2e}); \
          mean weight step 1 {:.4}, step 2 {:.4}",
         c.loss,
-        n1.iter().sum::<f32>() / n as f32,
-        n2.iter().sum::<f32>() / n as f32
+        w1.iter().sum::<f32>() / n as f32,
+        w2.iter().sum::<f32>() / n as f32
     );
     assert!(e_cpu <= 1e-5, "cpu loss {cpu:e} vs fixture {:e}", c.loss);
     assert!(e_gpu <= 1e-5, "gpu loss {on_gpu:e} vs fixture {:e}", c.loss);
     // Same summation order: only exp/sqrt/÷ rounding may differ between the two.
     for (g, t) in [
-        (l1, step_loss_cpu(&c.x1_pred, &c.x1_gt, &n1)),
-        (l2, step_loss_cpu(&c.x2_pred, &c.x2_gt, &n2)),
+        (l1, step_loss_cpu(&c.x1_pred, &c.x1_gt, &w1)),
+        (l2, step_loss_cpu(&c.x2_pred, &c.x2_gt, &w2)),
     ] {
         assert!(rel(g, t) <= 1e-6, "gpu step loss {g:e} vs twin {t:e}");
     }
@@ -195,15 +195,15 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
 #[test]
 fn multi_level_reduction_matches_its_twin() {
     let c = case();
-    let n1 = c.weights(1, 0.0);
+    let w1 = c.weights(1, 0.0);
     let gpu = common::gpu();
     let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
     let zeros = vec![0.0; 3 * c.x1_pred.len()];
     // Chunk 5: 8,000 → 1,600 → 320 → 64 → 13 → 3 → 1, six levels.
     let (l, _) = gpu_step(&gpu, &s1, 5, 1.0, &zeros, false);
-    let twin = step_loss_chunked_cpu(&c.x1_pred, &c.x1_gt, &n1, 5);
+    let twin = step_loss_chunked_cpu(&c.x1_pred, &c.x1_gt, &w1, 5);
     assert!(rel(l, twin) <= 1e-6, "chunk 5: gpu {l:e} vs twin {twin:e}");
-    let default = step_loss_cpu(&c.x1_pred, &c.x1_gt, &n1);
+    let default = step_loss_cpu(&c.x1_pred, &c.x1_gt, &w1);
     assert!(
         rel(twin, default) <= 1e-5,
         "chunk 5 {twin:e} vs 256 {default:e}"
@@ -213,18 +213,18 @@ fn multi_level_reduction_matches_its_twin() {
 #[test]
 fn gpu_gradient_matches_cpu_twin() {
     let c = case();
-    let (n1, n2) = (c.weights(1, 0.0), c.weights(2, 0.0));
+    let (w1, w2) = (c.weights(1, 0.0), c.weights(2, 0.0));
     let gpu = common::gpu();
     let n = c.x1_pred.len();
     let s1 = StepBufs::new(&gpu, &c.x1_pred, &c.x1_gt, &c.rs1, &c.brs1);
-    let twin1: Vec<f32> = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &n1, STEP_UPSTREAM)
+    let twin1: Vec<f32> = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &w1, STEP_UPSTREAM)
         .into_iter()
         .flatten()
         .collect();
     // Written over junk, and added onto another gradient (step 2's, standing in for
     // the chain's other contributions).
     let junk = vec![f32::NAN; 3 * n];
-    let other: Vec<f32> = step_loss_grad_cpu(&c.x2_pred, &c.x2_gt, &n2, STEP_UPSTREAM)
+    let other: Vec<f32> = step_loss_grad_cpu(&c.x2_pred, &c.x2_gt, &w2, STEP_UPSTREAM)
         .into_iter()
         .flatten()
         .collect();
@@ -253,17 +253,17 @@ fn gpu_gradient_matches_cpu_twin() {
 #[test]
 fn gradient_matches_central_differences() {
     let c = case();
-    let n1 = c.weights(1, 0.0);
-    let grad = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &n1, 1.0);
+    let w1 = c.weights(1, 0.0);
+    let grad = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &w1, 1.0);
     let mut p: Vec<[f64; 3]> = c.x1_pred.iter().map(|q| q.map(|v| v as f64)).collect();
     let n = p.len();
     let h = 1e-7;
     for (i, a) in [(0, 0), (1, 1), (n / 3, 2), (n / 2, 0), (n - 1, 1)] {
         let x = p[i][a];
         p[i][a] = x + h;
-        let up = step_loss_f64(&p, &c.x1_gt, &n1);
+        let up = step_loss_f64(&p, &c.x1_gt, &w1);
         p[i][a] = x - h;
-        let down = step_loss_f64(&p, &c.x1_gt, &n1);
+        let down = step_loss_f64(&p, &c.x1_gt, &w1);
         p[i][a] = x;
         let fd = (up - down) / (2.0 * h);
         let g = grad[i][a] as f64;
@@ -293,10 +293,10 @@ fn same_inputs_same_bits() {
         "gradient bits differ between runs"
     );
     // The twin is deterministic by construction; check it too.
-    let n2 = c.weights(2, 0.0);
+    let w2 = c.weights(2, 0.0);
     assert_eq!(
-        step_loss_cpu(&c.x2_pred, &c.x2_gt, &n2).to_bits(),
-        step_loss_cpu(&c.x2_pred, &c.x2_gt, &n2).to_bits()
+        step_loss_cpu(&c.x2_pred, &c.x2_gt, &w2).to_bits(),
+        step_loss_cpu(&c.x2_pred, &c.x2_gt, &w2).to_bits()
     );
 }
 

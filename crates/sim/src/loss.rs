@@ -10,7 +10,7 @@
 //! than their share. A = 0 (the paper's loss) multiplies by exactly 1: the same bits.
 //!
 //! Float order (CPU twins and shaders alike, all f32): `d = p − gt`,
-//! `d² = (dx² + dy²) + dz²`, `s = sqrt(d² + 1e−9)`, term `= exp(−n/40) · sqrt(s)` (torch
+//! `d² = (dx² + dy²) + dz²`, `s = sqrt(d² + 1e−9)`, term `= w · sqrt(s)` (torch
 //! takes sqrt, then pow 0.5). The mean sums the terms in f32 in fixed chunks of
 //! [`LOSS_CHUNK`], each chunk sequentially in ascending i, then the chunk sums the same
 //! way, level by level until one is left, and divides that by N. Torch's own mean uses a
