@@ -137,6 +137,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     // face it crossed and its speed towards that face when the step began (how fast a
     // particle the model failed to stop).
     let mut first_outside: Option<(u32, usize, usize, &str, f32)> = None;
+    // The fastest particle of any frame and its frame: the energy an impact puts into
+    // the jets, which the walls must then stop.
+    let mut fastest = (0.0f32, 0u32);
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -181,11 +184,16 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             let towards = if upper { before[i][a] } else { -before[i][a] };
             first_outside = Some((frame, outside, i, FACES[2 * a + upper as usize], towards));
         }
+        let speed = speeds(&fluid.velocities);
+        let top = speed.iter().copied().fold(0.0f32, f32::max);
+        if top > fastest.0 {
+            fastest = (top, frame);
+        }
         out.write_frame(
             FLUID_TOPIC,
             frame as f64 * dt,
             &fluid.positions,
-            &[("speed", &speeds(&fluid.velocities))],
+            &[("speed", &speed)],
         )
         .map_err(|e| e.to_string())?;
         bar.set_message(format!("{} particles", fluid.len()));
@@ -214,6 +222,10 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             )
         }
     }
+    eprintln!(
+        "fastest particle: {:.2} m/s at frame {}",
+        fastest.0, fastest.1
+    );
     eprintln!("wrote {}", a.out.display());
     Ok(())
 }

@@ -177,6 +177,20 @@ fn rollout_writes_foxglove_point_clouds_matching_the_engine() {
         speeds: expected_speed,
         adapter,
     } = in_process_rollout();
+    // The summary names the fastest particle of frames 1..=FRAMES, as the file has it.
+    let (top, at) = (1..=FRAMES)
+        .map(|k| {
+            (
+                expected_speed[k as usize]
+                    .iter()
+                    .copied()
+                    .fold(0.0f32, f32::max),
+                k,
+            )
+        })
+        .fold((0.0f32, 0), |best, x| if x.0 > best.0 { x } else { best });
+    let line = format!("fastest particle: {top:.2} m/s at frame {at}");
+    assert!(stderr.contains(&line), "no {line:?} in {stderr}");
     let m: &BTreeMap<String, String> = &meta.metadata;
     assert_eq!(m["scene"], scene_path().display().to_string());
     assert_eq!(m["model"], model_path().display().to_string());
