@@ -36,8 +36,7 @@ fn gradients_match_open3d_training_step() {
     let s = Sample {
         x0: get("x0"),
         v0: get("v0"),
-        x1_gt: get("x1_gt"),
-        x2_gt: get("x2_gt"),
+        targets: vec![get("x1_gt"), get("x2_gt")],
         box_positions: get("box_positions"),
         box_normals: get("box_normals"),
     };
@@ -50,11 +49,12 @@ fn gradients_match_open3d_training_step() {
         "one sample forward + backward: {:.2} s",
         t.elapsed().as_secs_f64()
     );
-    let (x1, x2) = graph.predictions();
+    let preds = graph.predictions();
+    let (x1, x2) = (&preds[0], &preds[1]);
     let flat = |v: &[[f32; 3]]| -> Vec<f32> { v.iter().flatten().copied().collect() };
     let lerr = ((loss.loss - want_loss) / want_loss).abs() as f64;
-    let e1 = rel_l2(&flat(&x1), &flat(&get("x1_pred")));
-    let e2 = rel_l2(&flat(&x2), &flat(&get("x2_pred")));
+    let e1 = rel_l2(&flat(x1), &flat(&get("x1_pred")));
+    let e2 = rel_l2(&flat(x2), &flat(&get("x2_pred")));
     eprintln!(
         "loss {} vs {want_loss} (rel {lerr:.2e}); x1 rel {e1:.2e}, x2 rel {e2:.2e}",
         loss.loss

@@ -147,8 +147,7 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
     let s = Sample {
         x0: get("x0")?,
         v0: get("v0")?,
-        x1_gt: get("x1_gt")?,
-        x2_gt: get("x2_gt")?,
+        targets: vec![get("x1_gt")?, get("x2_gt")?],
         box_positions: get("box_positions")?,
         box_normals: get("box_normals")?,
     };

@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
 use lf_train::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
-use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, atomic_write, init_weights};
+use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, UNROLL_STEPS, atomic_write, init_weights};
 
 use crate::{CliResult, open_gpu};
 
@@ -88,6 +88,11 @@ pub struct TrainArgs {
     /// paper's loss).
     #[arg(long)]
     wall_weight: Option<f32>,
+    /// Steps of the unroll the loss scores, each weighted 1/N (beyond the paper's 2, its
+    /// default): longer unrolls carry the gradient back through more of an impact; kept
+    /// in the checkpoint. From 2 to 8.
+    #[arg(long)]
+    unroll: Option<u32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
@@ -253,6 +258,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     {
         return Err(format!("--wall-weight: {w} is not a finite A ≥ 0"));
     }
+    if let Some(k) = a.unroll
+        && !UNROLL_STEPS.contains(&k)
+    {
+        return Err(format!(
+            "--unroll: {k} steps; from {} to {}",
+            UNROLL_STEPS.start(),
+            UNROLL_STEPS.end()
+        ));
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -330,7 +344,16 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         );
         trainer.wall_weight = w;
     }
-    let windows: usize = train.iter().map(|s| s.windows()).sum();
+    if let Some(k) = a.unroll
+        && k != trainer.unroll
+    {
+        eprintln!("unroll: the loss scores {k} steps (was {})", trainer.unroll);
+        trainer.unroll = k;
+    }
+    let windows: usize = train
+        .iter()
+        .map(|s| s.unroll_windows(trainer.unroll as usize))
+        .sum();
     eprintln!(
         "training {} → {} iterations, batch {}, {} scenes / {windows} windows ({} validation scenes), network {}",
         trainer.iteration,

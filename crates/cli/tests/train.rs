@@ -351,6 +351,12 @@ fn wall_weighted_training_resumes_exactly() {
     );
 }
 
+/// An unroll of three steps, every step in the loss.
+#[test]
+fn unrolled_training_resumes_exactly() {
+    option_resumes_exactly("unroll", &["--unroll", "3"], &["--unroll", "1"], "--unroll");
+}
+
 #[test]
 fn bad_datasets_are_named() {
     let dir = scratch("bad");

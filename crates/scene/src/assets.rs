@@ -66,6 +66,16 @@ pub fn shipped_meshes() -> Vec<ShippedMesh> {
             mesh: centred([0.6, 1.0, 1.8]),
         },
         ShippedMesh {
+            file: "dam_break_large_container.obj",
+            about: "large dam break tank (the real-GPU benchmark's): x in [-3,3], y in [0,3], z in [-1.3,1.3]",
+            mesh: cuboid([-3.0, 0.0, -1.3], [3.0, 3.0, 1.3], BoxFaces::ALL),
+        },
+        ShippedMesh {
+            file: "dam_break_large_column.obj",
+            about: "large dam break water column 2.5 x 2.0 x 2.5 m centred at the origin (100,000 particles at 2r = 0.05 m)",
+            mesh: centred([2.5, 2.0, 2.5]),
+        },
+        ShippedMesh {
             file: "emitter_slab.obj",
             about: "emitter slab 0.1 x 0.3 x 0.3 m centred at the origin (72 particles per emission)",
             mesh: centred([0.1, 0.3, 0.3]),

@@ -3,7 +3,8 @@
 //! Per step, `ℓ = mean_i[w_i · sqrt(‖p_i − gt_i‖² + 1e−9)^0.5]` with the importance
 //! `w_i = exp(−n_i/40)`, n_i the fluid neighbours of particle i at that step's x* (self
 //! excluded, f32, no gradient through n); per sample `L = 128 · (0.5·ℓ1 + 0.5·ℓ2)` (a
-//! batch divides by its size later).
+//! batch divides by its size later). An unroll of N steps (beyond the paper's two) weighs
+//! each step 1/N: `L = 128 · Σ_k ℓ_k/N`.
 //!
 //! An option beyond the paper, the wall weight A: a particle with boundary neighbours at
 //! x* weighs `w_i·(1 + A)`, so the few particles a rollout throws at a wall count more
@@ -138,9 +139,33 @@ pub fn step_loss_grad_cpu(
         .collect()
 }
 
+/// Each step's weight in an unroll of `steps`: 1/N (the paper's 0.5 for its two, exact).
+pub fn step_weight(steps: usize) -> f32 {
+    assert!(steps > 0, "an unroll of no steps");
+    1.0 / steps as f32
+}
+
+/// The upstream scalar of each step's ℓ in an unroll of `steps`: `128/N` ([`STEP_UPSTREAM`]
+/// for the paper's two).
+pub fn step_upstream(steps: usize) -> f32 {
+    LOSS_SCALE * step_weight(steps)
+}
+
+/// `L = 128·(Σ_k ℓ_k/N)` in f32, the terms summed in step order: for the paper's two steps
+/// `128·(0.5·ℓ1 + 0.5·ℓ2)`, torch's order.
+pub fn combine_steps_loss(losses: &[f32]) -> f32 {
+    let w = step_weight(losses.len());
+    let sum = losses
+        .iter()
+        .map(|&l| w * l)
+        .reduce(|a, b| a + b)
+        .expect("at least one step");
+    LOSS_SCALE * sum
+}
+
 /// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` in f32, torch's order.
 pub fn combine_sample_loss(l1: f32, l2: f32) -> f32 {
-    LOSS_SCALE * (STEP_WEIGHT * l1 + STEP_WEIGHT * l2)
+    combine_steps_loss(&[l1, l2])
 }
 
 /// One sample's loss from both steps' predictions, ground truth and weights.

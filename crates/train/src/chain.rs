@@ -1,6 +1,6 @@
 //! The small element-wise stages that join the layers' backward passes into the network's
 //! (spec `cconv.md` §7.2, §9.2): strided copy/scale/accumulate of gradient blocks, ReLU's
-//! mask with the residual, and the two-step unroll's position arithmetic. GPU kernels
+//! mask with the residual, and the unroll's position arithmetic. GPU kernels
 //! (`shaders/grad_*.wgsl`) with their CPU twins, which compute the same f32 expressions.
 
 use bytemuck::{Pod, Zeroable};
@@ -76,17 +76,28 @@ pub fn relu_mask_cpu(h: &[f32], a: &[f32], residual: Option<&[f32]>) -> Vec<f32>
         .collect()
 }
 
-/// CPU twin of `grad_unroll.wgsl`: step 1's last-layer upstream `∂L/∂h3_1` from
-/// `g1 = ∂ℓ1/∂x1`, `g2 = ∂L/∂x2` and step 2's first features' gradient `df0 [n, 4]`.
-pub fn unroll_cpu(g1: &[f32], g2: &[f32], df0: &[f32], dt: f32) -> Vec<f32> {
-    (0..g1.len())
+/// CPU twin of `grad_unroll.wgsl`: one step back through the unroll's position
+/// arithmetic. From state k−1's own loss gradient `g [n, 3]`, state k's `dx_state`
+/// (`∂L/∂x_k` holding v_k) and `dx_out` (`∂L/∂x_k` as step k's output) and step k's first
+/// features' gradient `df0 [n, 4]`: state k−1's `dx_state` and `dx_out` (in place) and
+/// step k−1's last-layer upstream `∂L/∂h3` (returned).
+pub fn unroll_cpu(
+    g: &[f32],
+    dx_state: &mut [f32],
+    dx_out: &mut [f32],
+    df0: &[f32],
+    dt: f32,
+) -> Vec<f32> {
+    (0..g.len())
         .map(|id| {
             let (i, a) = (id / 3, id % 3);
-            let s = dt * (g2[id] / 2.0);
-            let dvs = df0[4 * i + 1 + a] + s;
-            let dv1 = dvs + s;
-            let dx1 = (g1[id] + g2[id]) + dv1 / dt;
-            dx1 * (1.0 / 128.0)
+            let s = dt * (dx_out[id] / 2.0);
+            let dv = (df0[4 * i + 1 + a] + s) + s;
+            let dx = g[id] + dx_state[id];
+            let out = dx + dv / dt;
+            dx_state[id] = dx;
+            dx_out[id] = out;
+            out * (1.0 / 128.0)
         })
         .collect()
 }
@@ -247,7 +258,8 @@ impl GradOps {
         dispatch(&mut pass, pipe, bind, len as u32);
     }
 
-    /// `dh3 [n, 3]` = step 1's last-layer upstream (see `grad_unroll.wgsl`).
+    /// One step back through the unroll (`grad_unroll.wgsl`): updates `dx_state` and
+    /// `dx_out` from state k to k−1 and writes step k−1's last-layer upstream into `dh3`.
     #[allow(clippy::too_many_arguments)]
     pub fn unroll(
         &mut self,
@@ -255,12 +267,15 @@ impl GradOps {
         enc: &mut wgpu::CommandEncoder,
         n: usize,
         dt: f32,
-        g1: &GpuBuf<f32>,
-        g2: &GpuBuf<f32>,
+        g: &GpuBuf<f32>,
+        dx_state: &GpuBuf<f32>,
+        dx_out: &GpuBuf<f32>,
         df0: &GpuBuf<f32>,
         dh3: &GpuBuf<f32>,
     ) {
-        assert!(g1.len >= 3 * n && g2.len >= 3 * n && df0.len >= 4 * n && dh3.len >= 3 * n);
+        for (b, len) in [(g, 3), (dx_state, 3), (dx_out, 3), (df0, 4), (dh3, 3)] {
+            assert!(b.len >= len * n, "an unroll buffer shorter than {len}·n");
+        }
         let pipe = &self.pipes[2];
         let bind = self
             .unroll
@@ -268,7 +283,13 @@ impl GradOps {
             .bind(
                 gpu,
                 pipe,
-                &[g1.binding(), g2.binding(), df0.binding(), dh3.binding()],
+                &[
+                    g.binding(),
+                    dx_state.binding(),
+                    dx_out.binding(),
+                    df0.binding(),
+                    dh3.binding(),
+                ],
             );
         let mut pass = enc.begin_compute_pass(&Default::default());
         dispatch(&mut pass, pipe, bind, (3 * n) as u32);

@@ -1,6 +1,7 @@
 //! Training data: scenes in the dataset layout (`lf generate`, or imported; see lf-data's
 //! "Dataset layout"), each a sequence of frames with a static boundary, read whole and
-//! cut into the paper's windows of three consecutive frames.
+//! cut into the paper's windows of three consecutive frames (or of N + 1 for an unroll of N
+//! steps).
 
 use std::path::{Path, PathBuf};
 
@@ -59,7 +60,13 @@ impl Scene {
 
     /// Windows `(k, k+1, k+2)`: one per frame but the last two.
     pub fn windows(&self) -> usize {
-        self.positions.len() - 2
+        self.unroll_windows(2)
+    }
+
+    /// Windows `(k, …, k+steps)` of an unroll of `steps`: one per frame but the last
+    /// `steps` (none when the scene is shorter).
+    pub fn unroll_windows(&self, steps: usize) -> usize {
+        self.positions.len().saturating_sub(steps)
     }
 
     /// How far window `k` is from free fall: the mean over particles of
@@ -86,13 +93,12 @@ impl Scene {
         sum / a.len() as f64
     }
 
-    /// The training sample starting at frame `k`.
-    pub fn sample(&self, k: usize) -> Sample {
+    /// The training sample of an unroll of `steps` starting at frame `k`.
+    pub fn sample(&self, k: usize, steps: usize) -> Sample {
         Sample {
             x0: self.positions[k].clone(),
             v0: self.velocities[k].clone(),
-            x1_gt: self.positions[k + 1].clone(),
-            x2_gt: self.positions[k + 2].clone(),
+            targets: self.positions[k + 1..=k + steps].to_vec(),
             box_positions: self.box_positions.clone(),
             box_normals: self.box_normals.clone(),
         }
@@ -130,8 +136,7 @@ pub fn rotate_y(s: &Sample, angle: f32) -> Sample {
     Sample {
         x0: r(&s.x0),
         v0: r(&s.v0),
-        x1_gt: r(&s.x1_gt),
-        x2_gt: r(&s.x2_gt),
+        targets: s.targets.iter().map(r).collect(),
         box_positions: r(&s.box_positions),
         box_normals: r(&s.box_normals),
     }

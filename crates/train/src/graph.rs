@@ -1,12 +1,13 @@
 //! The training graph on the GPU (spec `cconv.md` §7.2, §9.2–9.3): the paper's network
-//! unrolled over two steps with every activation kept, the loss of both steps, and the
-//! backward through the layers ([`CConvBackward`], [`DenseBackward`]) and the explicit
-//! position arithmetic ([`GradOps`]), summing each sample's parameter gradient into one
+//! unrolled over two steps (or N, beyond the paper) with every activation kept, the loss
+//! of every step, and the backward through the layers ([`CConvBackward`],
+//! [`DenseBackward`]) and the explicit position arithmetic ([`GradOps`]), summing each sample's parameter gradient into one
 //! flat buffer in `parameter_shapes` order for [`crate::Adam`]. CPU twin:
 //! [`crate::graph_cpu`].
 //!
-//! Order of the sums, fixed so that the same inputs give the same bits: per sample step 2's
-//! gradient, then step 1's, added to the running total sample after sample.
+//! Order of the sums, fixed so that the same inputs give the same bits: per sample the last
+//! step's gradient, then each earlier step's down to step 1's, added to the running total
+//! sample after sample.
 
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_grid::{Grid, NeighborSearch, read_totals};
@@ -15,7 +16,7 @@ use lf_nn::{
     GeometryInputs, MatView,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
-use lf_sim::loss::{STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss};
+use lf_sim::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream};
 use lf_sim::{LayerInputs, NetworkConfig, NetworkLayers, SimError, Weights, conv_options};
 
 use crate::Sample;
@@ -203,28 +204,32 @@ impl Step {
     }
 }
 
-/// Gradient buffers of the chain, sized for `n` particles.
+/// Gradient buffers of the chain, sized for `n` particles and the unroll's steps.
 struct GradBufs {
     /// `∂ℓ_k/∂x_k`·upstream of each step, `[n, 3]`.
-    g: [GpuBuf<f32>; 2],
+    g: Vec<GpuBuf<f32>>,
+    /// `∂L/∂x_k` of the state being stepped back through, holding v_k and as step k's
+    /// output (`grad_unroll.wgsl`), `[n, 3]`.
+    dx_state: GpuBuf<f32>,
+    dx_out: GpuBuf<f32>,
     /// `∂L/∂h_i`, shaped as [`Step::h`].
     dh: Vec<GpuBuf<f32>>,
     /// The first layer's conv branches' upstream, `[n, C0]` each, contiguous.
     d_obstacle: GpuBuf<f32>,
     d_fluid: GpuBuf<f32>,
-    /// `∂L/∂F0` of step 2, `[n, 4]`.
+    /// `∂L/∂F0` of the step just stepped back through, `[n, 4]`.
     df0: GpuBuf<f32>,
-    gt: [GpuBuf<[f32; 4]>; 2],
-    loss: [StepLoss; 2],
+    gt: Vec<GpuBuf<[f32; 4]>>,
+    loss: Vec<StepLoss>,
 }
 
 /// What a sample's forward produced.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct SampleLoss {
-    /// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)`.
+    /// `L = 128·Σ_k ℓ_k/N` (the paper's `128·(0.5·ℓ1 + 0.5·ℓ2)`).
     pub loss: f32,
-    pub l1: f32,
-    pub l2: f32,
+    /// Each step's ℓ_k.
+    pub per_step: Vec<f32>,
 }
 
 /// The paper's network in training: weights resident, a flat gradient accumulated over
@@ -365,34 +370,50 @@ impl<'g> TrainGraph<'g> {
         self.forward.transform_convs()
     }
 
-    /// Step `k`'s activations in the last sample, `h0` to `h3` (blocking; for twin tests).
-    pub fn activations(&self, k: usize) -> Vec<Vec<f32>> {
-        self.steps[k].h.iter().map(|b| self.gpu.read(b)).collect()
+    /// Step `k`'s forward in the last sample as the CPU twin keeps it: x*, F0, both
+    /// neighbour lists, `h0` to `h3` and the new state (blocking; for twin tests).
+    pub fn trace(&self, k: usize) -> lf_sim::cpu::StepTrace {
+        let (gpu, st) = (self.gpu, &self.steps[k]);
+        let xyz = |b| self.read_xyz(b);
+        lf_sim::cpu::StepTrace {
+            x_star: xyz(&st.x_star),
+            feat0: gpu.read(&st.feat0),
+            ff: st.ff.read_csr(gpu),
+            bf: st.bf.read_csr(gpu),
+            h: st.h.iter().map(|b| gpu.read(b)).collect(),
+            x_new: xyz(&st.x),
+            v_new: xyz(&st.v),
+        }
     }
 
-    /// The predictions of the last sample: `(x1, x2)` (blocking).
-    pub fn predictions(&self) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
-        let read = |b: &GpuBuf<[f32; 4]>| -> Vec<[f32; 3]> {
-            self.gpu
-                .read(b)
-                .iter()
-                .map(|p| [p[0], p[1], p[2]])
-                .collect()
-        };
-        (read(&self.steps[0].x), read(&self.steps[1].x))
+    /// The predictions of the last sample, `x1 … xN` (blocking).
+    pub fn predictions(&self) -> Vec<Vec<[f32; 3]>> {
+        self.steps.iter().map(|st| self.read_xyz(&st.x)).collect()
     }
 
-    fn resize(&mut self, n: usize) {
-        if self.n == n && self.bufs.is_some() {
+    fn read_xyz(&self, b: &GpuBuf<[f32; 4]>) -> Vec<[f32; 3]> {
+        self.gpu
+            .read(b)
+            .iter()
+            .map(|p| [p[0], p[1], p[2]])
+            .collect()
+    }
+
+    fn resize(&mut self, n: usize, steps: usize) {
+        if self.n == n && self.steps.len() == steps && self.bufs.is_some() {
             return;
         }
         let gpu = self.gpu;
         let cfg = &self.config;
         let mut old = std::mem::take(&mut self.steps).into_iter();
-        self.steps = (0..2).map(|_| Step::new(gpu, cfg, n, old.next())).collect();
+        self.steps = (0..steps)
+            .map(|_| Step::new(gpu, cfg, n, old.next()))
+            .collect();
         let c0 = cfg.layer_channels[0];
         self.bufs = Some(GradBufs {
-            g: [gpu.zeros("train g1", 3 * n), gpu.zeros("train g2", 3 * n)],
+            g: (0..steps).map(|_| gpu.zeros("train g", 3 * n)).collect(),
+            dx_state: gpu.zeros("train dx state", 3 * n),
+            dx_out: gpu.zeros("train dx out", 3 * n),
             dh: self.steps[0]
                 .h
                 .iter()
@@ -401,14 +422,15 @@ impl<'g> TrainGraph<'g> {
             d_obstacle: gpu.zeros("train d obstacle", c0 * n),
             d_fluid: gpu.zeros("train d fluid", c0 * n),
             df0: gpu.zeros("train dF0", 4 * n),
-            gt: [gpu.zeros("train x1 gt", n), gpu.zeros("train x2 gt", n)],
-            loss: [StepLoss::new(gpu, n), StepLoss::new(gpu, n)],
+            gt: (0..steps).map(|_| gpu.zeros("train x gt", n)).collect(),
+            loss: (0..steps).map(|_| StepLoss::new(gpu, n)).collect(),
         });
         self.n = n;
     }
 
     /// Forward and backward of one sample: adds `weight·∂L/∂θ` into [`TrainGraph::grads`]
-    /// (overwrites it when `first`) and returns the sample's loss.
+    /// (overwrites it when `first`) and returns the sample's loss. The unroll has as many
+    /// steps as the sample has targets (at least one).
     pub fn accumulate(
         &mut self,
         boundary: &SceneBoundary,
@@ -417,15 +439,24 @@ impl<'g> TrainGraph<'g> {
         first: bool,
     ) -> Result<SampleLoss, SimError> {
         let n = s.n_fluid();
+        let steps = s.steps();
         assert!(n > 0, "a sample without fluid");
-        for (what, len) in [
-            ("v0", s.v0.len()),
-            ("x1_gt", s.x1_gt.len()),
-            ("x2_gt", s.x2_gt.len()),
-        ] {
-            assert_eq!(len, n, "sample {what} has {len} rows, x0 has {n}");
+        assert!(steps > 0, "a sample without targets");
+        assert_eq!(
+            s.v0.len(),
+            n,
+            "sample v0 has {} rows, x0 has {n}",
+            s.v0.len()
+        );
+        for (k, t) in s.targets.iter().enumerate() {
+            assert_eq!(
+                t.len(),
+                n,
+                "sample target {k} has {} rows, x0 has {n}",
+                t.len()
+            );
         }
-        self.resize(n);
+        self.resize(n, steps);
         let gpu = self.gpu;
         if let Some(l) = &mut self.laps {
             l.times.clear();
@@ -436,24 +467,25 @@ impl<'g> TrainGraph<'g> {
             gpu.write(&st.x, &vec4s(&s.x0));
             gpu.write(&st.v, &vec4s(&s.v0));
             let b = self.bufs.as_ref().expect("sized");
-            gpu.write(&b.gt[0], &vec4s(&s.x1_gt));
-            gpu.write(&b.gt[1], &vec4s(&s.x2_gt));
+            for (buf, t) in b.gt.iter().zip(&s.targets) {
+                gpu.write(buf, &vec4s(t));
+            }
         }
         self.forward(boundary, 0)?;
-        {
+        for k in 1..steps {
             let mut enc = gpu.encoder();
-            let (a, b) = (&self.steps[0], &self.steps[1]);
+            let (a, b) = (&self.steps[k - 1], &self.steps[k]);
             enc.copy_buffer_to_buffer(&a.x.buffer, 0, &b.x.buffer, 0, None);
             enc.copy_buffer_to_buffer(&a.v.buffer, 0, &b.v.buffer, 0, None);
             gpu.submit(enc);
+            self.forward(boundary, k)?;
         }
-        self.forward(boundary, 1)?;
 
-        // Both steps' losses and their gradients w.r.t. the predicted positions.
+        // Every step's loss and its gradient w.r.t. the predicted positions.
         let mut enc = gpu.encoder();
-        let upstream = STEP_UPSTREAM * weight;
+        let upstream = step_upstream(steps) * weight;
         let bufs = self.bufs.as_mut().expect("sized");
-        for k in 0..2 {
+        for k in 0..steps {
             let inp = StepLossInputs {
                 pred: &self.steps[k].x,
                 gt: &bufs.gt[k],
@@ -464,24 +496,31 @@ impl<'g> TrainGraph<'g> {
             bufs.loss[k].record_forward(gpu, &mut enc, &inp);
             bufs.loss[k].record_backward(gpu, &mut enc, &inp, upstream, &bufs.g[k], false);
         }
-        // Step 2's last-layer upstream: ∂L/∂h3 = ∂L/∂x2 / 128 (exact).
+        // The last step's upstream: ∂L/∂h3 = ∂L/∂x_N / 128 (exact); the unroll's state
+        // gradients start at g_N (v_N is unused).
+        let last = steps - 1;
+        let flat = Block::flat(3 * n, 0);
         let dh_last = bufs.dh.last().expect("layers");
         self.ops.axpy(
             gpu,
             &mut enc,
-            &Block::flat(3 * n, 0),
+            &flat,
             1.0 / 128.0,
-            &bufs.g[1],
+            &bufs.g[last],
             dh_last,
             false,
         );
+        for dst in [&bufs.dx_state, &bufs.dx_out] {
+            self.ops
+                .axpy(gpu, &mut enc, &flat, 1.0, &bufs.g[last], dst, false);
+        }
         gpu.submit(enc);
         self.ops.submitted();
-        let (l1, l2) = (bufs.loss[0].read_loss(gpu), bufs.loss[1].read_loss(gpu));
+        let per_step: Vec<f32> = bufs.loss.iter().map(|l| l.read_loss(gpu)).collect();
         lap(&mut self.laps, gpu, &mut gpu.encoder(), || "loss".into());
 
-        self.backward(boundary, 1, first)?;
-        {
+        self.backward(boundary, last, first)?;
+        for k in (0..last).rev() {
             let bufs = self.bufs.as_ref().expect("sized");
             let mut enc = gpu.encoder();
             self.ops.unroll(
@@ -489,23 +528,25 @@ impl<'g> TrainGraph<'g> {
                 &mut enc,
                 n,
                 self.config.dt,
-                &bufs.g[0],
-                &bufs.g[1],
+                &bufs.g[k],
+                &bufs.dx_state,
+                &bufs.dx_out,
                 &bufs.df0,
                 bufs.dh.last().expect("layers"),
             );
             gpu.submit(enc);
             self.ops.submitted();
-            lap(&mut self.laps, gpu, &mut gpu.encoder(), || "unroll".into());
+            lap(&mut self.laps, gpu, &mut gpu.encoder(), || {
+                format!("unroll to step {}", k + 1)
+            });
+            self.backward(boundary, k, false)?;
         }
-        self.backward(boundary, 0, false)?;
         if let Some(l) = &self.laps {
             self.profile = l.times.clone();
         }
         Ok(SampleLoss {
-            loss: combine_sample_loss(l1, l2),
-            l1,
-            l2,
+            loss: combine_steps_loss(&per_step),
+            per_step,
         })
     }
 
@@ -588,7 +629,7 @@ impl<'g> TrainGraph<'g> {
 
     /// Records and submits step `k`'s backward from `dh.last()` (its last-layer upstream);
     /// adds the parameter gradients into the flat gradient (writes them when `first`) and,
-    /// for step 2 (`k = 1`), leaves `∂L/∂F0` in `df0`.
+    /// for every step after the first (`k > 0`), leaves `∂L/∂F0` in `df0`.
     fn backward(
         &mut self,
         boundary: &SceneBoundary,
@@ -694,10 +735,10 @@ impl<'g> TrainGraph<'g> {
         );
         add(ops, &mut enc, oslots[0], &ob.grad_kernel);
         add(ops, &mut enc, oslots[1], &ob.grad_bias);
-        // ∂L/∂F0 = fluid conv's feature gradient + the dense branch's (step 2 only: step
-        // 1's F0 depends on the sample's v0 alone, so step 1 skips the conv's transposed
-        // fill and takes its kernel gradient from the forward's 4-channel columns).
-        let want_df0 = k == 1;
+        // ∂L/∂F0 = fluid conv's feature gradient + the dense branch's (not for step 1:
+        // its F0 depends on the sample's v0 alone, so it skips the conv's transposed fill
+        // and takes its kernel gradient from the forward's 4-channel columns).
+        let want_df0 = k > 0;
         let (fb, fslots) = &mut self.conv0_fluid;
         fb.record(
             gpu,

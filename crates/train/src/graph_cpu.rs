@@ -1,5 +1,5 @@
-//! CPU twin of the training graph ([`crate::TrainGraph`]): the two-step unroll of the
-//! paper's network with its activations kept, the loss, and the backward through every
+//! CPU twin of the training graph ([`crate::TrainGraph`]): the unroll (the paper's two
+//! steps, or N) of the paper's network with its activations kept, the loss, and the backward through every
 //! layer and the position arithmetic, built from the layers' CPU twins. Written for
 //! clarity, not speed.
 
@@ -10,8 +10,8 @@ pub use lf_sim::cpu::{
     ConvOrder, StepTrace, forward_step_cpu, forward_step_frozen_cpu, forward_step_ordered_cpu,
 };
 use lf_sim::loss::{
-    STEP_UPSTREAM, combine_sample_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
-    step_loss_grad_cpu,
+    combine_steps_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
+    step_loss_grad_cpu, step_upstream,
 };
 use lf_sim::{NetworkConfig, Weights, conv_options};
 
@@ -38,9 +38,9 @@ fn columns(m: &[f32], w: usize, off: usize, c: usize) -> Vec<f32> {
 }
 
 /// Backward of one step from `dh3 = ∂L/∂h3 [n, 3]`: adds every parameter's gradient into
-/// `grads` (by name) and, with `want_df0` (step 2: step 1's F0 is the sample's own),
-/// returns `∂L/∂F0 [n, 4]` (else nothing, and the fluid conv's kernel gradient comes
-/// from its forward's columns, as on the GPU).
+/// `grads` (by name) and, with `want_df0` (every step but the first, whose F0 is the
+/// sample's own), returns `∂L/∂F0 [n, 4]` (else nothing, and the fluid conv's kernel
+/// gradient comes from its forward's columns, as on the GPU).
 pub fn backward_step_cpu(
     w: &Weights,
     box_pos: &[[f32; 3]],
@@ -143,13 +143,9 @@ pub fn backward_step_cpu(
     df0
 }
 
-/// Both steps' forward traces; with `frozen`, their geometry is frozen's (see
+/// Every step's forward trace; with `frozen`, their geometry is frozen's (see
 /// [`forward_step_frozen_cpu`]).
-pub fn sample_traces_cpu(
-    w: &Weights,
-    s: &Sample,
-    frozen: Option<&[StepTrace; 2]>,
-) -> [StepTrace; 2] {
+pub fn sample_traces_cpu(w: &Weights, s: &Sample, frozen: Option<&[StepTrace]>) -> Vec<StepTrace> {
     sample_traces_ordered_cpu(w, s, frozen, &ConvOrder::default())
 }
 
@@ -157,14 +153,19 @@ pub fn sample_traces_cpu(
 pub fn sample_traces_ordered_cpu(
     w: &Weights,
     s: &Sample,
-    frozen: Option<&[StepTrace; 2]>,
+    frozen: Option<&[StepTrace]>,
     order: &ConvOrder,
-) -> [StepTrace; 2] {
+) -> Vec<StepTrace> {
     let (bp, bn) = (&s.box_positions, &s.box_normals);
-    let f = |k: usize| frozen.map(|f| &f[k]);
-    let t1 = forward_step_ordered_cpu(w, bp, bn, &s.x0, &s.v0, f(0), order);
-    let t2 = forward_step_ordered_cpu(w, bp, bn, &t1.x_new, &t1.v_new, f(1), order);
-    [t1, t2]
+    let mut traces: Vec<StepTrace> = Vec::new();
+    for k in 0..s.steps() {
+        let (x, v) = traces
+            .last()
+            .map_or((&s.x0, &s.v0), |t| (&t.x_new, &t.v_new));
+        let t = forward_step_ordered_cpu(w, bp, bn, x, v, frozen.map(|f| &f[k]), order);
+        traces.push(t);
+    }
+    traces
 }
 
 /// A step's loss weights from its trace's fluid and boundary lists at x*.
@@ -176,10 +177,15 @@ fn step_weights(t: &StepTrace, wall_weight: f32) -> Vec<f32> {
     )
 }
 
-/// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` of two traces, the weights from each step's lists.
-pub fn traces_loss_cpu(s: &Sample, t: &[StepTrace; 2], wall_weight: f32) -> f32 {
-    let l = |t: &StepTrace, gt| step_loss_cpu(&t.x_new, gt, &step_weights(t, wall_weight));
-    combine_sample_loss(l(&t[0], &s.x1_gt), l(&t[1], &s.x2_gt))
+/// `L = 128·Σ_k ℓ_k/N` of the traces (the paper's `128·(0.5·ℓ1 + 0.5·ℓ2)`), the weights
+/// from each step's lists.
+pub fn traces_loss_cpu(s: &Sample, traces: &[StepTrace], wall_weight: f32) -> f32 {
+    let l: Vec<f32> = traces
+        .iter()
+        .zip(&s.targets)
+        .map(|(t, gt)| step_loss_cpu(&t.x_new, gt, &step_weights(t, wall_weight)))
+        .collect();
+    combine_steps_loss(&l)
 }
 
 /// The sample's loss and gradients on the CPU: the whole graph's twin, its forward in
@@ -188,35 +194,49 @@ pub fn sample_grads_cpu(w: &Weights, s: &Sample, wall_weight: f32) -> SampleGrad
     grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None), wall_weight)
 }
 
-/// The loss and gradients of the sample whose two forward steps are `traces` (the
-/// backward half of [`sample_grads_cpu`]).
+/// The loss and gradients of the sample whose forward steps are `traces` (the backward
+/// half of [`sample_grads_cpu`]): the last step's backward, then back through the
+/// unroll ([`unroll_cpu`]) and each earlier step's, as the GPU graph.
 pub fn grads_from_traces_cpu(
     w: &Weights,
     s: &Sample,
-    traces: &[StepTrace; 2],
+    traces: &[StepTrace],
     wall_weight: f32,
 ) -> SampleGrads {
     let cfg = &w.config;
     let (bp, bn) = (&s.box_positions, &s.box_normals);
-    let [t1, t2] = traces;
-    let w1 = step_weights(t1, wall_weight);
-    let w2 = step_weights(t2, wall_weight);
-    let loss = combine_sample_loss(
-        step_loss_cpu(&t1.x_new, &s.x1_gt, &w1),
-        step_loss_cpu(&t2.x_new, &s.x2_gt, &w2),
-    );
+    assert_eq!(traces.len(), s.steps(), "a trace per step");
+    let weights: Vec<Vec<f32>> = traces
+        .iter()
+        .map(|t| step_weights(t, wall_weight))
+        .collect();
+    let losses: Vec<f32> = (0..traces.len())
+        .map(|k| step_loss_cpu(&traces[k].x_new, &s.targets[k], &weights[k]))
+        .collect();
     let flat = |v: Vec<[f32; 3]>| -> Vec<f32> { v.into_iter().flatten().collect() };
-    let g1 = flat(step_loss_grad_cpu(&t1.x_new, &s.x1_gt, &w1, STEP_UPSTREAM));
-    let g2 = flat(step_loss_grad_cpu(&t2.x_new, &s.x2_gt, &w2, STEP_UPSTREAM));
+    let upstream = step_upstream(traces.len());
+    let g: Vec<Vec<f32>> = (0..traces.len())
+        .map(|k| {
+            flat(step_loss_grad_cpu(
+                &traces[k].x_new,
+                &s.targets[k],
+                &weights[k],
+                upstream,
+            ))
+        })
+        .collect();
     let mut grads = BTreeMap::new();
-    let dh3_2: Vec<f32> = g2.iter().map(|g| g * (1.0 / 128.0)).collect();
-    let df0 = backward_step_cpu(w, bp, bn, t2, &dh3_2, &mut grads, true);
-    let dh3_1 = unroll_cpu(&g1, &g2, &df0, cfg.dt);
-    backward_step_cpu(w, bp, bn, t1, &dh3_1, &mut grads, false);
+    let last = traces.len() - 1;
+    let mut dh3: Vec<f32> = g[last].iter().map(|g| g * (1.0 / 128.0)).collect();
+    let (mut dx_state, mut dx_out) = (g[last].clone(), g[last].clone());
+    let mut df0 = backward_step_cpu(w, bp, bn, &traces[last], &dh3, &mut grads, last > 0);
+    for k in (0..last).rev() {
+        dh3 = unroll_cpu(&g[k], &mut dx_state, &mut dx_out, &df0, cfg.dt);
+        df0 = backward_step_cpu(w, bp, bn, &traces[k], &dh3, &mut grads, k > 0);
+    }
     SampleGrads {
-        loss,
-        x1_pred: t1.x_new.clone(),
-        x2_pred: t2.x_new.clone(),
+        loss: combine_steps_loss(&losses),
+        preds: traces.iter().map(|t| t.x_new.clone()).collect(),
         grads: cfg
             .parameter_shapes()
             .into_iter()

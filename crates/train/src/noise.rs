@@ -55,8 +55,7 @@ mod tests {
         Sample {
             x0: p.clone(),
             v0: p.clone(),
-            x1_gt: p.clone(),
-            x2_gt: p.clone(),
+            targets: vec![p.clone(); 3],
             box_positions: p.clone(),
             box_normals: p,
         }
@@ -72,13 +71,8 @@ mod tests {
         };
         noise.apply(&mut s, &mut SplitMix64::new(1));
         assert_eq!(
-            (&s.x1_gt, &s.x2_gt, &s.box_positions, &s.box_normals),
-            (
-                &clean.x1_gt,
-                &clean.x2_gt,
-                &clean.box_positions,
-                &clean.box_normals
-            )
+            (&s.targets, &s.box_positions, &s.box_normals),
+            (&clean.targets, &clean.box_positions, &clean.box_normals)
         );
         for (got, want, sigma) in [
             (&s.x0, &clean.x0, noise.position),

@@ -7,8 +7,8 @@
 //! generator state, batch size, seed, the schedule's length (see
 //! [`LrSchedule::paper_over`]; checkpoints with 5 entries are the paper's 50k), and the
 //! training noise's two deviations and the impact share as f64 bits, then the
-//! pushforward steps, then the loss's wall weight as f64 bits (each absent in older
-//! checkpoints: none, 0, 0, 0)) and
+//! pushforward steps, then the loss's wall weight as f64 bits, then the unroll's steps
+//! (each absent in older checkpoints: none, 0, 0, 0, 2)) and
 //! metadata `lfluids.config` (the network; the one metadata entry, so the bytes do not
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
@@ -28,9 +28,17 @@ use crate::{
 
 const STATE: &str = "checkpoint.state";
 
+/// What an impact CDF was computed for: the scenes' paths and the unroll's steps.
+type ImpactKey = (Vec<String>, u32);
+
 /// The most pushforward steps a run may take ([`Trainer::pushforward`]): each costs a
 /// network step per sample, and a window needs that many frames before it.
 pub const MAX_PUSHFORWARD: u32 = 16;
+
+/// The unroll's steps a run may take ([`Trainer::unroll`]): the paper's 2 at least (a
+/// window's impact spans three frames), and at most 8 (each step keeps its activations
+/// and neighbour lists on the device).
+pub const UNROLL_STEPS: std::ops::RangeInclusive<u32> = 2..=8;
 
 /// Why an iteration could not be taken.
 #[derive(Debug)]
@@ -93,9 +101,13 @@ pub struct Trainer<'g> {
     /// The loss's wall weight A (`lf_sim::loss`): particles with boundary neighbours at
     /// x* weigh `1 + A` times the paper's importance. 0 (the paper's loss) by default.
     pub wall_weight: f32,
+    /// Steps of the unroll that the loss scores (every step weighted 1/N; the paper's 2 by
+    /// default): longer unrolls train through more of an impact, the gradient flowing
+    /// back through every step's positions. Within [`UNROLL_STEPS`].
+    pub unroll: u32,
     rng: SplitMix64,
-    /// The windows' cumulative impact, for the scene set it was computed on.
-    impact_cdf: Option<(Vec<String>, Vec<f64>)>,
+    /// The windows' cumulative impact, for the scene set and unroll it was computed on.
+    impact_cdf: Option<(ImpactKey, Vec<f64>)>,
 }
 
 fn flatten(w: &Weights) -> Vec<f32> {
@@ -177,6 +189,7 @@ impl<'g> Trainer<'g> {
             impact_share: 0.0,
             pushforward: 0,
             wall_weight: 0.0,
+            unroll: 2,
             rng,
             impact_cdf: None,
         }
@@ -193,16 +206,20 @@ impl<'g> Trainer<'g> {
     /// before the option existed.
     fn draw(&mut self, scenes: &[Scene], total: usize) -> usize {
         if self.impact_share > 0.0 && self.rng.next_f64() < self.impact_share as f64 {
-            let key: Vec<String> = scenes
-                .iter()
-                .map(|s| s.path.display().to_string())
-                .collect();
+            let steps = self.unroll as usize;
+            let key = (
+                scenes
+                    .iter()
+                    .map(|s| s.path.display().to_string())
+                    .collect(),
+                self.unroll,
+            );
             if self.impact_cdf.as_ref().is_none_or(|(k, _)| *k != key) {
                 let (dt, g) = (self.weights.config.dt, self.weights.config.gravity);
                 let mut acc = 0.0;
                 let cdf = scenes
                     .iter()
-                    .flat_map(|s| (0..s.windows()).map(move |k| s.impact(k, dt, g)))
+                    .flat_map(|s| (0..s.unroll_windows(steps)).map(move |k| s.impact(k, dt, g)))
                     .map(|w| {
                         acc += w;
                         acc
@@ -223,14 +240,14 @@ impl<'g> Trainer<'g> {
     /// Window `k` of `scene` rotated by `angle` about y. With `pushforward` > 0 its input
     /// state `(x0, v0)` is instead the network's own rollout (the current weights, no
     /// gradient) of `min(pushforward, k)` steps from ground-truth frame `k − steps`,
-    /// rotated the same way; the targets stay the ground truth's frames `k+1` and `k+2`,
-    /// so the loss asks the network to bring its own drift back. Windows at the start of
+    /// rotated the same way; the targets stay the ground truth's frames `k+1` to
+    /// `k+unroll`, so the loss asks the network to bring its own drift back. Windows at the start of
     /// a scene get fewer steps (none at frame 0).
     pub fn window_sample(&self, scene: &Scene, k: usize, angle: f32) -> Result<Sample, SimError> {
-        let mut sample = rotate_y(&scene.sample(k), angle);
+        let mut sample = rotate_y(&scene.sample(k, self.unroll as usize), angle);
         let steps = (self.pushforward as usize).min(k);
         if steps > 0 {
-            let start = rotate_y(&scene.sample(k - steps), angle);
+            let start = rotate_y(&scene.sample(k - steps, 1), angle);
             let mut sim = Simulator::new(
                 self.gpu,
                 &self.weights,
@@ -253,11 +270,21 @@ impl<'g> Trainer<'g> {
     /// ([`Self::window_sample`]) and noised when those are on; the summed gradient; one
     /// Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
-        let total: usize = scenes.iter().map(|s| s.windows()).sum();
+        if !UNROLL_STEPS.contains(&self.unroll) {
+            return Err(TrainError::Other(format!(
+                "an unroll of {} steps (from {} to {})",
+                self.unroll,
+                UNROLL_STEPS.start(),
+                UNROLL_STEPS.end()
+            )));
+        }
+        let steps = self.unroll as usize;
+        let total: usize = scenes.iter().map(|s| s.unroll_windows(steps)).sum();
         if total == 0 {
-            return Err(TrainError::Other(
-                "the training split has no windows".into(),
-            ));
+            return Err(TrainError::Other(format!(
+                "the training split has no windows of {} frames",
+                steps + 1
+            )));
         }
         let weight = 1.0 / self.batch as f32;
         self.graph.wall_weight = self.wall_weight;
@@ -265,9 +292,9 @@ impl<'g> Trainer<'g> {
         for b in 0..self.batch {
             let mut pick = self.draw(scenes, total);
             let scene = scenes.iter().find(|s| {
-                let hit = pick < s.windows();
+                let hit = pick < s.unroll_windows(steps);
                 if !hit {
-                    pick -= s.windows();
+                    pick -= s.unroll_windows(steps);
                 }
                 hit
             });
@@ -325,7 +352,7 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 11] = [
+        let state: [u64; 12] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -337,6 +364,7 @@ impl<'g> Trainer<'g> {
             (self.impact_share as f64).to_bits(),
             self.pushforward as u64,
             (self.wall_weight as f64).to_bits(),
+            self.unroll as u64,
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -379,8 +407,8 @@ impl<'g> Trainer<'g> {
         let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9 or 10
-        // entries).
+        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9, 10 or
+        // 11 entries).
         let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
             let t = st.tensor(name).map_err(|_| {
                 format!(
@@ -410,7 +438,7 @@ impl<'g> Trainer<'g> {
         let s: Vec<u64> = bytemuck::pod_collect_to_vec(tensor(
             STATE,
             safetensors::Dtype::U64,
-            &[11, 10, 9, 8, 6, 5],
+            &[12, 11, 10, 9, 8, 6, 5],
         )?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
@@ -456,6 +484,19 @@ impl<'g> Trainer<'g> {
                 t.wall_weight
             ));
         }
+        t.unroll = match s.get(11).copied().unwrap_or(2) {
+            k if (*UNROLL_STEPS.start() as u64..=*UNROLL_STEPS.end() as u64).contains(&k) => {
+                k as u32
+            }
+            k => {
+                return Err(format!(
+                    "{}: tensor `{STATE}`: an unroll of {k} steps (from {} to {})",
+                    path.display(),
+                    UNROLL_STEPS.start(),
+                    UNROLL_STEPS.end()
+                ));
+            }
+        };
         Ok(t)
     }
 }

@@ -1,11 +1,11 @@
 //! The training graph: the chain's GPU stages against their twins; the CPU twin's
-//! gradient against finite differences of the function it differentiates (the two-step
-//! loss with the neighbour geometry frozen, as the paper's op); the GPU graph against the
-//! twin; batches; determinism.
+//! gradient against finite differences of the function it differentiates (the loss of the
+//! paper's two-step unroll and of a three-step one, the neighbour geometry frozen, as the
+//! paper's op); the GPU graph against the twin, over both unrolls; batches; determinism.
 
 mod common;
 
-use common::{gpu, rel_l2, sample};
+use common::{gpu, rel_l2, sample, unroll_sample};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::chain::{Block, GradOps, axpy_cpu, relu_mask_cpu, unroll_cpu};
 use lf_train::graph_cpu::{
@@ -71,28 +71,40 @@ fn chain_stages_match_twins() {
         );
     }
 
-    // The unroll's arithmetic (a division by dt: WGSL allows 2.5 ulp, so compare to that).
-    let (g1, g2, df0) = (
+    // The unroll's arithmetic, twice in a row as a three-step unroll runs it (a division
+    // by dt: WGSL allows 2.5 ulp, so compare to that).
+    let (g, mut dx_state, mut dx_out) = (
         random(&mut rng, 3 * n),
         random(&mut rng, 3 * n),
-        random(&mut rng, 4 * n),
+        random(&mut rng, 3 * n),
     );
+    let df0 = random(&mut rng, 4 * n);
     let bufs = [
-        gpu.upload("g1", &g1),
-        gpu.upload("g2", &g2),
+        gpu.upload("g", &g),
+        gpu.upload("dx state", &dx_state),
+        gpu.upload("dx out", &dx_out),
         gpu.upload("df0", &df0),
     ];
     let dh3 = gpu.zeros::<f32>("dh3", 3 * n);
-    let mut enc = gpu.encoder();
-    ops.unroll(&gpu, &mut enc, n, 0.02, &bufs[0], &bufs[1], &bufs[2], &dh3);
-    gpu.submit(enc);
-    let got = gpu.read(&dh3);
-    let want = unroll_cpu(&g1, &g2, &df0, 0.02);
-    for (g, w) in got.iter().zip(&want) {
-        assert!(
-            (g - w).abs() <= 4.0 * f32::EPSILON * w.abs().max(1.0),
-            "unroll {g} vs {w}"
+    let close = |got: &[f32], want: &[f32], what: &str| {
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                (g - w).abs() <= 4.0 * f32::EPSILON * w.abs().max(1.0),
+                "unroll {what}: {g} vs {w}"
+            );
+        }
+    };
+    for _ in 0..2 {
+        let mut enc = gpu.encoder();
+        ops.unroll(
+            &gpu, &mut enc, n, 0.02, &bufs[0], &bufs[1], &bufs[2], &bufs[3], &dh3,
         );
+        gpu.submit(enc);
+        ops.submitted();
+        let want = unroll_cpu(&g, &mut dx_state, &mut dx_out, &df0, 0.02);
+        close(&gpu.read(&dh3), &want, "dh3");
+        close(&gpu.read(&bufs[1]), &dx_state, "dx_state");
+        close(&gpu.read(&bufs[2]), &dx_out, "dx_out");
     }
 }
 
@@ -100,6 +112,17 @@ fn chain_stages_match_twins() {
 /// two-step loss along a random direction in that tensor, Richardson-extrapolated.
 #[test]
 fn twin_gradient_matches_finite_differences() {
+    twin_matches_finite_differences(2);
+}
+
+/// The same over an unroll of three steps: the gradient flows back through two steps'
+/// position arithmetic and step 2's features.
+#[test]
+fn unroll_of_three_matches_finite_differences() {
+    twin_matches_finite_differences(3);
+}
+
+fn twin_matches_finite_differences(steps: usize) {
     let cfg = small_config();
     let mut w = init_weights(&cfg, 11);
     // Zero biases put every output without neighbours exactly on ReLU's kink, where a
@@ -114,7 +137,7 @@ fn twin_gradient_matches_finite_differences() {
             });
         }
     }
-    let s = sample(5, 3);
+    let s = unroll_sample(5, 3, steps);
     // With the loss's wall weight on (A = 2): the sample's particles near the floor and
     // walls weigh 3, the rest 1, so the weighted and the plain terms are both checked.
     let wall_weight = 2.0;
@@ -157,61 +180,105 @@ fn twin_gradient_matches_finite_differences() {
     assert!(worst < 1.5e-2, "worst relative difference {worst:.3e}");
 }
 
-#[test]
-fn gpu_graph_matches_twin_and_is_deterministic() {
-    let gpu = gpu();
-    let w = Weights::load(
+fn pretrained() -> Weights {
+    Weights::load(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../../shared/fixtures/dlf/dlf_pretrained.safetensors"),
         &NetworkConfig::default(),
     )
-    .expect("pretrained weights");
-    let s = sample(7, 4);
-    let boundary = SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
-    let mut graph = TrainGraph::new(&gpu, &w);
-    let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
-    // The twin sums each forward conv in the order the adapter's layer took, and its
-    // activations match the GPU's to f32 rounding.
-    let order = graph.conv_order();
-    let mut traces = sample_traces_ordered_cpu(&w, &s, None, &order);
-    for (k, t) in traces.iter_mut().enumerate() {
-        for (i, (g, h)) in graph.activations(k).into_iter().zip(&mut t.h).enumerate() {
-            let e = rel_l2(&g, h);
-            eprintln!("step {} h{i}: rel L2 {e:.2e}", k + 1);
-            assert!(e <= 1e-5, "step {} h{i}: {e:.3e}", k + 1);
-            // The backward is compared at the GPU's activations: ReLU's derivative jumps
-            // at 0, and an activation within rounding of 0 (the pretrained network on
-            // this sample has a dozen below 1e-5) may take the other side in either
-            // order, which moves a gradient by that unit's whole upstream (one such
-            // flip in step 2's h0 moved conv0's kernel gradient by 4.5e-4).
-            *h = g;
-        }
-    }
-    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
-    let grads = graph.read_grads();
-    let (x1, x2) = graph.predictions();
+    .expect("pretrained weights")
+}
+
+/// The GPU graph's forward of its last sample, every step checked against the twin's own
+/// (each forward conv summed in the order the adapter's layer took): every activation and
+/// prediction to f32 rounding, the neighbour lists row for row but for the few rows a
+/// rounding-level shift of x* moves a neighbour across the radius (as sets: the GPU lists
+/// go in grid-cell order). The backward is then
+/// compared at the GPU's forward: ReLU's derivative jumps at 0, and an activation within
+/// rounding of 0 (the pretrained network on these samples has a dozen below 1e-5) may take
+/// the other side in either order, which moves a gradient by that unit's whole upstream
+/// (one such flip in step 2's h0 moved conv0's kernel gradient by 4.5e-4); a neighbour
+/// across the radius changes a loss weight exp(−n/40) by 2.5 %.
+fn gpu_traces_checked(
+    graph: &TrainGraph,
+    w: &Weights,
+    s: &lf_train::Sample,
+) -> Vec<lf_train::graph_cpu::StepTrace> {
+    let twin = sample_traces_ordered_cpu(w, s, None, &graph.conv_order());
     let flat = |v: &[[f32; 3]]| -> Vec<f32> { v.iter().flatten().copied().collect() };
+    let rows_differ = |a: &lf_grid::Csr, b: &lf_grid::Csr| {
+        // As sets: the GPU lists go in grid-cell order, the twin's in index order.
+        let row = |c: &lf_grid::Csr, i: usize| {
+            let mut r = c.index[c.row_splits[i] as usize..c.row_splits[i + 1] as usize].to_vec();
+            r.sort_unstable();
+            r
+        };
+        (0..a.row_splits.len() - 1)
+            .filter(|&i| row(a, i) != row(b, i))
+            .count()
+    };
+    (0..twin.len())
+        .map(|k| {
+            let (g, t) = (graph.trace(k), &twin[k]);
+            for (i, (gh, th)) in g.h.iter().zip(&t.h).enumerate() {
+                let e = rel_l2(gh, th);
+                eprintln!("step {} h{i}: rel L2 {e:.2e}", k + 1);
+                assert!(e <= 1e-5, "step {} h{i}: {e:.3e}", k + 1);
+            }
+            let e = rel_l2(&flat(&g.x_new), &flat(&t.x_new));
+            assert!(e <= 1e-6, "step {} x: {e:.3e}", k + 1);
+            let n = t.x_new.len();
+            let (df, db) = (rows_differ(&g.ff, &t.ff), rows_differ(&g.bf, &t.bf));
+            eprintln!(
+                "step {}: x rel {e:.2e}, rows whose lists differ: fluid {df}, boundary {db} of {n}",
+                k + 1
+            );
+            assert!(
+                100 * (df + db) <= n,
+                "step {}: {df} + {db} rows of {n}",
+                k + 1
+            );
+            g
+        })
+        .collect()
+}
+
+/// The GPU graph's loss, predictions and gradients against the twin's at its forward.
+fn check_against_twin(
+    graph: &TrainGraph,
+    loss: &lf_train::SampleLoss,
+    twin: &lf_train::SampleGrads,
+    w: &Weights,
+) {
     let lerr = ((loss.loss - twin.loss) / twin.loss).abs();
-    eprintln!(
-        "loss GPU {} twin {} (rel {lerr:.2e}); x1 rel {:.2e}, x2 rel {:.2e}",
-        loss.loss,
-        twin.loss,
-        rel_l2(&flat(&x1), &flat(&twin.x1_pred)),
-        rel_l2(&flat(&x2), &flat(&twin.x2_pred))
-    );
+    eprintln!("loss GPU {} twin {} (rel {lerr:.2e})", loss.loss, twin.loss);
     assert!(lerr <= 1e-5);
     let mut worst = 0.0f64;
     for ((name, _), (g, t)) in w
         .config
         .parameter_shapes()
         .iter()
-        .zip(grads.iter().zip(&twin.grads))
+        .zip(graph.read_grads().iter().zip(&twin.grads))
     {
         let e = rel_l2(g, t);
         eprintln!("{name}: rel L2 {e:.2e}");
         worst = worst.max(e);
     }
     assert!(worst <= 1e-4, "worst {worst:.3e}");
+}
+
+#[test]
+fn gpu_graph_matches_twin_and_is_deterministic() {
+    let gpu = gpu();
+    let w = pretrained();
+    let s = sample(7, 4);
+    let boundary = SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
+    let mut graph = TrainGraph::new(&gpu, &w);
+    let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    let traces = gpu_traces_checked(&graph, &w, &s);
+    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
+    check_against_twin(&graph, &loss, &twin, &w);
+    let grads = graph.read_grads();
 
     // The loss's wall weight reaches the GPU graph as the twin's (the activations do not
     // depend on it), and changes the loss (this sample has particles at the walls).
@@ -275,4 +342,37 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
 
 fn bits(v: &[Vec<f32>]) -> Vec<u32> {
     v.iter().flatten().map(|x| x.to_bits()).collect()
+}
+
+/// An unroll of three steps on the GPU against the twin, and a graph that switches
+/// between unrolls gives each the bits of a fresh graph.
+#[test]
+fn gpu_unroll_of_three_matches_twin() {
+    let gpu = gpu();
+    let w = pretrained();
+    let s = unroll_sample(7, 4, 3);
+    let boundary = SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
+    let mut graph = TrainGraph::new(&gpu, &w);
+    let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    assert_eq!(loss.per_step.len(), 3);
+    let traces = gpu_traces_checked(&graph, &w, &s);
+    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
+    check_against_twin(&graph, &loss, &twin, &w);
+    let grads = graph.read_grads();
+    // The first two targets alone: the paper's two-step sample, scored apart.
+    let two = lf_train::Sample {
+        targets: s.targets[..2].to_vec(),
+        ..s.clone()
+    };
+    let mut fresh = TrainGraph::new(&gpu, &w);
+    fresh.accumulate(&boundary, &two, 1.0, true).unwrap();
+    graph.accumulate(&boundary, &two, 1.0, true).unwrap();
+    assert_eq!(bits(&graph.read_grads()), bits(&fresh.read_grads()));
+    assert_ne!(bits(&fresh.read_grads()), bits(&grads));
+    graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+    assert_eq!(
+        bits(&graph.read_grads()),
+        bits(&grads),
+        "back to three steps"
+    );
 }

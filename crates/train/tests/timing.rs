@@ -24,7 +24,7 @@ fn sample_timing() {
     let mut graph = TrainGraph::new(&gpu, &w);
     for round in 0..2 {
         for sc in scenes.iter().take(4) {
-            let s = sc.sample(10);
+            let s = sc.sample(10, 2);
             let t = Instant::now();
             let b = SceneBoundary::new(&gpu, &cfg, &s.box_positions, &s.box_normals).unwrap();
             let tb = t.elapsed().as_secs_f64() * 1e3;

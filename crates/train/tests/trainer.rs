@@ -11,11 +11,11 @@ use lf_train::{TrainError, Trainer, init_weights};
 
 fn scene(seed: u64) -> Scene {
     let s = sample(4, seed);
-    let mut x2 = s.x2_gt.clone();
+    let mut x2 = s.targets[1].clone();
     x2.iter_mut().for_each(|p| p[1] -= 0.01);
     Scene {
         path: format!("synthetic-{seed}").into(),
-        positions: vec![s.x0.clone(), s.x1_gt.clone(), s.x2_gt.clone(), x2],
+        positions: vec![s.x0.clone(), s.targets[0].clone(), s.targets[1].clone(), x2],
         velocities: vec![s.v0.clone(); 4],
         box_positions: s.box_positions,
         box_normals: s.box_normals,
@@ -95,7 +95,7 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
     let w = init_weights(&config(), 7);
     let mut t = Trainer::new(&gpu, w.clone(), 2, 11);
     let angle = 0.7;
-    let clean = rotate_y(&scene.sample(4), angle);
+    let clean = rotate_y(&scene.sample(4, 2), angle);
     assert_eq!(
         t.window_sample(&scene, 4, angle).unwrap(),
         clean,
@@ -104,7 +104,7 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
 
     // The network's own rollout of `steps` from frame `from`, rotated like the sample.
     let rollout = |from: usize, steps: usize| {
-        let start = rotate_y(&scene.sample(from), angle);
+        let start = rotate_y(&scene.sample(from, 2), angle);
         let mut sim = Simulator::new(
             &gpu,
             &w,
@@ -126,13 +126,8 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
         "the rollout reproduced the ground truth: a vacuous check"
     );
     assert_eq!(
-        (&got.x1_gt, &got.x2_gt, &got.box_positions, &got.box_normals),
-        (
-            &clean.x1_gt,
-            &clean.x2_gt,
-            &clean.box_positions,
-            &clean.box_normals
-        ),
+        (&got.targets, &got.box_positions, &got.box_normals),
+        (&clean.targets, &clean.box_positions, &clean.box_normals),
         "the targets and the boundary stay the ground truth's"
     );
     // Window 1 has one frame before it, window 0 none.
@@ -140,7 +135,7 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
     assert_eq!((one.x0, one.v0), rollout(0, 1));
     assert_eq!(
         t.window_sample(&scene, 0, angle).unwrap(),
-        rotate_y(&scene.sample(0), angle)
+        rotate_y(&scene.sample(0, 2), angle)
     );
 
     // Training with it is seeded like any other run, and the checkpoint keeps the steps.
@@ -155,5 +150,39 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
     let (a, b) = (t.step(&scenes).unwrap(), back.step(&scenes).unwrap());
     assert_eq!(a.loss.to_bits(), b.loss.to_bits());
     assert_eq!(t.weights, back.weights);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn unroll_windows_score_every_step_and_resume() {
+    let gpu = gpu();
+    let scene = moving_scene(7, 6);
+    let w = init_weights(&config(), 8);
+    let mut t = Trainer::new(&gpu, w, 2, 12);
+    assert_eq!(t.unroll, 2, "the paper's unroll by default");
+    t.unroll = 3;
+    t.pushforward = 1;
+    let got = t.window_sample(&scene, 3, 0.4).unwrap();
+    let want: Vec<_> = (3..6)
+        .map(|f| rotate_y(&scene.sample(f, 1), 0.4).targets.remove(0))
+        .collect();
+    assert_eq!(got.targets, want, "the ground truth of frames k+1 … k+3");
+    assert_eq!(scene.unroll_windows(3), 4);
+
+    let scenes = [scene];
+    t.step(&scenes).unwrap();
+    let dir = std::env::temp_dir().join(format!("lf-unroll-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("checkpoint.safetensors");
+    t.save(&path).unwrap();
+    let mut back = Trainer::load(&gpu, &path, Some(&config())).unwrap();
+    assert_eq!(back.unroll, 3);
+    let (a, b) = (t.step(&scenes).unwrap(), back.step(&scenes).unwrap());
+    assert_eq!(a.loss.to_bits(), b.loss.to_bits());
+    assert_eq!(t.weights, back.weights);
+    // An unroll outside 2..=8 is refused before any work.
+    t.unroll = 9;
+    let err = t.step(&scenes).unwrap_err().to_string();
+    assert!(err.contains("unroll of 9 steps"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -54,6 +54,11 @@ pub fn open_box() -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
 /// up to 3 cm off the ballistic path: distances well above f32's resolution of positions
 /// keep the loss's rounding far below what finite differences resolve.
 pub fn sample(k: usize, seed: u64) -> Sample {
+    unroll_sample(k, seed, 2)
+}
+
+/// As [`sample`], with the ground truth of `steps` steps.
+pub fn unroll_sample(k: usize, seed: u64, steps: usize) -> Sample {
     let mut rng = SplitMix64::new(seed);
     let mut u = |a: f32| rng.uniform_f32(-a, a);
     let (box_positions, box_normals) = open_box();
@@ -75,13 +80,15 @@ pub fn sample(k: usize, seed: u64) -> Sample {
             .map(|(p, v)| std::array::from_fn(|a| p[a] + dt * v[a] + u(0.03)))
             .collect()
     };
-    let x1_gt = next(&x0, &mut u);
-    let x2_gt = next(&x1_gt, &mut u);
+    let mut targets: Vec<Vec<[f32; 3]>> = Vec::new();
+    for _ in 0..steps {
+        let x = next(targets.last().unwrap_or(&x0), &mut u);
+        targets.push(x);
+    }
     Sample {
         x0,
         v0,
-        x1_gt,
-        x2_gt,
+        targets,
         box_positions,
         box_normals,
     }
