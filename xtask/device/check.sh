@@ -21,10 +21,12 @@ mkdir -p "$out"
 dev=$(mktemp -d)
 trap 'rm -rf "$dev"' EXIT
 tar -xJf .device/bundle.txz -C "$dev"
-# The binaries were built in /work/main with the fixtures beside it in /work/shared.
-mkdir -p /work
-[ -e /work/main ] || ln -s "$PWD" /work/main
-[ -e /work/shared ] || ln -s "$dev/shared" /work/shared
+# The binaries read the assets and fixtures where they were built: the checkout at
+# build_root, the fixtures beside it in ../shared.
+build=$(cat "$dev/build_root")
+mkdir -p "$(dirname "$build")"
+[ -e "$build" ] || ln -s "$PWD" "$build"
+[ -e "$(dirname "$build")/shared" ] || ln -s "$dev/shared" "$(dirname "$build")/shared"
 log() {
   echo "== $*" | tee -a "$out/check.log"
   "$@" 2>&1 | tee -a "$out/check.log"

@@ -32,14 +32,17 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 strip "$stage"/bin/* "$stage"/tests/*
 cp -r "$root/../shared/fixtures/dlf" "$stage/shared/fixtures/"
+# The binaries find the assets and fixtures by the paths they were built at.
+echo "$root" >"$stage/build_root"
 mkdir -p .device
-tar -cJf .device/bundle.txz.tmp -C "$stage" bin tests shared
+tar -cJf .device/bundle.txz.tmp -C "$stage" bin tests shared build_root
 mv .device/bundle.txz.tmp .device/bundle.txz
 rm -rf "$stage"
 
 if ! ls .gl/*.deb >/dev/null 2>&1; then
-  mkdir -p .gl /tmp/amd64/partial
-  o='-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=/tmp/amd64'
+  lists=$(mktemp -d)
+  mkdir -p .gl "$lists/partial"
+  o="-oAPT::Architecture=amd64 -oAPT::Architectures=amd64 -oDir::State::Lists=$lists"
   # shellcheck disable=SC2086
   apt-get $o update -q
   # shellcheck disable=SC2086

@@ -354,6 +354,13 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         .iter()
         .map(|s| s.unroll_windows(trainer.unroll as usize))
         .sum();
+    if windows == 0 {
+        return Err(format!(
+            "--data: no training scene has the {} frames an unroll of {} steps needs",
+            trainer.unroll + 1,
+            trainer.unroll
+        ));
+    }
     eprintln!(
         "training {} → {} iterations, batch {}, {} scenes / {windows} windows ({} validation scenes), network {}",
         trainer.iteration,

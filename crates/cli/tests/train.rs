@@ -351,10 +351,35 @@ fn wall_weighted_training_resumes_exactly() {
     );
 }
 
-/// An unroll of three steps, every step in the loss.
+/// An unroll of three steps, every step in the loss; scenes too short for an unroll of
+/// eight (11 frames have 3 windows of 9) still train, and none of 8 frames is refused.
 #[test]
 fn unrolled_training_resumes_exactly() {
     option_resumes_exactly("unroll", &["--unroll", "3"], &["--unroll", "1"], "--unroll");
+    let dir = scratch("unroll-short");
+    let data = dataset(&dir);
+    ok(train_with(&data, &dir.join("eight"), 1, &["--unroll", "8"]));
+    for f in std::fs::read_dir(data.join("train")).unwrap() {
+        let f = f.unwrap().path();
+        let (mut frames, _) = lf_data::read_dataset(&f).unwrap();
+        frames.positions.truncate(8);
+        frames.velocities.truncate(8);
+        frames.frame_ids.truncate(8);
+        let source = lf_data::DatasetSource {
+            format: "truncated".into(),
+            files: vec![f.clone()],
+            fps: 50.0,
+        };
+        lf_data::write_dataset(&f, &frames, &source).unwrap();
+    }
+    let e = error_line(&train_with(
+        &data,
+        &dir.join("short"),
+        1,
+        &["--unroll", "8"],
+    ));
+    assert!(e.contains("9 frames") && e.contains("--data"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

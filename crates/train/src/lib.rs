@@ -1,6 +1,7 @@
-//! Training of the paper's network (spec `cconv.md` §7.2, §9.3): the two-step training
-//! graph on the GPU with its CPU twin, the Adam optimiser (GPU kernel with CPU twin), the
-//! step-wise learning-rate schedule, and a seeded, deterministic parameter initialisation.
+//! Training of the paper's network (spec `cconv.md` §7.2, §9.3): the training graph (the
+//! paper's two-step unroll, or N steps) on the GPU with its CPU twin, the Adam optimiser
+//! (GPU kernel with CPU twin), the step-wise learning-rate schedule, and a seeded,
+//! deterministic parameter initialisation.
 
 mod adam;
 pub mod chain;
