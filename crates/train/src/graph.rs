@@ -1,9 +1,9 @@
 //! The training graph on the GPU (spec `cconv.md` §7.2, §9.2–9.3): the paper's network
 //! unrolled over two steps (or N, beyond the paper) with every activation kept, the loss
 //! of every step, and the backward through the layers ([`CConvBackward`],
-//! [`DenseBackward`]) and the explicit position arithmetic ([`GradOps`]), summing each sample's parameter gradient into one
-//! flat buffer in `parameter_shapes` order for [`crate::Adam`]. CPU twin:
-//! [`crate::graph_cpu`].
+//! [`DenseBackward`]) and the explicit position arithmetic ([`GradOps`]), summing each
+//! sample's parameter gradient into one flat buffer in `parameter_shapes` order for
+//! [`crate::Adam`]. CPU twin: [`crate::graph_cpu`].
 //!
 //! Order of the sums, fixed so that the same inputs give the same bits: per sample the last
 //! step's gradient, then each earlier step's down to step 1's, added to the running total

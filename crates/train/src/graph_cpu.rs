@@ -1,7 +1,7 @@
 //! CPU twin of the training graph ([`crate::TrainGraph`]): the unroll (the paper's two
-//! steps, or N) of the paper's network with its activations kept, the loss, and the backward through every
-//! layer and the position arithmetic, built from the layers' CPU twins. Written for
-//! clarity, not speed.
+//! steps, or N) of the paper's network with its activations kept, the loss, and the
+//! backward through every layer and the position arithmetic, built from the layers' CPU
+//! twins. Written for clarity, not speed.
 
 use std::collections::BTreeMap;
 

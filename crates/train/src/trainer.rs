@@ -241,8 +241,8 @@ impl<'g> Trainer<'g> {
     /// state `(x0, v0)` is instead the network's own rollout (the current weights, no
     /// gradient) of `min(pushforward, k)` steps from ground-truth frame `k − steps`,
     /// rotated the same way; the targets stay the ground truth's frames `k+1` to
-    /// `k+unroll`, so the loss asks the network to bring its own drift back. Windows at the start of
-    /// a scene get fewer steps (none at frame 0).
+    /// `k+unroll`, so the loss asks the network to bring its own drift back. Windows at the
+    /// start of a scene get fewer steps (none at frame 0).
     pub fn window_sample(&self, scene: &Scene, k: usize, angle: f32) -> Result<Sample, SimError> {
         let mut sample = rotate_y(&scene.sample(k, self.unroll as usize), angle);
         let steps = (self.pushforward as usize).min(k);
