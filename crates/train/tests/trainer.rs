@@ -140,17 +140,29 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
 
     // Training with it is seeded like any other run, and the checkpoint keeps the steps.
     let scenes = [scene];
-    t.step(&scenes).unwrap();
-    let dir = std::env::temp_dir().join(format!("lf-pushforward-{}", std::process::id()));
+    let back = resumes_exactly(&gpu, &mut t, &scenes, "pushforward");
+    assert_eq!(back.pushforward, 2);
+}
+
+/// One step, a checkpoint, a trainer loaded from it: both take the next step bit for bit
+/// alike. Returns the loaded trainer.
+fn resumes_exactly<'g>(
+    gpu: &'g lf_gpu::Gpu,
+    t: &mut Trainer,
+    scenes: &[Scene],
+    name: &str,
+) -> Trainer<'g> {
+    t.step(scenes).unwrap();
+    let dir = std::env::temp_dir().join(format!("lf-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("checkpoint.safetensors");
     t.save(&path).unwrap();
-    let mut back = Trainer::load(&gpu, &path, Some(&config())).unwrap();
-    assert_eq!(back.pushforward, 2);
-    let (a, b) = (t.step(&scenes).unwrap(), back.step(&scenes).unwrap());
+    let mut back = Trainer::load(gpu, &path, Some(&config())).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let (a, b) = (t.step(scenes).unwrap(), back.step(scenes).unwrap());
     assert_eq!(a.loss.to_bits(), b.loss.to_bits());
     assert_eq!(t.weights, back.weights);
-    std::fs::remove_dir_all(&dir).unwrap();
+    back
 }
 
 #[test]
@@ -170,19 +182,10 @@ fn unroll_windows_score_every_step_and_resume() {
     assert_eq!(scene.unroll_windows(3), 4);
 
     let scenes = [scene];
-    t.step(&scenes).unwrap();
-    let dir = std::env::temp_dir().join(format!("lf-unroll-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("checkpoint.safetensors");
-    t.save(&path).unwrap();
-    let mut back = Trainer::load(&gpu, &path, Some(&config())).unwrap();
+    let back = resumes_exactly(&gpu, &mut t, &scenes, "unroll");
     assert_eq!(back.unroll, 3);
-    let (a, b) = (t.step(&scenes).unwrap(), back.step(&scenes).unwrap());
-    assert_eq!(a.loss.to_bits(), b.loss.to_bits());
-    assert_eq!(t.weights, back.weights);
     // An unroll outside 2..=8 is refused before any work.
     t.unroll = 9;
     let err = t.step(&scenes).unwrap_err().to_string();
     assert!(err.contains("unroll of 9 steps"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
