@@ -1,0 +1,341 @@
+//! `lf generate`: N seeded random scenes × T seconds of DFSPH → a dataset directory.
+//!
+//! ```text
+//! DIR/dataset.json               the plan: split, seeds, generator and solver settings
+//! DIR/train/scene_00000.mcap     one dataset file per finished scene (lf_data layout)
+//! DIR/valid/scene_00018.mcap     the last K scenes
+//! DIR/failed/scene_00007.mcap    a scene whose solver failed: the frames before it
+//! DIR/scenes/scene_00000/        the scene as CConv JSON + OBJ (`lf rollout --scene`)
+//! ```
+//!
+//! Scene `i` uses seed `seed + i`. Frame `k` (k = 0 ..= seconds·fps) is the state at
+//! `k / fps` s, frame 0 the initial one. Files are written under a temporary name and
+//! renamed when complete, so a killed run leaves no half-written `.mcap`; a rerun skips
+//! every scene whose file exists (in its split or in `failed/`) and removes the
+//! temporaries a killed run left.
+
+use std::path::Path;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use lf_scene::generate_scene;
+use serde_json::{Value, json};
+
+use crate::{CliResult, open_gpu};
+
+mod args;
+mod scene_check;
+mod settings;
+mod simulate;
+
+#[cfg(test)]
+use args::DEFAULT_PARTICLES_MAX;
+use args::check_args;
+pub use args::{Args, SolverKind};
+use scene_check::check_scene;
+use settings::{first_difference, scene_solver_config, settings_json};
+use simulate::{Ended, simulate};
+
+/// One scene of the plan.
+struct Job {
+    index: u64,
+    seed: u64,
+    split: &'static str,
+}
+
+impl Job {
+    fn name(&self) -> String {
+        format!("scene_{:05}", self.index)
+    }
+}
+
+/// Why a scene's simulation stopped before its last frame.
+struct Failure {
+    /// The frame that could not be produced.
+    frame: u64,
+    message: String,
+}
+
+pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    let gen_cfg = a.generator();
+    check_args(&a, &gen_cfg)?;
+    let sph = a.solver_config();
+    // Opened before anything is written, so a missing adapter leaves no directory.
+    let gpu = match a.solver {
+        SolverKind::Gpu => Some(open_gpu(adapter)?),
+        SolverKind::Cpu => {
+            eprintln!("adapter: none (--solver cpu runs the CPU reference DFSPH)");
+            None
+        }
+    };
+    let settings = settings_json(&a, &gen_cfg, &sph);
+    let validation = a.validation_count();
+    let plan: Vec<Job> = (0..a.scenes)
+        .map(|i| Job {
+            index: i,
+            seed: a.seed + i,
+            split: if i >= a.scenes - validation {
+                "valid"
+            } else {
+                "train"
+            },
+        })
+        .collect();
+
+    let dir = &a.out;
+    if dir.exists() && !dir.is_dir() {
+        return Err(format!(
+            "{}: --out exists and is not a directory",
+            dir.display()
+        ));
+    }
+    let manifest_path = dir.join("dataset.json");
+    if manifest_path.exists() {
+        let old: Value = std::fs::read_to_string(&manifest_path)
+            .map_err(|e| format!("{}: {e}", manifest_path.display()))
+            .and_then(|t| {
+                serde_json::from_str(&t).map_err(|e| format!("{}: {e}", manifest_path.display()))
+            })?;
+        let old_settings = old.get("settings").cloned().unwrap_or(Value::Null);
+        if let Some((field, was, now)) = first_difference(&old_settings, &settings, "settings") {
+            return Err(format!(
+                "{}: field `{field}` is {was}, this run asks for {now}; resume with the \
+                 same settings or use another --out",
+                manifest_path.display()
+            ));
+        }
+    }
+    for sub in ["train", "valid", "failed", "scenes"] {
+        let d = dir.join(sub);
+        std::fs::create_dir_all(&d).map_err(|e| format!("{}: {e}", d.display()))?;
+        remove_stale_temporaries(&d);
+    }
+    remove_stale_temporaries(dir);
+    write_manifest(&manifest_path, &a, &settings, &plan)?;
+
+    let scene_file = |j: &Job| dir.join(j.split).join(format!("{}.mcap", j.name()));
+    let failed_file = |j: &Job| dir.join("failed").join(format!("{}.mcap", j.name()));
+    let mut todo = Vec::new();
+    let (mut done, mut failed_before) = (0, Vec::new());
+    for j in &plan {
+        if scene_file(j).exists() {
+            done += 1;
+        } else if failed_file(j).exists() {
+            failed_before.push(failed_file(j));
+        } else {
+            todo.push(j);
+        }
+    }
+    let frames = a.frame_periods() + 1;
+    eprintln!(
+        "generate: {} scenes ({} train, {validation} valid) × {} s = {frames} frames each at {} fps; \
+         solver {}; {} to do, {done} done{}",
+        a.scenes,
+        a.scenes - validation,
+        a.seconds,
+        a.fps,
+        match a.solver {
+            SolverKind::Cpu => "cpu",
+            SolverKind::Gpu => "gpu",
+        },
+        todo.len(),
+        if failed_before.is_empty() {
+            String::new()
+        } else {
+            format!(", {} failed before (skipped)", failed_before.len())
+        }
+    );
+    for f in &failed_before {
+        eprintln!(
+            "skipping {}: it failed in an earlier run (delete it to retry)",
+            f.display()
+        );
+    }
+
+    let bar = ProgressBar::new(todo.len() as u64 * frames).with_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} frames {msg} [{elapsed_precise} < {eta_precise}]",
+        )
+        .expect("valid template"),
+    );
+    let stop = AtomicBool::new(false);
+    let failed_now = Mutex::new(Vec::new());
+    let first_error: Mutex<Option<String>> = Mutex::new(None);
+    let run_one = |j: &Job| -> Result<(), String> {
+        bar.set_message(format!("{} (seed {})", j.name(), j.seed));
+        let start = Instant::now();
+        let scene = match generate_scene(&gen_cfg, j.seed) {
+            Ok(scene) => scene,
+            // An unplaceable draw is one scene's failure: with --keep-going, go on.
+            Err(e) if a.keep_going => {
+                failed_now.lock().expect("no panics").push(j.name());
+                bar.suspend(|| eprintln!("failed: {} (seed {}): {e}", j.name(), j.seed));
+                bar.inc(frames);
+                return Ok(());
+            }
+            Err(e) => return Err(format!("{} (seed {}): {e}", j.name(), j.seed)),
+        };
+        check_scene(&scene, a.particles_max)
+            .map_err(|e| format!("{} (seed {}): {e}", j.name(), j.seed))?;
+        scene
+            .write(dir.join("scenes").join(j.name()))
+            .map_err(|e| e.to_string())?;
+        let fluid_n = scene.fluid().len();
+        let paths = (scene_file(j), failed_file(j));
+        let (ended, stats) = simulate(
+            &a,
+            &scene_solver_config(&sph, &scene),
+            &settings,
+            j,
+            &scene,
+            &paths,
+            gpu.as_ref(),
+            &bar,
+            &stop,
+        )?;
+        let secs = start.elapsed().as_secs_f64();
+        match ended {
+            // suspend, not println: println prints nothing when the bar is hidden (no TTY).
+            Ended::Complete => bar.suspend(|| {
+                eprintln!(
+                    "{}/{}.mcap: seed {}, {fluid_n} fluid, {} boundary particles, {frames} \
+                     frames, {secs:.2} s; {}",
+                    j.split,
+                    j.name(),
+                    j.seed,
+                    scene.boundary.len(),
+                    stats.summary()
+                )
+            }),
+            // Another scene failed: this one's temporary is gone, a rerun redoes it.
+            Ended::Stopped => {}
+            Ended::Failed(f) => {
+                let what = format!(
+                    "{} (seed {}), frame {}: {}; frames 0-{} are kept in {}",
+                    j.name(),
+                    j.seed,
+                    f.frame,
+                    f.message,
+                    f.frame - 1,
+                    paths.1.display()
+                );
+                failed_now.lock().expect("no panics").push(j.name());
+                if !a.keep_going {
+                    return Err(format!(
+                        "{what}; stopped (a rerun skips this scene and goes on with the \
+                         others; --keep-going does not stop)"
+                    ));
+                }
+                bar.suspend(|| eprintln!("failed: {what}"));
+                // The frames it did not get still count as done for the bar.
+                bar.inc(frames - f.frame);
+            }
+        }
+        Ok(())
+    };
+    // Scenes are independent: --jobs workers take them from one queue.
+    let queue = Mutex::new(todo.into_iter());
+    let worker = || {
+        while !stop.load(Ordering::Relaxed) {
+            let Some(j) = queue.lock().expect("no panics").next() else {
+                break;
+            };
+            if let Err(e) = run_one(j) {
+                stop.store(true, Ordering::Relaxed);
+                first_error.lock().expect("no panics").get_or_insert(e);
+            }
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 1..a.jobs {
+            s.spawn(worker);
+        }
+        worker();
+    });
+    if let Some(e) = first_error.into_inner().expect("no panics") {
+        bar.abandon();
+        return Err(e);
+    }
+    let failed_now = failed_now.into_inner().expect("no panics");
+    bar.finish_and_clear();
+    let complete = plan.iter().filter(|j| scene_file(j).exists()).count();
+    let failed = failed_before.len() + failed_now.len();
+    eprintln!(
+        "wrote {} ({complete} scenes complete{})",
+        dir.display(),
+        if failed == 0 {
+            String::new()
+        } else {
+            format!(", {failed} failed, in failed/")
+        }
+    );
+    if !failed_now.is_empty() {
+        return Err(format!(
+            "{} scenes failed in this run ({}); see the `failed:` lines above",
+            failed_now.len(),
+            failed_now.join(", ")
+        ));
+    }
+    Ok(())
+}
+
+fn write_manifest(path: &Path, a: &Args, settings: &Value, plan: &[Job]) -> CliResult {
+    let list = |split: &str| -> Vec<Value> {
+        plan.iter()
+            .filter(|j| j.split == split)
+            .map(|j| {
+                json!({
+                    "index": j.index,
+                    "seed": j.seed,
+                    "file": format!("{}/{}.mcap", j.split, j.name()),
+                    "scene": format!("scenes/{}/scene.json", j.name()),
+                })
+            })
+            .collect()
+    };
+    let manifest = json!({
+        "format": "lfluids-dataset 1",
+        "about": "one MCAP file per scene in the lf_data dataset layout: /fluid x,y,z,vx,vy,vz \
+                  per frame at k/fps s (frame 0 = initial state), /boundary x,y,z,nx,ny,nz at 0 s, \
+                  metadata lfluids.dataset; a scene is complete when its file exists; failed/ \
+                  holds scenes whose solver failed, with the frames before the failure",
+        "settings": settings,
+        "solver_kind": match a.solver { SolverKind::Cpu => "cpu", SolverKind::Gpu => "gpu" },
+        "engine": format!("lfluids {}", env!("CARGO_PKG_VERSION")),
+        "train": list("train"),
+        "valid": list("valid"),
+    });
+    let text = serde_json::to_string_pretty(&manifest).expect("plain JSON") + "\n";
+    let mut f = lf_data::atomic::AtomicFile::create(path).map_err(|e| e.to_string())?;
+    std::io::Write::write_all(&mut f, text.as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    f.commit().map_err(|e| e.to_string())
+}
+
+/// Deletes `.scene_*.mcap.tmp-<pid>-<n>` and `.dataset.json.tmp-...` files (AtomicFile's
+/// temporaries) of processes that no longer run: what a killed run leaves. Live ones
+/// belong to a concurrent run.
+fn remove_stale_temporaries(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some((target, tail)) = name
+            .strip_prefix('.')
+            .and_then(|rest| rest.split_once(".tmp-"))
+        else {
+            continue;
+        };
+        let ours =
+            target == "dataset.json" || (target.starts_with("scene_") && target.ends_with(".mcap"));
+        let pid = tail.split('-').next().and_then(|p| p.parse::<u32>().ok());
+        let alive = pid
+            .is_some_and(|p| p == std::process::id() || Path::new(&format!("/proc/{p}")).exists());
+        if ours && pid.is_some() && !alive {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
