@@ -30,8 +30,6 @@ mod scene_check;
 mod settings;
 mod simulate;
 
-#[cfg(test)]
-use args::DEFAULT_PARTICLES_MAX;
 use args::check_args;
 pub use args::{Args, SolverKind};
 use scene_check::check_scene;

@@ -91,7 +91,7 @@ impl PointGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::generate::DEFAULT_PARTICLES_MAX;
+    use crate::generate::args::DEFAULT_PARTICLES_MAX;
     use lf_scene::{GeneratorConfig, generate_scene};
 
     fn small() -> GeneratedScene {

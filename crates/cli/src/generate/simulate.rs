@@ -23,7 +23,7 @@ const ESCAPE_RADII: f64 = 4.0;
 /// Fluid positions and velocities.
 type State = (Vec<[f32; 3]>, Vec<[f32; 3]>);
 
-/// A DFSPH that `generate` can drive: the CPU reference or (later) the GPU solver, with
+/// A DFSPH that `generate` can drive: the CPU reference or the GPU solver, with
 /// the same step semantics (`lf_sph::Solver::step`).
 trait GroundTruth {
     fn step(&mut self) -> Result<StepStats, String>;
