@@ -1,6 +1,7 @@
 //! The CConv paper's training loss (spec cconv.md §9.3): CPU twin and GPU against the
 //! torch fixture (fixtures/dlf/dlf_train_step.safetensors), GPU against twin, the twin's
-//! gradient against finite differences, the wall weight, and determinism.
+//! gradient against finite differences, the wall weight, the unroll's step weights, and
+//! determinism.
 
 mod common;
 
@@ -13,7 +14,7 @@ use lfluids::sim::integrate::{correct_cpu, integrate_cpu};
 use lfluids::sim::loss::{
     STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss, counts_from_row_splits,
     loss_weights_cpu, sample_loss_cpu, step_loss_chunked_cpu, step_loss_cpu, step_loss_f64,
-    step_loss_grad_cpu, step_terms_cpu,
+    step_loss_grad_cpu, step_terms_cpu, step_weights,
 };
 use lfluids::sim::reference::rows;
 
@@ -374,4 +375,24 @@ fn wall_weight_scales_the_particles_at_the_walls() {
 
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
+}
+
+/// The unroll's step weights: the paper's 0.5 each for two steps whatever the decay, 1/N
+/// exactly at γ = 1, and with γ < 1 the first two equal, each later γ times the one
+/// before, summing to 1.
+#[test]
+fn step_weights_keep_the_first_two_steps() {
+    for g in [1.0, 0.5, 0.1] {
+        assert_eq!(step_weights(2, g), [0.5, 0.5]);
+    }
+    assert_eq!(step_weights(4, 1.0), [0.25; 4]);
+    assert_eq!(step_weights(3, 1.0), [1.0 / 3.0; 3]);
+    let w = step_weights(5, 0.5);
+    assert_eq!(w[0], w[1]);
+    for k in 2..5 {
+        assert!((w[k] / w[k - 1] - 0.5).abs() < 1e-6, "{w:?}");
+    }
+    assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6, "{w:?}");
+    let e = std::panic::catch_unwind(|| step_weights(3, 0.0)).unwrap_err();
+    assert!(e.downcast_ref::<String>().unwrap().contains("step decay"));
 }

@@ -88,14 +88,30 @@ pub struct TrainArgs {
     /// paper's loss).
     #[arg(long)]
     wall_weight: Option<f32>,
-    /// Steps of the unroll the loss scores, each weighted 1/N (beyond the paper's 2, its
-    /// default): longer unrolls carry the gradient back through more of an impact; kept
-    /// in the checkpoint. From 2 to 8.
+    /// Steps of the unroll the loss scores (beyond the paper's 2, its default): longer
+    /// unrolls carry the gradient back through more of an impact; kept in the
+    /// checkpoint. From 2 to 8.
     #[arg(long)]
     unroll: Option<u32>,
+    /// The unroll's step decay γ in (0, 1]: the first two steps weigh 1 in the loss and
+    /// each later one γ times the one before (normalised to sum 1), so a long unroll
+    /// trains stability without taking the weight off the first steps; kept in the
+    /// checkpoint. Default 1 (every step 1/N).
+    #[arg(long)]
+    step_decay: Option<f32>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
+}
+
+/// Sets an option the checkpoint keeps to the flag's value, saying so when that changes it.
+fn adopt<T: Copy + PartialEq + std::fmt::Display>(flag: Option<T>, kept: &mut T, what: &str) {
+    if let Some(v) = flag
+        && v != *kept
+    {
+        eprintln!("{what}: {v} (was {kept})");
+        *kept = v;
+    }
 }
 
 /// The network of a preset with the user's overrides.
@@ -267,6 +283,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             UNROLL_STEPS.end()
         ));
     }
+    if let Some(g) = a.step_decay
+        && !(g > 0.0 && g <= 1.0)
+    {
+        return Err(format!("--step-decay: {g} is not in (0, 1]"));
+    }
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -316,40 +337,31 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         );
     }
     trainer.noise = noise;
-    if let Some(s) = a.impact_share
-        && s != trainer.impact_share
-    {
-        eprintln!(
-            "impact-weighted draws: {s} of the batch (was {})",
-            trainer.impact_share
-        );
-        trainer.impact_share = s;
-    }
-    if let Some(k) = a.pushforward
-        && k != trainer.pushforward
-    {
-        eprintln!(
-            "pushforward: {k} steps of the network's own rollout before each window (was {})",
-            trainer.pushforward
-        );
-        trainer.pushforward = k;
-    }
-    if let Some(w) = a.wall_weight
-        && w != trainer.wall_weight
-    {
-        eprintln!(
-            "wall weight: particles at the walls weigh {} in the loss (was {})",
-            1.0 + w,
-            1.0 + trainer.wall_weight
-        );
-        trainer.wall_weight = w;
-    }
-    if let Some(k) = a.unroll
-        && k != trainer.unroll
-    {
-        eprintln!("unroll: the loss scores {k} steps (was {})", trainer.unroll);
-        trainer.unroll = k;
-    }
+    adopt(
+        a.impact_share,
+        &mut trainer.impact_share,
+        "impact-weighted share of the draws",
+    );
+    adopt(
+        a.pushforward,
+        &mut trainer.pushforward,
+        "pushforward steps before each window",
+    );
+    adopt(
+        a.wall_weight,
+        &mut trainer.wall_weight,
+        "the loss's wall weight A",
+    );
+    adopt(
+        a.unroll,
+        &mut trainer.unroll,
+        "steps of the unroll the loss scores",
+    );
+    adopt(
+        a.step_decay,
+        &mut trainer.step_decay,
+        "the unroll's step decay",
+    );
     let windows: usize = train
         .iter()
         .map(|s| s.unroll_windows(trainer.unroll as usize))

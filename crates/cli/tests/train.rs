@@ -351,6 +351,25 @@ fn wall_weighted_training_resumes_exactly() {
     );
 }
 
+/// The unroll's step decay: its own change beside the unroll's, kept in the checkpoint.
+#[test]
+fn step_decayed_training_resumes_exactly() {
+    let flags = ["--unroll", "3", "--step-decay", "0.5"];
+    option_resumes_exactly("decay", &flags, &["--step-decay", "0"], "--step-decay");
+    let dir = scratch("decay-apart");
+    let data = dataset(&dir);
+    let (uniform, decayed) = (dir.join("uniform"), dir.join("decayed"));
+    ok(train_with(&data, &uniform, 2, &flags[..2]));
+    ok(train_with(&data, &decayed, 2, &flags));
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert_ne!(
+        model(&uniform),
+        model(&decayed),
+        "the decay changed nothing"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// An unroll of three steps, every step in the loss; scenes too short for an unroll of
 /// eight (11 frames have 3 windows of 9) still train, and none of 8 frames is refused.
 #[test]

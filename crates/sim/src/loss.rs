@@ -4,7 +4,10 @@
 //! `w_i = exp(−n_i/40)`, n_i the fluid neighbours of particle i at that step's x* (self
 //! excluded, f32, no gradient through n); per sample `L = 128 · (0.5·ℓ1 + 0.5·ℓ2)` (a
 //! batch divides by its size later). An unroll of N steps (beyond the paper's two) weighs
-//! each step 1/N: `L = 128 · Σ_k ℓ_k/N`.
+//! each step 1/N: `L = 128 · Σ_k ℓ_k/N`, or, with a step decay γ < 1, the paper's two
+//! steps 1 and each later step γ times the one before, normalised to sum 1
+//! ([`step_weights`]): longer unrolls then train stability without taking the loss's
+//! weight off the first steps.
 //!
 //! An option beyond the paper, the wall weight A: a particle with boundary neighbours at
 //! x* weighs `w_i·(1 + A)`, so the few particles a rollout throws at a wall count more
@@ -139,25 +142,51 @@ pub fn step_loss_grad_cpu(
         .collect()
 }
 
-/// Each step's weight in an unroll of `steps`: 1/N (the paper's 0.5 for its two, exact).
-pub fn step_weight(steps: usize) -> f32 {
+/// What a loss weighs beyond the paper's: the wall weight A and the step decay γ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LossOptions {
+    pub wall_weight: f32,
+    pub step_decay: f32,
+}
+
+impl LossOptions {
+    /// The paper's loss: A = 0, every step 1/N.
+    pub const PAPER: Self = Self {
+        wall_weight: 0.0,
+        step_decay: 1.0,
+    };
+}
+
+/// The weight of each of an unroll's `steps`: the first two 1, step k > 2 `γ^(k−2)` for
+/// the step decay γ = `decay` ∈ (0, 1], normalised to sum 1. γ = 1 gives exactly 1/N each
+/// (the paper's 0.5 for its two, whatever γ).
+pub fn step_weights(steps: usize, decay: f32) -> Vec<f32> {
     assert!(steps > 0, "an unroll of no steps");
-    1.0 / steps as f32
+    assert!(
+        decay > 0.0 && decay <= 1.0,
+        "a step decay of {decay}, not in (0, 1]"
+    );
+    let raw: Vec<f32> = (0..steps)
+        .map(|k| decay.powi(k.saturating_sub(1) as i32))
+        .collect();
+    let sum: f32 = raw.iter().sum();
+    raw.iter().map(|r| r / sum).collect()
 }
 
-/// The upstream scalar of each step's ℓ in an unroll of `steps`: `128/N` ([`STEP_UPSTREAM`]
-/// for the paper's two).
-pub fn step_upstream(steps: usize) -> f32 {
-    LOSS_SCALE * step_weight(steps)
+/// The upstream scalar of a step's ℓ whose weight is `weight` ([`step_weights`]):
+/// `128·weight` ([`STEP_UPSTREAM`] for the paper's two).
+pub fn step_upstream(weight: f32) -> f32 {
+    LOSS_SCALE * weight
 }
 
-/// `L = 128·(Σ_k ℓ_k/N)` in f32, the terms summed in step order: for the paper's two steps
-/// `128·(0.5·ℓ1 + 0.5·ℓ2)`, torch's order.
-pub fn combine_steps_loss(losses: &[f32]) -> f32 {
-    let w = step_weight(losses.len());
+/// `L = 128·(Σ_k w_k·ℓ_k)` in f32, the terms summed in step order: for the paper's two
+/// steps `128·(0.5·ℓ1 + 0.5·ℓ2)`, torch's order.
+pub fn combine_steps_loss(losses: &[f32], weights: &[f32]) -> f32 {
+    assert_eq!(losses.len(), weights.len(), "a weight per step");
     let sum = losses
         .iter()
-        .map(|&l| w * l)
+        .zip(weights)
+        .map(|(&l, &w)| w * l)
         .reduce(|a, b| a + b)
         .expect("at least one step");
     LOSS_SCALE * sum
@@ -165,7 +194,7 @@ pub fn combine_steps_loss(losses: &[f32]) -> f32 {
 
 /// `L = 128·(0.5·ℓ1 + 0.5·ℓ2)` in f32, torch's order.
 pub fn combine_sample_loss(l1: f32, l2: f32) -> f32 {
-    combine_steps_loss(&[l1, l2])
+    combine_steps_loss(&[l1, l2], &step_weights(2, 1.0))
 }
 
 /// One sample's loss from both steps' predictions, ground truth and weights.

@@ -16,7 +16,7 @@ use lf_nn::{
     GeometryInputs, MatView,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
-use lf_sim::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream};
+use lf_sim::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream, step_weights};
 use lf_sim::{LayerInputs, NetworkConfig, NetworkLayers, SimError, Weights, conv_options};
 
 use crate::Sample;
@@ -256,6 +256,9 @@ pub struct TrainGraph<'g> {
     profile: Vec<(String, f64)>,
     /// The loss's wall weight A (`lf_sim::loss`; 0, the paper's loss, by default).
     pub wall_weight: f32,
+    /// The unroll's step decay γ (`lf_sim::loss::step_weights`; 1, every step 1/N, by
+    /// default).
+    pub step_decay: f32,
 }
 
 impl<'g> TrainGraph<'g> {
@@ -298,6 +301,7 @@ impl<'g> TrainGraph<'g> {
             laps: None,
             profile: Vec::new(),
             wall_weight: 0.0,
+            step_decay: 1.0,
             config,
         }
     }
@@ -483,9 +487,10 @@ impl<'g> TrainGraph<'g> {
 
         // Every step's loss and its gradient w.r.t. the predicted positions.
         let mut enc = gpu.encoder();
-        let upstream = step_upstream(steps) * weight;
+        let step_w = step_weights(steps, self.step_decay);
         let bufs = self.bufs.as_mut().expect("sized");
-        for k in 0..steps {
+        for (k, &w_k) in step_w.iter().enumerate() {
+            let upstream = step_upstream(w_k) * weight;
             let inp = StepLossInputs {
                 pred: &self.steps[k].x,
                 gt: &bufs.gt[k],
@@ -545,7 +550,7 @@ impl<'g> TrainGraph<'g> {
             self.profile = l.times.clone();
         }
         Ok(SampleLoss {
-            loss: combine_steps_loss(&per_step),
+            loss: combine_steps_loss(&per_step, &step_w),
             per_step,
         })
     }

@@ -10,8 +10,8 @@ pub use lf_sim::cpu::{
     ConvOrder, StepTrace, forward_step_cpu, forward_step_frozen_cpu, forward_step_ordered_cpu,
 };
 use lf_sim::loss::{
-    combine_steps_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
-    step_loss_grad_cpu, step_upstream,
+    LossOptions, combine_steps_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
+    step_loss_grad_cpu, step_upstream, step_weights,
 };
 use lf_sim::{NetworkConfig, Weights, conv_options};
 
@@ -168,8 +168,8 @@ pub fn sample_traces_ordered_cpu(
     traces
 }
 
-/// A step's loss weights from its trace's fluid and boundary lists at x*.
-fn step_weights(t: &StepTrace, wall_weight: f32) -> Vec<f32> {
+/// A step's particle weights from its trace's fluid and boundary lists at x*.
+fn particle_weights(t: &StepTrace, wall_weight: f32) -> Vec<f32> {
     loss_weights_cpu(
         &counts_from_row_splits(&t.ff.row_splits),
         &counts_from_row_splits(&t.bf.row_splits),
@@ -177,21 +177,21 @@ fn step_weights(t: &StepTrace, wall_weight: f32) -> Vec<f32> {
     )
 }
 
-/// `L = 128·Σ_k ℓ_k/N` of the traces (the paper's `128·(0.5·ℓ1 + 0.5·ℓ2)`), the weights
-/// from each step's lists.
-pub fn traces_loss_cpu(s: &Sample, traces: &[StepTrace], wall_weight: f32) -> f32 {
+/// `L = 128·Σ_k w_k·ℓ_k` of the traces (the paper's `128·(0.5·ℓ1 + 0.5·ℓ2)`), the
+/// particles' weights from each step's lists, the steps' from `opts.step_decay`.
+pub fn traces_loss_cpu(s: &Sample, traces: &[StepTrace], opts: LossOptions) -> f32 {
     let l: Vec<f32> = traces
         .iter()
         .zip(&s.targets)
-        .map(|(t, gt)| step_loss_cpu(&t.x_new, gt, &step_weights(t, wall_weight)))
+        .map(|(t, gt)| step_loss_cpu(&t.x_new, gt, &particle_weights(t, opts.wall_weight)))
         .collect();
-    combine_steps_loss(&l)
+    combine_steps_loss(&l, &step_weights(traces.len(), opts.step_decay))
 }
 
 /// The sample's loss and gradients on the CPU: the whole graph's twin, its forward in
-/// the columns order; `wall_weight` is the loss's A (0: the paper's).
-pub fn sample_grads_cpu(w: &Weights, s: &Sample, wall_weight: f32) -> SampleGrads {
-    grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None), wall_weight)
+/// the columns order.
+pub fn sample_grads_cpu(w: &Weights, s: &Sample, opts: LossOptions) -> SampleGrads {
+    grads_from_traces_cpu(w, s, &sample_traces_cpu(w, s, None), opts)
 }
 
 /// The loss and gradients of the sample whose forward steps are `traces` (the backward
@@ -201,27 +201,27 @@ pub fn grads_from_traces_cpu(
     w: &Weights,
     s: &Sample,
     traces: &[StepTrace],
-    wall_weight: f32,
+    opts: LossOptions,
 ) -> SampleGrads {
     let cfg = &w.config;
     let (bp, bn) = (&s.box_positions, &s.box_normals);
     assert_eq!(traces.len(), s.steps(), "a trace per step");
     let weights: Vec<Vec<f32>> = traces
         .iter()
-        .map(|t| step_weights(t, wall_weight))
+        .map(|t| particle_weights(t, opts.wall_weight))
         .collect();
     let losses: Vec<f32> = (0..traces.len())
         .map(|k| step_loss_cpu(&traces[k].x_new, &s.targets[k], &weights[k]))
         .collect();
     let flat = |v: Vec<[f32; 3]>| -> Vec<f32> { v.into_iter().flatten().collect() };
-    let upstream = step_upstream(traces.len());
+    let step_w = step_weights(traces.len(), opts.step_decay);
     let g: Vec<Vec<f32>> = (0..traces.len())
         .map(|k| {
             flat(step_loss_grad_cpu(
                 &traces[k].x_new,
                 &s.targets[k],
                 &weights[k],
-                upstream,
+                step_upstream(step_w[k]),
             ))
         })
         .collect();
@@ -235,7 +235,7 @@ pub fn grads_from_traces_cpu(
         df0 = backward_step_cpu(w, bp, bn, &traces[k], &dh3, &mut grads, k > 0);
     }
     SampleGrads {
-        loss: combine_steps_loss(&losses),
+        loss: combine_steps_loss(&losses, &step_w),
         preds: traces.iter().map(|t| t.x_new.clone()).collect(),
         grads: cfg
             .parameter_shapes()

@@ -101,10 +101,14 @@ pub struct Trainer<'g> {
     /// The loss's wall weight A (`lf_sim::loss`): particles with boundary neighbours at
     /// x* weigh `1 + A` times the paper's importance. 0 (the paper's loss) by default.
     pub wall_weight: f32,
-    /// Steps of the unroll that the loss scores (every step weighted 1/N; the paper's 2 by
-    /// default): longer unrolls train through more of an impact, the gradient flowing
-    /// back through every step's positions. Within [`UNROLL_STEPS`].
+    /// Steps of the unroll that the loss scores (the paper's 2 by default): longer
+    /// unrolls train through more of an impact, the gradient flowing back through every
+    /// step's positions. Within [`UNROLL_STEPS`].
     pub unroll: u32,
+    /// The unroll's step decay γ ∈ (0, 1] (`lf_sim::loss::step_weights`): the first two
+    /// steps weigh 1, each later one γ times the one before. 1 (every step 1/N) by
+    /// default.
+    pub step_decay: f32,
     rng: SplitMix64,
     /// The windows' cumulative impact, for the scene set and unroll it was computed on.
     impact_cdf: Option<(ImpactKey, Vec<f64>)>,
@@ -190,6 +194,7 @@ impl<'g> Trainer<'g> {
             pushforward: 0,
             wall_weight: 0.0,
             unroll: 2,
+            step_decay: 1.0,
             rng,
             impact_cdf: None,
         }
@@ -288,6 +293,7 @@ impl<'g> Trainer<'g> {
         }
         let weight = 1.0 / self.batch as f32;
         self.graph.wall_weight = self.wall_weight;
+        self.graph.step_decay = self.step_decay;
         let mut loss = 0.0f32;
         for b in 0..self.batch {
             let mut pick = self.draw(scenes, total);
@@ -352,7 +358,7 @@ impl<'g> Trainer<'g> {
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), String> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 12] = [
+        let state: [u64; 13] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -365,6 +371,7 @@ impl<'g> Trainer<'g> {
             self.pushforward as u64,
             (self.wall_weight as f64).to_bits(),
             self.unroll as u64,
+            (self.step_decay as f64).to_bits(),
         ];
         let mut views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .weights
@@ -407,8 +414,8 @@ impl<'g> Trainer<'g> {
         let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9, 10 or
-        // 11 entries).
+        // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9, 10, 11
+        // or 12 entries).
         let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
             let t = st.tensor(name).map_err(|_| {
                 format!(
@@ -438,7 +445,7 @@ impl<'g> Trainer<'g> {
         let s: Vec<u64> = bytemuck::pod_collect_to_vec(tensor(
             STATE,
             safetensors::Dtype::U64,
-            &[12, 11, 10, 9, 8, 6, 5],
+            &[13, 12, 11, 10, 9, 8, 6, 5],
         )?);
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
@@ -497,6 +504,14 @@ impl<'g> Trainer<'g> {
                 ));
             }
         };
+        t.step_decay = s.get(12).map_or(1.0, |&b| f64::from_bits(b) as f32);
+        if !(t.step_decay > 0.0 && t.step_decay <= 1.0) {
+            return Err(format!(
+                "{}: tensor `{STATE}`: step decay {} is not in (0, 1]",
+                path.display(),
+                t.step_decay
+            ));
+        }
         Ok(t)
     }
 }

@@ -6,6 +6,7 @@
 mod common;
 
 use common::{gpu, rel_l2, sample, unroll_sample};
+use lf_sim::loss::LossOptions;
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::chain::{Block, GradOps, axpy_cpu, relu_mask_cpu, unroll_cpu};
 use lf_train::graph_cpu::{
@@ -112,17 +113,18 @@ fn chain_stages_match_twins() {
 /// two-step loss along a random direction in that tensor, Richardson-extrapolated.
 #[test]
 fn twin_gradient_matches_finite_differences() {
-    twin_matches_finite_differences(2);
+    twin_matches_finite_differences(2, 1.0);
 }
 
 /// The same over an unroll of three steps: the gradient flows back through two steps'
-/// position arithmetic and step 2's features.
+/// position arithmetic and step 2's features. With a step decay of ½ the steps weigh
+/// 0.4, 0.4 and 0.2, so a step's gradient scaled by another's weight shows.
 #[test]
 fn unroll_of_three_matches_finite_differences() {
-    twin_matches_finite_differences(3);
+    twin_matches_finite_differences(3, 0.5);
 }
 
-fn twin_matches_finite_differences(steps: usize) {
+fn twin_matches_finite_differences(steps: usize, step_decay: f32) {
     let cfg = small_config();
     let mut w = init_weights(&cfg, 11);
     // Zero biases put every output without neighbours exactly on ReLU's kink, where a
@@ -140,10 +142,13 @@ fn twin_matches_finite_differences(steps: usize) {
     let s = unroll_sample(5, 3, steps);
     // With the loss's wall weight on (A = 2): the sample's particles near the floor and
     // walls weigh 3, the rest 1, so the weighted and the plain terms are both checked.
-    let wall_weight = 2.0;
-    let base = sample_grads_cpu(&w, &s, wall_weight);
+    let opts = LossOptions {
+        wall_weight: 2.0,
+        step_decay,
+    };
+    let base = sample_grads_cpu(&w, &s, opts);
     let frozen = sample_traces_cpu(&w, &s, None);
-    assert_eq!(traces_loss_cpu(&s, &frozen, wall_weight), base.loss);
+    assert_eq!(traces_loss_cpu(&s, &frozen, opts), base.loss);
     let at_walls = |t: &lf_train::graph_cpu::StepTrace| {
         t.bf.row_splits.windows(2).filter(|r| r[1] > r[0]).count()
     };
@@ -164,7 +169,7 @@ fn twin_matches_finite_differences(steps: usize) {
             let mut wp: Weights = w.clone();
             let t = wp.tensors.get_mut(name).unwrap();
             t.iter_mut().zip(&d).for_each(|(p, di)| *p += eps * di);
-            traces_loss_cpu(&s, &sample_traces_cpu(&wp, &s, Some(&frozen)), wall_weight) as f64
+            traces_loss_cpu(&s, &sample_traces_cpu(&wp, &s, Some(&frozen)), opts) as f64
         };
         let central = |eps: f32| (loss_at(eps) - loss_at(-eps)) / (2.0 * eps as f64);
         // f32 positions (x* + Δx rounded to ~3e-8 m) put a noise floor of a few 1e-3
@@ -276,7 +281,7 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
     let mut graph = TrainGraph::new(&gpu, &w);
     let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
     let traces = gpu_traces_checked(&graph, &w, &s);
-    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
+    let twin = grads_from_traces_cpu(&w, &s, &traces, LossOptions::PAPER);
     check_against_twin(&graph, &loss, &twin, &w);
     let grads = graph.read_grads();
 
@@ -285,7 +290,15 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
     let mut walled = TrainGraph::new(&gpu, &w);
     walled.wall_weight = 2.0;
     let wl = walled.accumulate(&boundary, &s, 1.0, true).unwrap();
-    let wtwin = grads_from_traces_cpu(&w, &s, &traces, 2.0);
+    let wtwin = grads_from_traces_cpu(
+        &w,
+        &s,
+        &traces,
+        LossOptions {
+            wall_weight: 2.0,
+            ..LossOptions::PAPER
+        },
+    );
     let wlerr = ((wl.loss - wtwin.loss) / wtwin.loss).abs();
     eprintln!(
         "wall weight 2: loss GPU {} twin {} (rel {wlerr:.2e})",
@@ -356,7 +369,7 @@ fn gpu_unroll_of_three_matches_twin() {
     let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
     assert_eq!(loss.per_step.len(), 3);
     let traces = gpu_traces_checked(&graph, &w, &s);
-    let twin = grads_from_traces_cpu(&w, &s, &traces, 0.0);
+    let twin = grads_from_traces_cpu(&w, &s, &traces, LossOptions::PAPER);
     check_against_twin(&graph, &loss, &twin, &w);
     let grads = graph.read_grads();
     // The first two targets alone: the paper's two-step sample, scored apart.
@@ -375,4 +388,39 @@ fn gpu_unroll_of_three_matches_twin() {
         bits(&grads),
         "back to three steps"
     );
+
+    // The step decay reaches the GPU graph as the twin's (the activations do not depend
+    // on it): steps weighing 0.4, 0.4, 0.2 instead of a third each.
+    let mut decayed = TrainGraph::new(&gpu, &w);
+    decayed.step_decay = 0.5;
+    let dl = decayed.accumulate(&boundary, &s, 1.0, true).unwrap();
+    let dtwin = grads_from_traces_cpu(
+        &w,
+        &s,
+        &traces,
+        LossOptions {
+            step_decay: 0.5,
+            ..LossOptions::PAPER
+        },
+    );
+    let dlerr = ((dl.loss - dtwin.loss) / dtwin.loss).abs();
+    eprintln!(
+        "step decay ½: loss GPU {} twin {} (rel {dlerr:.2e})",
+        dl.loss, dtwin.loss
+    );
+    assert!(dlerr <= 1e-5);
+    assert_eq!(
+        dl.per_step, loss.per_step,
+        "each step's ℓ is the decay's own"
+    );
+    assert_ne!(dl.loss, loss.loss);
+    for ((name, _), (g, t)) in w
+        .config
+        .parameter_shapes()
+        .iter()
+        .zip(decayed.read_grads().iter().zip(&dtwin.grads))
+    {
+        let e = rel_l2(g, t);
+        assert!(e <= 1e-4, "step decay ½: {name}: {e:.3e}");
+    }
 }

@@ -8,8 +8,8 @@ use lf_sph::DfsphConfig;
 use crate::{CliResult, open_gpu, workspace_path};
 
 use super::example::{example_particles, run_peer};
-use super::solvers::{Dfsph, Iterations, PAPER_VOLUME_FACTOR};
-use super::{SolverKind, ViscosityArgs};
+use super::solvers::{Dfsph, Iterations};
+use super::{SolverKind, SphArgs};
 
 // bench-sph
 
@@ -28,16 +28,7 @@ pub struct BenchArgs {
     #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu,gpu")]
     solvers: Vec<SolverKind>,
     #[command(flatten)]
-    viscosity: ViscosityArgs,
-    /// Fluid particle volume over (2r)³: 0.8 is lf_sph's and SPlisHSPlasH 2.4.0's (the
-    /// paper's data), 1.0 is SPlisHSPlasH 2.19's (then the stages run under a copy of the
-    /// solver's step loop, CPU only).
-    #[arg(long, default_value_t = PAPER_VOLUME_FACTOR)]
-    volume_factor: f32,
-    /// The peer's Bender & Koschier 2017 viscosity (the paper's: 0.01; 0 = none, for a
-    /// like-for-like run against `--viscosity-method none`).
-    #[arg(long, default_value_t = 0.01)]
-    peer_viscosity: f64,
+    sph: SphArgs,
 }
 
 pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
@@ -46,7 +37,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
     }
     let (boundary, x, v) = example_particles(&a.scene)?;
     let mut cfg = DfsphConfig::default();
-    a.viscosity.apply(&mut cfg);
+    a.sph.viscosity.apply(&mut cfg);
     let steps = (a.seconds / cfg.time_step as f64).round() as usize;
     println!(
         "bench-sph: {} ({} fluid, {} boundary), {} s = {steps} steps of dt {}, maxError 0.01%, \
@@ -56,7 +47,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
         boundary.len(),
         a.seconds,
         cfg.time_step,
-        a.viscosity.describe()
+        a.sph.viscosity.describe()
     );
     let gpu = if a.solvers.contains(&SolverKind::Gpu) {
         Some(open_gpu(adapter)?)
@@ -73,7 +64,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
         let mut s = Dfsph::new(
             g,
             cfg.clone(),
-            a.volume_factor,
+            a.sph.volume_factor,
             boundary.clone(),
             x.clone(),
             v.clone(),
@@ -98,13 +89,13 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
     }
     if let Some(py) = &a.peer_python {
         let out = std::env::temp_dir().join(format!("lf-bench-sph-{}.npz", std::process::id()));
-        let peer = run_peer(py, &a.scene, a.peer_viscosity, a.seconds, &out);
+        let peer = run_peer(py, &a.scene, a.sph.peer_viscosity, a.seconds, &out);
         let _ = std::fs::remove_file(&out);
         let peer = peer?;
         println!(
             "SPlisHSPlasH 2.19 (pysplishsplash, CPU, OpenMP on all cores, Bender & Koschier \
              2017 viscosity {}): {peer:.2} s per simulated s",
-            a.peer_viscosity
+            a.sph.peer_viscosity
         );
         for (kind, secs) in ours {
             println!("ratio ours {kind:?}/SPlisHSPlasH: {:.2}", secs / peer);

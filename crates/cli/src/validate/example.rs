@@ -14,10 +14,8 @@ use serde_json::{Value, json};
 
 use crate::{CliResult, fixture, workspace_path};
 
-use super::solvers::{
-    Dfsph, Iterations, PAPER_VOLUME_FACTOR, SPLISHSPLASH_219_VOLUME_FACTOR, open_solver_gpu,
-};
-use super::{SolverKind, ViscosityArgs};
+use super::solvers::{Dfsph, Iterations, SPLISHSPLASH_219_VOLUME_FACTOR, open_solver_gpu};
+use super::{SolverKind, SphArgs};
 
 #[derive(clap::Args)]
 pub struct ExampleArgs {
@@ -41,16 +39,7 @@ pub struct ExampleArgs {
     #[arg(long, value_enum, default_value_t = SolverKind::Cpu)]
     solver: SolverKind,
     #[command(flatten)]
-    viscosity: ViscosityArgs,
-    /// Fluid particle volume over (2r)³: 0.8 is lf_sph's and SPlisHSPlasH 2.4.0's (the
-    /// paper's data), 1.0 is SPlisHSPlasH 2.19's (then the stages run under a copy of the
-    /// solver's step loop, CPU only).
-    #[arg(long, default_value_t = PAPER_VOLUME_FACTOR)]
-    volume_factor: f32,
-    /// The peer's Bender & Koschier 2017 viscosity (the paper's: 0.01; 0 = none, for a
-    /// like-for-like run against `--viscosity-method none`).
-    #[arg(long, default_value_t = 0.01)]
-    peer_viscosity: f64,
+    sph: SphArgs,
     /// Print every k-th frame (the summary covers all).
     #[arg(long, default_value_t = 5)]
     every: usize,
@@ -334,7 +323,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
     let every = a.every.max(1);
     let (boundary, x, v) = example_particles(&a.scene)?;
     let mut cfg = DfsphConfig::default();
-    a.viscosity.apply(&mut cfg);
+    a.sph.viscosity.apply(&mut cfg);
     let gpu = open_solver_gpu(adapter, a.solver)?;
 
     // The peer first (or its saved run), so a broken venv fails before our run.
@@ -346,7 +335,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         }
     };
     if a.peer_npz.is_none() {
-        run_peer(&python, &a.scene, a.peer_viscosity, a.seconds, &npz)?;
+        run_peer(&python, &a.scene, a.sph.peer_viscosity, a.seconds, &npz)?;
     }
     let peer = read_peer(&python, &npz);
     if a.peer_npz.is_none() && a.keep_peer.is_none() {
@@ -379,9 +368,9 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         x.len(),
         boundary.len(),
         a.seconds,
-        a.viscosity.describe(),
-        a.volume_factor,
-        a.peer_viscosity,
+        a.sph.viscosity.describe(),
+        a.sph.volume_factor,
+        a.sph.peer_viscosity,
         if a.peer_npz.is_some() {
             " (as --peer-viscosity says: the --peer-npz file does not record it)"
         } else {
@@ -389,15 +378,15 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         }
     );
     // Each run's density and kinetic energy with its own particle volume and mass.
-    let probe = DensityProbe::new(&cfg, a.volume_factor, boundary.clone());
+    let probe = DensityProbe::new(&cfg, a.sph.volume_factor, boundary.clone());
     let peer_probe = DensityProbe::new(&cfg, SPLISHSPLASH_219_VOLUME_FACTOR, boundary.clone());
     let d3 = (2.0 * cfg.particle_radius as f64).powi(3) * cfg.density0 as f64;
     let (mass, peer_mass) = (
-        a.volume_factor as f64 * d3,
+        a.sph.volume_factor as f64 * d3,
         SPLISHSPLASH_219_VOLUME_FACTOR as f64 * d3,
     );
     let steps_per_frame = (1.0 / (FPS * cfg.time_step as f64)).round() as usize;
-    let mut solver = Dfsph::new(gpu.as_ref(), cfg, a.volume_factor, boundary, x, v)?;
+    let mut solver = Dfsph::new(gpu.as_ref(), cfg, a.sph.volume_factor, boundary, x, v)?;
     let mut its = Iterations::default();
     println!(
         "frame     t   com_y ours  com_y peer  |Δcom| m   KE ours J  KE peer J  ΔKE/KE_max  \

@@ -69,6 +69,23 @@ pub struct ViscosityArgs {
     viscosity: f32,
 }
 
+/// Our solver's and the peer's set-up, for a run beside SPlisHSPlasH (`example`,
+/// `bench-sph`).
+#[derive(clap::Args)]
+pub struct SphArgs {
+    #[command(flatten)]
+    viscosity: ViscosityArgs,
+    /// Fluid particle volume over (2r)³: 0.8 is lf_sph's and SPlisHSPlasH 2.4.0's (the
+    /// paper's data), 1.0 is SPlisHSPlasH 2.19's (then the stages run under a copy of the
+    /// solver's step loop, CPU only).
+    #[arg(long, default_value_t = PAPER_VOLUME_FACTOR)]
+    volume_factor: f32,
+    /// The peer's Bender & Koschier 2017 viscosity (the paper's: 0.01; 0 = none, for a
+    /// like-for-like run against `--viscosity-method none`).
+    #[arg(long, default_value_t = 0.01)]
+    peer_viscosity: f64,
+}
+
 impl ViscosityArgs {
     fn apply(&self, cfg: &mut DfsphConfig) {
         match self.viscosity_method {
