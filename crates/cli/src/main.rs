@@ -1,5 +1,6 @@
 //! `lf`: the command-line face of the engine. Every command prints the adapter it runs on.
 
+mod average;
 mod bench;
 mod chart;
 mod compare;
@@ -56,6 +57,8 @@ enum Command {
     Train(train::TrainArgs),
     /// The paper's metrics of a model on a dataset, as JSON.
     Eval(train::EvalArgs),
+    /// One model from the mean of a run's checkpoints' weights (weight averaging).
+    Average(average::Args),
     /// Physical validation of the DFSPH ground truth (dam break, example vs SPlisHSPlasH).
     Validate(validate::Args),
     /// Wall seconds per simulated second of our DFSPH and SPlisHSPlasH's on a scene.
@@ -87,6 +90,7 @@ fn main() -> ExitCode {
         Command::Import(a) => import::run(a),
         Command::Train(a) => train::train(adapter, a),
         Command::Eval(a) => train::eval(adapter, a),
+        Command::Average(a) => average::run(a),
         Command::Validate(a) => validate::run(adapter, a),
         Command::BenchSph(a) => validate::bench(adapter, a),
         Command::Chart(a) => chart::run(adapter, a),

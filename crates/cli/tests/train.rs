@@ -449,3 +449,58 @@ fn bad_datasets_are_named() {
     assert!(!out.exists(), "a failed run created its directory");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `lf average`: the element-wise mean of its inputs' weights (the f64 mean rounded to
+/// f32 once), the same model twice its own bits; a model of another network is refused,
+/// naming its file, and nothing is written.
+#[test]
+fn average_writes_the_mean_of_its_inputs() {
+    use lf_sim::{NetworkConfig, Weights};
+    let dir = scratch("average");
+    let small = NetworkConfig {
+        layer_channels: vec![16, 32, 32, 3],
+        ..NetworkConfig::default()
+    };
+    let write = |name: &str, w: &Weights| {
+        let p = dir.join(name);
+        std::fs::write(&p, w.to_bytes()).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let models: Vec<Weights> = (1..=3).map(|s| lf_train::init_weights(&small, s)).collect();
+    let paths: Vec<String> = models
+        .iter()
+        .enumerate()
+        .map(|(i, w)| write(&format!("m{i}.safetensors"), w))
+        .collect();
+    let out = dir.join("mean.safetensors");
+    let run = |inputs: &[&str], out: &Path| {
+        let mut args = vec!["average", "--out", out.to_str().unwrap()];
+        args.extend_from_slice(inputs);
+        lf(&args)
+    };
+    ok(run(&[&paths[0], &paths[1], &paths[2]], &out));
+    let mean = Weights::load_described(&out).unwrap();
+    assert_eq!(mean.config, small);
+    for (name, got) in &mean.tensors {
+        for (i, g) in got.iter().enumerate() {
+            let sum: f64 = models.iter().map(|m| m.get(name)[i] as f64).sum();
+            assert_eq!(*g, (sum / 3.0) as f32, "{name}[{i}]");
+        }
+    }
+    let twice = dir.join("twice.safetensors");
+    ok(run(&[&paths[0], &paths[0]], &twice));
+    assert_eq!(Weights::load_described(&twice).unwrap(), models[0]);
+
+    let tiny = NetworkConfig {
+        layer_channels: vec![8, 16, 16, 3],
+        ..NetworkConfig::default()
+    };
+    let other = write("other.safetensors", &lf_train::init_weights(&tiny, 4));
+    let refused = dir.join("refused.safetensors");
+    let e = error_line(&run(&[&paths[0], &other], &refused));
+    assert!(e.contains("other.safetensors") && e.contains("another network"), "{e}");
+    let e = error_line(&run(&[&paths[0], "missing.safetensors"], &refused));
+    assert!(e.contains("missing.safetensors"), "{e}");
+    assert!(!refused.exists(), "a refused average wrote its file");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -4,6 +4,7 @@
 //! deterministic parameter initialisation.
 
 mod adam;
+mod average;
 pub mod chain;
 pub mod dataset;
 mod graph;
@@ -16,6 +17,7 @@ mod schedule;
 mod trainer;
 
 pub use adam::{Adam, AdamConfig, AdamState, adam_step_cpu};
+pub use average::average_weights;
 pub use graph::{SampleLoss, SceneBoundary, TrainGraph};
 pub use init::init_weights;
 /// The project's seeded generator (shared with scene sampling).
