@@ -498,7 +498,10 @@ fn average_writes_the_mean_of_its_inputs() {
     let other = write("other.safetensors", &lf_train::init_weights(&tiny, 4));
     let refused = dir.join("refused.safetensors");
     let e = error_line(&run(&[&paths[0], &other], &refused));
-    assert!(e.contains("other.safetensors") && e.contains("another network"), "{e}");
+    assert!(
+        e.contains("other.safetensors") && e.contains("another network"),
+        "{e}"
+    );
     let e = error_line(&run(&[&paths[0], "missing.safetensors"], &refused));
     assert!(e.contains("missing.safetensors"), "{e}");
     assert!(!refused.exists(), "a refused average wrote its file");

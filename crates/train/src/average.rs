@@ -24,7 +24,10 @@ pub fn average_weights(models: &[Weights]) -> Option<Weights> {
                     *s += x as f64;
                 }
             }
-            (name.clone(), sum.iter().map(|s| (s / count) as f32).collect())
+            (
+                name.clone(),
+                sum.iter().map(|s| (s / count) as f32).collect(),
+            )
         })
         .collect();
     Some(Weights {

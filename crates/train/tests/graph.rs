@@ -285,41 +285,19 @@ fn gpu_graph_matches_twin_and_is_deterministic() {
     check_against_twin(&graph, &loss, &twin, &w);
     let grads = graph.read_grads();
 
-    // The loss's wall weight reaches the GPU graph as the twin's (the activations do not
-    // depend on it), and changes the loss (this sample has particles at the walls).
-    let mut walled = TrainGraph::new(&gpu, &w);
-    walled.wall_weight = 2.0;
-    let wl = walled.accumulate(&boundary, &s, 1.0, true).unwrap();
-    let wtwin = grads_from_traces_cpu(
-        &w,
-        &s,
-        &traces,
-        LossOptions {
-            wall_weight: 2.0,
-            ..LossOptions::PAPER
-        },
-    );
-    let wlerr = ((wl.loss - wtwin.loss) / wtwin.loss).abs();
-    eprintln!(
-        "wall weight 2: loss GPU {} twin {} (rel {wlerr:.2e})",
-        wl.loss, wtwin.loss
-    );
-    assert!(wlerr <= 1e-5);
+    // The loss's wall weight reaches the GPU graph as the twin's, and changes the loss
+    // (this sample has particles at the walls).
+    let walled = LossOptions {
+        wall_weight: 2.0,
+        ..LossOptions::PAPER
+    };
+    let wl = options_match_twin(&gpu, &w, &boundary, &s, &traces, walled);
     assert!(
         wl.loss > 1.05 * loss.loss,
         "{} against {}",
         wl.loss,
         loss.loss
     );
-    for ((name, _), (g, t)) in w
-        .config
-        .parameter_shapes()
-        .iter()
-        .zip(walled.read_grads().iter().zip(&wtwin.grads))
-    {
-        let e = rel_l2(g, t);
-        assert!(e <= 1e-4, "wall weight 2: {name}: {e:.3e}");
-    }
 
     // Same inputs, same bits; a batch of two at weight ½ each is the mean of the two.
     let again = TrainGraph::new(&gpu, &w);
@@ -389,38 +367,35 @@ fn gpu_unroll_of_three_matches_twin() {
         "back to three steps"
     );
 
-    // The step decay reaches the GPU graph as the twin's (the activations do not depend
-    // on it): steps weighing 0.4, 0.4, 0.2 instead of a third each.
-    let mut decayed = TrainGraph::new(&gpu, &w);
-    decayed.step_decay = 0.5;
-    let dl = decayed.accumulate(&boundary, &s, 1.0, true).unwrap();
-    let dtwin = grads_from_traces_cpu(
-        &w,
-        &s,
-        &traces,
-        LossOptions {
-            step_decay: 0.5,
-            ..LossOptions::PAPER
-        },
-    );
-    let dlerr = ((dl.loss - dtwin.loss) / dtwin.loss).abs();
-    eprintln!(
-        "step decay ½: loss GPU {} twin {} (rel {dlerr:.2e})",
-        dl.loss, dtwin.loss
-    );
-    assert!(dlerr <= 1e-5);
+    // The step decay reaches the GPU graph as the twin's: steps weighing 0.4, 0.4, 0.2
+    // instead of a third each.
+    let decayed = LossOptions {
+        step_decay: 0.5,
+        ..LossOptions::PAPER
+    };
+    let dl = options_match_twin(&gpu, &w, &boundary, &s, &traces, decayed);
     assert_eq!(
         dl.per_step, loss.per_step,
         "each step's ℓ is the decay's own"
     );
     assert_ne!(dl.loss, loss.loss);
-    for ((name, _), (g, t)) in w
-        .config
-        .parameter_shapes()
-        .iter()
-        .zip(decayed.read_grads().iter().zip(&dtwin.grads))
-    {
-        let e = rel_l2(g, t);
-        assert!(e <= 1e-4, "step decay ½: {name}: {e:.3e}");
-    }
+}
+
+/// A fresh GPU graph under the loss options `opts` against the twin at `traces` (the
+/// activations do not depend on them): the loss to 1e-5, every gradient to 1e-4.
+fn options_match_twin(
+    gpu: &lf_gpu::Gpu,
+    w: &Weights,
+    boundary: &SceneBoundary,
+    s: &lf_train::Sample,
+    traces: &[lf_train::graph_cpu::StepTrace],
+    opts: LossOptions,
+) -> lf_train::SampleLoss {
+    let mut graph = TrainGraph::new(gpu, w);
+    graph.wall_weight = opts.wall_weight;
+    graph.step_decay = opts.step_decay;
+    let got = graph.accumulate(boundary, s, 1.0, true).unwrap();
+    eprintln!("{opts:?}:");
+    check_against_twin(&graph, &got, &grads_from_traces_cpu(w, s, traces, opts), w);
+    got
 }
