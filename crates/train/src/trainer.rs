@@ -275,6 +275,12 @@ impl<'g> Trainer<'g> {
     /// ([`Self::window_sample`]) and noised when those are on; the summed gradient; one
     /// Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
+        if !(self.step_decay > 0.0 && self.step_decay <= 1.0) {
+            return Err(TrainError::Other(format!(
+                "a step decay of {}, not in (0, 1]",
+                self.step_decay
+            )));
+        }
         if !UNROLL_STEPS.contains(&self.unroll) {
             return Err(TrainError::Other(format!(
                 "an unroll of {} steps (from {} to {})",

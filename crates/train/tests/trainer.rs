@@ -188,4 +188,9 @@ fn unroll_windows_score_every_step_and_resume() {
     t.unroll = 9;
     let err = t.step(&scenes).unwrap_err().to_string();
     assert!(err.contains("unroll of 9 steps"), "{err}");
+    // So is a step decay outside (0, 1].
+    t.unroll = 3;
+    t.step_decay = 0.0;
+    let err = t.step(&scenes).unwrap_err().to_string();
+    assert!(err.contains("step decay of 0"), "{err}");
 }
