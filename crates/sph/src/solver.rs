@@ -166,6 +166,8 @@ pub struct Solver {
     pub config: DfsphConfig,
     kernel: CubicKernel,
     boundary: StaticBoundary,
+    /// The fluid particle volume (`DfsphConfig::volume` unless set otherwise).
+    volume: f32,
     fields: Fields,
     neighborhoods: Neighborhoods,
     time: f32,
@@ -187,6 +189,7 @@ impl Solver {
         let boundary = StaticBoundary::new(boundary, &kernel);
         Solver {
             time_step: config.time_step,
+            volume: config.volume(),
             config,
             kernel,
             boundary,
@@ -202,6 +205,18 @@ impl Solver {
     /// machine offers). The results are the same bits for any count.
     pub fn set_threads(&mut self, threads: usize) {
         self.threads = threads.max(1);
+    }
+
+    /// Another fluid particle volume than `DfsphConfig::volume`'s 0.8·(2r)³, e.g.
+    /// SPlisHSPlasH 2.19's (2r)³, for a like-for-like comparison with that version.
+    pub fn with_fluid_volume(mut self, volume: f32) -> Self {
+        self.volume = volume;
+        self
+    }
+
+    /// The fluid particle volume every stage uses (m³).
+    pub fn fluid_volume(&self) -> f32 {
+        self.volume
     }
 
     pub fn positions(&self) -> &[Vec3] {
@@ -263,7 +278,7 @@ impl Solver {
         );
         let p = Particles {
             kernel: &self.kernel,
-            volume: cfg.volume(),
+            volume: self.volume,
             x: &f.positions,
             xb: &self.boundary.positions,
             vb: &self.boundary.volumes,
