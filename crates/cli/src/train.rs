@@ -456,9 +456,10 @@ pub struct EvalArgs {
     /// Model weights (safetensors; the network config is read from the file's metadata).
     #[arg(long)]
     model: PathBuf,
-    /// Dataset root (its `valid/` is used) or one directory of scene files.
-    #[arg(long)]
-    data: PathBuf,
+    /// Dataset root (its `valid/` is used) or one directory of scene files; repeat to
+    /// pool several, as `train`'s validation line pools its datasets' `valid/` scenes.
+    #[arg(long, required = true)]
+    data: Vec<PathBuf>,
     /// Every k-th window for the n+1/n+2 errors.
     #[arg(long, default_value_t = 1)]
     stride: usize,
@@ -472,12 +473,11 @@ pub struct EvalArgs {
 
 pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
-    let dir = if a.data.join("valid").is_dir() {
-        a.data.join("valid")
-    } else {
-        a.data.clone()
-    };
-    let scenes = load_split(&dir)?;
+    let mut scenes = Vec::new();
+    for data in &a.data {
+        let valid = data.join("valid");
+        scenes.extend(load_split(if valid.is_dir() { &valid } else { data })?);
+    }
     let gpu = open_gpu(adapter)?;
     let mut per = Vec::new();
     let mut rows = Vec::new();

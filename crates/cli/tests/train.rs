@@ -209,6 +209,39 @@ fn resume_is_exact_and_eval_reports_metrics() {
     for (k, n) in one_step {
         assert_eq!(o[k].as_u64(), Some(n), "{k}: {r}");
     }
+    // Repeated `--data` pools the scenes: the same dataset twice doubles the windows and
+    // the particles outside, and keeps the window-weighted means.
+    let twice = dir.join("eval_twice.json");
+    ok(lf(&[
+        "eval",
+        "--model",
+        model.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--max-frames",
+        "6",
+        "--out",
+        twice.to_str().unwrap(),
+    ]));
+    let t: serde_json::Value = serde_json::from_slice(&read(&twice)).unwrap();
+    let t = &t["overall"];
+    assert_eq!(t["windows"].as_u64(), Some(18), "{t}");
+    assert_eq!(
+        t["sequence_most_outside"].as_u64(),
+        Some(2 * outside),
+        "{t}"
+    );
+    for k in [
+        "n1",
+        "n2",
+        "n1_gravity_only",
+        "sequence_mean_nearest_distance",
+    ] {
+        let (a, b) = (o[k].as_f64().unwrap(), t[k].as_f64().unwrap());
+        assert!((a - b).abs() <= 1e-12 * a.abs(), "{k}: {a} once, {b} twice");
+    }
     assert!(lines[2]["validation"]["sequence_most_outside"].is_u64());
     assert!(lines[2]["validation"]["n1_outside"].is_u64());
     assert_eq!(
