@@ -44,6 +44,20 @@ fn dam_break_front_follows_martin_and_moyce() {
 }
 
 #[test]
+fn example_refuses_a_bad_volume_factor_before_the_peer_runs() {
+    for bad in ["0", "-0.8", "nan"] {
+        let o = lf()
+            .args(["validate", "example", &format!("--volume-factor={bad}")])
+            .args(["--peer-python", "/nonexistent/python"])
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--volume-factor must be"), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn dam_break_refuses_bad_sizes_naming_the_flag() {
     let o = lf()
         .args(["validate", "dam-break", "--a", "0"])

@@ -35,6 +35,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
     }
+    a.sph.check()?;
     let (boundary, x, v) = example_particles(&a.scene)?;
     let mut cfg = DfsphConfig::default();
     a.sph.viscosity.apply(&mut cfg);

@@ -320,6 +320,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
     }
+    a.sph.check()?;
     let every = a.every.max(1);
     let (boundary, x, v) = example_particles(&a.scene)?;
     let mut cfg = DfsphConfig::default();

@@ -76,14 +76,26 @@ pub struct SphArgs {
     #[command(flatten)]
     viscosity: ViscosityArgs,
     /// Fluid particle volume over (2r)³: 0.8 is lf_sph's and SPlisHSPlasH 2.4.0's (the
-    /// paper's data), 1.0 is SPlisHSPlasH 2.19's (then the stages run under a copy of the
-    /// solver's step loop, CPU only).
+    /// paper's data), 1.0 is SPlisHSPlasH 2.19's (any other than 0.8 runs on the CPU only).
     #[arg(long, default_value_t = PAPER_VOLUME_FACTOR)]
     volume_factor: f32,
     /// The peer's Bender & Koschier 2017 viscosity (the paper's: 0.01; 0 = none, for a
     /// like-for-like run against `--viscosity-method none`).
     #[arg(long, default_value_t = 0.01)]
     peer_viscosity: f64,
+}
+
+impl SphArgs {
+    /// Refuses what no solver can run, before any work (the peer's run included).
+    fn check(&self) -> Result<(), String> {
+        let f = self.volume_factor;
+        if !(f.is_finite() && f > 0.0) {
+            return Err(format!(
+                "--volume-factor must be a positive number, got {f}"
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl ViscosityArgs {
