@@ -159,20 +159,19 @@ fn resume_is_exact_and_eval_reports_metrics() {
     let last: serde_json::Value = serde_json::from_slice(&msgs[5].data).unwrap();
     assert_eq!(last["iteration"].as_u64(), Some(6));
 
-    let report = dir.join("eval.json");
     let model = whole.join("model.safetensors");
-    ok(lf(&[
-        "eval",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--max-frames",
-        "6",
-        "--out",
-        report.to_str().unwrap(),
-    ]));
-    let r: serde_json::Value = serde_json::from_slice(&read(&report)).unwrap();
+    // `lf eval` of the model on `copies` repetitions of `--data <data>`: its report.
+    let eval = |copies: usize, name: &str| -> serde_json::Value {
+        let report = dir.join(name);
+        let mut args = vec!["eval", "--model", model.to_str().unwrap()];
+        for _ in 0..copies {
+            args.extend(["--data", data.to_str().unwrap()]);
+        }
+        args.extend(["--max-frames", "6", "--out", report.to_str().unwrap()]);
+        ok(lf(&args));
+        serde_json::from_slice(&read(&report)).unwrap()
+    };
+    let r = eval(1, "eval.json");
     let o = &r["overall"];
     assert_eq!(o["windows"].as_u64(), Some(9), "{r}");
     for k in [
@@ -211,21 +210,7 @@ fn resume_is_exact_and_eval_reports_metrics() {
     }
     // Repeated `--data` pools the scenes: the same dataset twice doubles the windows and
     // the particles outside, and keeps the window-weighted means.
-    let twice = dir.join("eval_twice.json");
-    ok(lf(&[
-        "eval",
-        "--model",
-        model.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--data",
-        data.to_str().unwrap(),
-        "--max-frames",
-        "6",
-        "--out",
-        twice.to_str().unwrap(),
-    ]));
-    let t: serde_json::Value = serde_json::from_slice(&read(&twice)).unwrap();
+    let t = eval(2, "eval_twice.json");
     let t = &t["overall"];
     assert_eq!(t["windows"].as_u64(), Some(18), "{t}");
     assert_eq!(
