@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 
 use lf_sim::Weights;
-use lf_train::{atomic_write, average_weights};
+use lf_train::average_weights;
 
-use crate::CliResult;
+use crate::{CliResult, atomic_write};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -19,6 +19,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> CliResult {
+    lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     let models = a
         .inputs
         .iter()

@@ -8,7 +8,6 @@
 //! goes unstable is recorded as failed at its frame and charted apart; the command goes
 //! on. Writes `chart.json`, `chart.csv` and `chart.svg` (log-log scatter) to `--out`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -20,7 +19,7 @@ use lf_sim::{Simulator, Weights};
 use lf_sph::DfsphConfig;
 use serde_json::{Value, json};
 
-use crate::validate::{Dfsph, PAPER_VOLUME_FACTOR, example_particles};
+use crate::validate::{Dfsph, PAPER_VOLUME_FACTOR, scene_particles};
 use crate::{CliResult, open_gpu, workspace_path};
 
 /// Frames are sampled as the network steps: 50 per second.
@@ -77,6 +76,9 @@ pub struct Args {
     /// Also run the GPU DFSPH at the paper's setting on the adapter.
     #[arg(long)]
     gpu: bool,
+    /// Refuse a scene estimated (before sampling) to have more particles than this.
+    #[arg(long, default_value_t = lf_scene::DEFAULT_PARTICLES_MAX)]
+    particles_max: usize,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -398,6 +400,12 @@ struct Inputs {
 }
 
 fn read_inputs(a: &Args) -> Result<Inputs, String> {
+    if a.out.exists() && !a.out.is_dir() {
+        return Err(format!(
+            "--out {}: exists and is not a directory",
+            a.out.display()
+        ));
+    }
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
         return Err(format!("--seconds must be positive, got {}", a.seconds));
     }
@@ -409,13 +417,15 @@ fn read_inputs(a: &Args) -> Result<Inputs, String> {
         ));
     }
     let dfsph = parse_dfsph(&a.dfsph)?;
-    let scene = Scene::load(&a.scene).map_err(|e| format!("--scene: {e}"))?;
-    let particles = example_particles(&a.scene).map_err(|e| format!("--scene: {e}"))?;
+    let scene =
+        crate::load_scene(&a.scene, a.particles_max).map_err(|e| format!("--scene: {e}"))?;
+    let particles = scene_particles(&scene).map_err(|e| format!("--scene: {e}"))?;
     let models = a
         .models
         .iter()
         .map(|m| {
             let w = Weights::load_described(m).map_err(|e| format!("--models: {e}"))?;
+            crate::scene_fits_model(&scene, &w, m)?;
             let n = steps_per_frame(m, w.config.dt)?;
             Ok((m.clone(), w, n))
         })
@@ -550,20 +560,13 @@ fn write_outputs(dir: &Path, h: &Header, rows: &[Row]) -> CliResult {
         ("chart.csv", csv(rows)),
         ("chart.svg", svg(h, rows)),
     ] {
-        write_atomic(&dir.join(name), text.as_bytes())?;
+        crate::atomic_write(&dir.join(name), text.as_bytes())?;
     }
     eprintln!(
         "wrote chart.json, chart.csv, chart.svg in {}",
         dir.display()
     );
     Ok(())
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> CliResult {
-    let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
-    let mut f = lf_data::atomic::AtomicFile::create(path).map_err(|e| err(&e))?;
-    f.write_all(bytes).map_err(|e| err(&e))?;
-    f.commit().map_err(|e| err(&e))
 }
 
 /// "failed at frame k (why)", or "ok".

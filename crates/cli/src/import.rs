@@ -120,6 +120,7 @@ fn choose_prefix(a: &Args) -> Result<String, String> {
 
 pub fn run(a: Args) -> CliResult {
     eprintln!("adapter: none (import runs on the CPU)");
+    lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     if !(a.fps.is_finite() && a.fps > 0.0) {
         return Err(format!("--fps: expected a positive rate, got {}", a.fps));
     }

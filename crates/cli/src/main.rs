@@ -72,6 +72,66 @@ enum Command {
 
 pub type CliResult = Result<(), String>;
 
+/// Writes an output file through the engine's one atomic writer (lf_data::atomic).
+pub fn atomic_write(path: &std::path::Path, bytes: &[u8]) -> CliResult {
+    lf_data::atomic::write(path, bytes).map_err(|e| e.to_string())
+}
+
+/// Loads a scene for a command: refused above `particles_max` (estimated before
+/// sampling), a progress bar while a large one samples, a warning when it has no walls.
+pub fn load_scene(path: &std::path::Path, particles_max: usize) -> Result<lf_scene::Scene, String> {
+    if particles_max == 0 {
+        return Err("--particles-max: expected at least 1".into());
+    }
+    let bar = indicatif::ProgressBar::hidden();
+    let mut progress = |done: usize, total: usize| {
+        if bar.is_hidden() {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "sampling the scene {bar:30} ~{pos}/{len} particles [{elapsed}]",
+                )
+                .expect("valid template"),
+            );
+        }
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    };
+    let opts = lf_scene::LoadOptions {
+        particles_max,
+        progress: Some(&mut progress),
+    };
+    let scene = lf_scene::Scene::load_with(path, opts).map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    if scene.walls.is_empty() {
+        eprintln!(
+            "warning: {} has no walls: nothing contains the fluid, and every particle \
+             counts as outside the container",
+            path.display()
+        );
+    }
+    Ok(scene)
+}
+
+/// Refuses a scene sampled at another particle radius than the model was trained at: the
+/// network's filters are sized by its radius, so it would run on particles it never saw.
+pub fn scene_fits_model(
+    scene: &lf_scene::Scene,
+    weights: &lf_sim::Weights,
+    model: &std::path::Path,
+) -> CliResult {
+    let (s, m) = (scene.particle_radius as f32, weights.config.particle_radius);
+    if s != m {
+        return Err(format!(
+            "{}: particle_radius is {s} m, but the model {} was trained at {m} m; set the \
+             scene's particle_radius to {m} or use a model trained at {s} m",
+            scene.file.display(),
+            model.display()
+        ));
+    }
+    Ok(())
+}
+
 /// Opens the adapter the user asked for and says which one it is.
 pub fn open_gpu(adapter: Option<&str>) -> Result<Gpu, String> {
     let gpu = Gpu::new(&AdapterChoice::resolve(adapter)).map_err(|e| e.to_string())?;
@@ -79,7 +139,22 @@ pub fn open_gpu(adapter: Option<&str>) -> Result<Gpu, String> {
     Ok(gpu)
 }
 
+/// Mesa's Vulkan loader opens libwayland-client, which prints "XDG_RUNTIME_DIR is invalid
+/// or not set in the environment" (twice) when the variable is unset or not an absolute
+/// path: words a user reads as the engine's error. Compute never presents, so any absolute
+/// directory quiets it; a valid one (a desktop session's) is left as it is.
+fn quiet_wayland_runtime_dir() {
+    let valid =
+        std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_absolute());
+    if !valid {
+        // SAFETY: called first thing in `main`, before any thread exists that could read
+        // the environment concurrently.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
+    }
+}
+
 fn main() -> ExitCode {
+    quiet_wayland_runtime_dir();
     let cli = Cli::parse();
     let adapter = cli.adapter.as_deref();
     let result = match cli.command {

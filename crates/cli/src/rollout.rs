@@ -5,11 +5,11 @@ use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
-use lf_scene::{Fluid, REMOVAL_INTERVAL, Scene, remove_out_of_scene};
+use lf_scene::{Fluid, REMOVAL_INTERVAL, remove_out_of_scene};
 use lf_sim::reference::ContainerBox;
 use lf_sim::{Simulator, Weights};
 
-use crate::{CliResult, open_gpu, workspace_path};
+use crate::{CliResult, load_scene, open_gpu, scene_fits_model, workspace_path};
 
 /// The container's faces in `ContainerBox::crossed_faces` order.
 const FACES: [&str; 6] = ["x-", "x+", "y-", "y+", "z-", "z+"];
@@ -28,6 +28,10 @@ pub struct Args {
     /// Output MCAP file, written atomically.
     #[arg(long, default_value = "out/rollout.mcap")]
     out: PathBuf,
+    /// Refuse a scene estimated (from its meshes' areas and volumes, before sampling) to
+    /// have more particles than this, fluid emitted over the rollout included.
+    #[arg(long, default_value_t = lf_scene::DEFAULT_PARTICLES_MAX)]
+    particles_max: usize,
 }
 
 /// Until the project ships a model of its own, the paper's pretrained weights from the
@@ -43,8 +47,30 @@ fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
-    let scene = Scene::load(&a.scene).map_err(|e| e.to_string())?;
+    // Every refusal before the first step: a bad --out is not found after the rollout.
+    lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
+    let scene = load_scene(&a.scene, a.particles_max)?;
+    scene_fits_model(&scene, &weights, &a.model)?;
+    let emitted: usize = (scene.fluids.iter())
+        .map(|f| {
+            f.particles.len()
+                * f.emission_frames()
+                    .filter(|&t| t > 0 && t < a.frames)
+                    .count()
+        })
+        .sum();
+    let total = scene.boundary().len() + scene.initial_fluid().len() + emitted;
+    if total > a.particles_max {
+        return Err(format!(
+            "{}: {total} particles over {} frames ({} boundary, the rest fluid, emitters \
+             included), more than --particles-max {}",
+            a.scene.display(),
+            a.frames,
+            scene.boundary().len(),
+            a.particles_max
+        ));
+    }
     let gpu = open_gpu(adapter)?;
     // The decimal the f32 dt stands for (0.02, not 0.019999999552965164): frame k is at
     // k·0.02 s exactly, where k·(0.02f32 as f64) would put frame 2 at 39 999 999 ns.
@@ -57,6 +83,12 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let boundary = scene.boundary();
     let removal = scene.removal_bounds();
     let mut fluid: Fluid = scene.initial_fluid();
+    if fluid.is_empty() && !scene.has_emitters() {
+        eprintln!(
+            "note: {} has no fluid at frame 0 and no emitter: every frame is empty",
+            a.scene.display()
+        );
+    }
     let settings = BTreeMap::from([
         ("scene".to_string(), a.scene.display().to_string()),
         ("model".to_string(), a.model.display().to_string()),
@@ -130,16 +162,18 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         &[("speed", &speeds(&fluid.velocities))],
     )
     .map_err(|e| e.to_string())?;
-    // Stability: particles outside the boundary's bounding box (the container), per frame.
-    let container = ContainerBox::of(&boundary.positions);
+    // Stability: particles outside the boundary's bounding box (the container), per frame;
+    // a scene without walls has no container to leave.
+    let container = (!boundary.is_empty()).then(|| ContainerBox::of(&boundary.positions));
     let mut worst_outside = (0usize, 0u32, [0usize; 6]);
     // The first frame with a particle outside, how many, and one of them: its index, the
     // face it crossed and its speed towards that face when the step began (how fast a
     // particle the model failed to stop).
     let mut first_outside: Option<(u32, usize, usize, &str, f32)> = None;
-    // The fastest particle of any frame and its frame: the energy an impact puts into
-    // the jets, which the walls must then stop.
-    let mut fastest = (0.0f32, 0u32);
+    // The fastest particle of any frame (frame 0 included) and its frame: the energy an
+    // impact puts into the jets, which the walls must then stop.
+    let top_speed = |v: &[[f32; 3]]| speeds(v).into_iter().fold(0.0f32, f32::max);
+    let mut fastest = (top_speed(&fluid.velocities), 0u32);
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -172,11 +206,11 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 i / 3
             ));
         }
-        let outside = container.count_outside(&fluid.positions);
-        if outside > worst_outside.0 {
+        let outside = container.map_or(0, |c| c.count_outside(&fluid.positions));
+        if let (Some(container), true) = (container, outside > worst_outside.0) {
             worst_outside = (outside, frame, container.crossed_faces(&fluid.positions));
         }
-        if outside > 0 && first_outside.is_none() {
+        if let (Some(container), true) = (container, outside > 0 && first_outside.is_none()) {
             let (i, (a, upper)) = (fluid.positions.iter())
                 .enumerate()
                 .find_map(|(i, p)| container.face_crossed(p).map(|f| (i, f)))
@@ -202,6 +236,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     bar.finish();
     out.finish().map_err(|e| e.to_string())?;
     match worst_outside {
+        _ if container.is_none() => {
+            eprintln!("no walls: every frame finite, no container to stay inside")
+        }
         (0, _, _) => {
             eprintln!("stable: every frame finite, every particle inside the container")
         }
@@ -221,6 +258,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 sides.join(", ")
             )
         }
+    }
+    if fluid.is_empty() && a.frames > 0 {
+        eprintln!("the last frame has no fluid particles");
     }
     eprintln!(
         "fastest particle: {:.2} m/s at frame {}",

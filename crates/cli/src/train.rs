@@ -10,9 +10,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
 use lf_train::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
-use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, UNROLL_STEPS, atomic_write, init_weights};
+use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, UNROLL_STEPS, init_weights};
 
-use crate::{CliResult, open_gpu};
+use crate::{CliResult, atomic_write, open_gpu};
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
@@ -189,20 +189,36 @@ fn splits(data: &Path) -> Result<(Vec<Scene>, Vec<Scene>), String> {
 }
 
 /// Keeps the log lines of iterations a checkpoint covers (a resumed run redoes the rest).
+/// A last line without its newline is a write that a kill cut short and goes; any other
+/// line that is not a log record is refused, never silently dropped.
 fn trim_log(path: &Path, upto: u64) -> Result<(), String> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(());
     };
-    let kept: String = text
-        .lines()
-        .filter(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
-                .is_some_and(|i| i <= upto)
-        })
-        .map(|l| format!("{l}\n"))
-        .collect();
+    let complete = text
+        .strip_suffix('\n')
+        .unwrap_or_else(|| match text.rfind('\n') {
+            Some(i) => &text[..i],
+            None => "",
+        });
+    let mut kept = String::new();
+    for (i, l) in complete.lines().enumerate() {
+        let it = serde_json::from_str::<serde_json::Value>(l)
+            .ok()
+            .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
+            .ok_or_else(|| {
+                format!(
+                    "{}: line {} is not a log record with an `iteration`; \
+                     repair or remove the file to resume",
+                    path.display(),
+                    i + 1
+                )
+            })?;
+        if it <= upto {
+            kept.push_str(l);
+            kept.push('\n');
+        }
+    }
     atomic_write(path, kept.as_bytes())
 }
 
@@ -288,6 +304,13 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     {
         return Err(format!("--step-decay: {g} is not in (0, 1]"));
     }
+    let ckpt = a.out.join("checkpoint.safetensors");
+    let log_path = a.out.join("metrics.jsonl");
+    // Everything that can refuse the run does so before the run directory exists.
+    let init = match (&a.init, ckpt.exists()) {
+        (Some(path), false) => Some(init_from(path, &config)?),
+        _ => None,
+    };
     let (mut train, mut valid) = (Vec::new(), Vec::new());
     for d in &a.data {
         let (t, v) = splits(d)?;
@@ -295,9 +318,15 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         valid.extend(v);
     }
     let gpu = open_gpu(adapter)?;
+    if a.out.exists() && !a.out.is_dir() {
+        return Err(format!(
+            "{}: --out exists and is not a directory",
+            a.out.display()
+        ));
+    }
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let ckpt = a.out.join("checkpoint.safetensors");
-    let log_path = a.out.join("metrics.jsonl");
+    // One run per directory: two would interleave metrics.jsonl and each other's checkpoints.
+    let _lock = lf_data::DirLock::acquire(&a.out, "lf train").map_err(|e| e.to_string())?;
     let mut trainer = if ckpt.exists() {
         let t = Trainer::load(&gpu, &ckpt, Some(&config))?;
         eprintln!("resuming {} at iteration {}", ckpt.display(), t.iteration);
@@ -307,10 +336,7 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         trim_log(&log_path, t.iteration)?;
         t
     } else {
-        let weights = match &a.init {
-            Some(path) => init_from(path, &config)?,
-            None => init_weights(&config, a.seed),
-        };
+        let weights = init.unwrap_or_else(|| init_weights(&config, a.seed));
         let _ = std::fs::remove_file(&log_path);
         Trainer::new(&gpu, weights, a.batch, a.seed)
     };
@@ -472,6 +498,9 @@ pub struct EvalArgs {
 }
 
 pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
+    if let Some(out) = &a.out {
+        lf_data::atomic::check_target(out).map_err(|e| format!("--out: {e}"))?;
+    }
     let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
     let mut scenes = Vec::new();
     for data in &a.data {

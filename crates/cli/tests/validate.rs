@@ -74,8 +74,8 @@ fn example_scene_against_splishsplash() {
     let Some(py) = std::env::var_os("LF_PEERS_PYTHON") else {
         panic!("set LF_PEERS_PYTHON to the peers' venv python (../shared/peers/setup.sh)");
     };
-    // SPlisHSPlasH 2.19's particle volume (2r)³ and our closest viscosity (README,
-    // "Ground truth (DFSPH)"); measured: 0.014 m, 2.6 %, 5.7 %, 0.030 m.
+    // SPlisHSPlasH 2.19's particle volume (2r)³ and our closest viscosity
+    // (docs/ground-truth.md); measured: 0.014 m, 2.6 %, 5.7 %, 0.030 m.
     let o = lf()
         .args([
             "validate",

@@ -1,9 +1,12 @@
-//! Write-then-rename output files.
+//! Write-then-rename output files: the one way every output of the engine is written.
 //!
-//! Data goes to a hidden temporary file in the target's directory (same filesystem, so
-//! the final `rename` is atomic) and replaces the target only on `commit`. Dropping an
-//! uncommitted file deletes the temporary, so a failed run leaves no half-written file
-//! and never clobbers a good one.
+//! Data goes to a hidden temporary file `.<name>.tmp-<pid>-<n>` in the target's directory
+//! (same filesystem, so the final `rename` is atomic; a unique name, so no file of the
+//! user's is touched) and replaces the target only on `commit`, after an fsync of the file
+//! and then of the directory. Dropping an uncommitted file deletes the temporary, so a
+//! failed run (a full disk included) leaves no half-written file and never clobbers a good
+//! one. A killed process cannot clean up: the next writer of the same target removes the
+//! temporaries of processes that no longer run ([`sweep_stale`]).
 
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Seek, SeekFrom, Write};
@@ -26,16 +29,15 @@ pub struct AtomicFile {
 }
 
 impl AtomicFile {
-    /// Creates `.<name>.tmp-<pid>-<n>` next to `target`.
+    /// Creates `.<name>.tmp-<pid>-<n>` next to `target`, after removing the temporaries
+    /// that killed writers of the same target left. Refuses a target that is a directory
+    /// before anything is written, so a run learns of a bad `--out` before it starts.
     pub fn create(target: impl AsRef<Path>) -> Result<Self> {
         let target = target.as_ref().to_path_buf();
-        let name = target
-            .file_name()
-            .ok_or_else(|| Error::invalid_input(&target, "the output path has no file name"))?;
-        let dir = match target.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
+        check_target(&target)?;
+        let name = target.file_name().expect("checked");
+        let dir = parent_dir(&target);
+        sweep_stale(&dir, |t| t == name);
         let n = NEXT_TEMP.fetch_add(1, Ordering::Relaxed);
         let mut temp_name = std::ffi::OsString::from(".");
         temp_name.push(name);
@@ -143,6 +145,72 @@ impl Seek for AtomicFile {
     }
 }
 
+/// Checks that `target` can become a file: it has a file name and is not a directory.
+/// Commands call this for every output path before their first step.
+pub fn check_target(target: &Path) -> Result<()> {
+    if target.file_name().is_none() {
+        return Err(Error::invalid_input(
+            target,
+            "the output path has no file name",
+        ));
+    }
+    if target.is_dir() {
+        return Err(Error::invalid_input(
+            target,
+            "is a directory; expected the path of a file to write",
+        ));
+    }
+    Ok(())
+}
+
+/// Writes `bytes` to `target` atomically (see the module docs).
+pub fn write(target: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(target)?;
+    f.write_all(bytes)
+        .map_err(|e| Error::io(&f.target, "writing the temporary file", e))?;
+    f.commit()
+}
+
+fn parent_dir(target: &Path) -> PathBuf {
+    match target.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Removes the temporaries `.<target>.tmp-<pid>-<n>` in `dir` whose `target` name passes
+/// `ours` and whose process no longer runs: what killed writers leave. Live processes'
+/// temporaries (a concurrent writer's) are kept. Process liveness is read from `/proc`;
+/// where there is none, nothing is removed.
+pub fn sweep_stale(dir: &Path, ours: impl Fn(&std::ffi::OsStr) -> bool) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some((target, tail)) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix('.'))
+            .and_then(|rest| rest.rsplit_once(".tmp-"))
+        else {
+            continue;
+        };
+        let Some((pid, n)) = tail.split_once('-') else {
+            continue;
+        };
+        let (Ok(pid), true) = (pid.parse::<u32>(), n.parse::<u64>().is_ok()) else {
+            continue;
+        };
+        let alive = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
+        if !alive && ours(std::ffi::OsStr::new(target)) {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -201,6 +269,42 @@ mod tests {
         }
         assert_eq!(fs::read(&target).unwrap(), b"old");
         assert_eq!(entries(&dir), ["out.bin"]);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn stale_temporaries_of_dead_processes_are_swept() {
+        let dir = scratch_dir("sweep");
+        let target = dir.join("out.bin");
+        // No process has a PID above Linux's pid_max (2^22).
+        let dead = dir.join(".out.bin.tmp-4000000000-0");
+        let live = dir.join(format!(".out.bin.tmp-{}-999", std::process::id()));
+        let other = dir.join(".other.bin.tmp-4000000000-0");
+        let users = dir.join("out.tmp");
+        for p in [&dead, &live, &other, &users] {
+            fs::write(p, b"x").unwrap();
+        }
+        write(&target, b"new").unwrap();
+        assert_eq!(fs::read(&target).unwrap(), b"new");
+        // Only the dead writer's temporary of this target goes; a user's `out.tmp` stays.
+        assert_eq!(
+            entries(&dir),
+            [
+                ".other.bin.tmp-4000000000-0".to_string(),
+                format!(".out.bin.tmp-{}-999", std::process::id()),
+                "out.bin".into(),
+                "out.tmp".into()
+            ]
+        );
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_directory_target_is_refused_before_writing() {
+        let dir = scratch_dir("dir-target");
+        let err = AtomicFile::create(&dir).unwrap_err();
+        assert!(err.to_string().contains("is a directory"), "{err}");
+        assert!(entries(&dir).is_empty());
         fs::remove_dir_all(&dir).unwrap();
     }
 

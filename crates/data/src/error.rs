@@ -30,6 +30,8 @@ pub enum ErrorKind {
     Format(String),
     /// The caller passed arguments that cannot be written.
     InvalidInput(String),
+    /// Another process holds the directory (see [`crate::lock::DirLock`]).
+    Busy(String),
 }
 
 impl Error {
@@ -62,6 +64,10 @@ impl Error {
 
     pub(crate) fn format(path: &Path, what: impl Into<String>) -> Self {
         Self::new(path, ErrorKind::Format(what.into()))
+    }
+
+    pub(crate) fn busy(path: &Path, what: impl Into<String>) -> Self {
+        Self::new(path, ErrorKind::Busy(what.into()))
     }
 
     pub(crate) fn invalid_input(path: &Path, what: impl Into<String>) -> Self {
@@ -99,11 +105,34 @@ impl fmt::Display for Error {
                     }
                     _ => "",
                 };
-                write!(f, "{path}: {action}: {hint}{source}")
+                match source {
+                    // "I/O error from writing, or reading a compression stream" hides
+                    // the cause (a full disk, a permission): say the OS's words instead.
+                    mcap::McapError::Io(e) => write!(f, "{path}: {action}: {e}"),
+                    _ => write!(f, "{path}: {action}: {hint}{source}"),
+                }
             }
             ErrorKind::Format(what) => write!(f, "{path}: unexpected contents: {what}"),
             ErrorKind::InvalidInput(what) => write!(f, "{path}: invalid input: {what}"),
+            ErrorKind::Busy(what) => write!(f, "{path}: {what}"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_inside_mcap_names_the_cause_and_file() {
+        let e = Error::mcap(
+            Path::new("out/r.mcap"),
+            "writing a frame",
+            mcap::McapError::Io(io::Error::from_raw_os_error(28)),
+        );
+        let text = e.to_string();
+        assert!(text.starts_with("out/r.mcap: writing a frame: "), "{text}");
+        assert!(text.contains("No space left on device"), "{text}");
     }
 }
 
@@ -112,7 +141,7 @@ impl std::error::Error for Error {
         match &self.kind {
             ErrorKind::Io { source, .. } => Some(source),
             ErrorKind::Mcap { source, .. } => Some(source),
-            ErrorKind::Format(_) | ErrorKind::InvalidInput(_) => None,
+            ErrorKind::Format(_) | ErrorKind::InvalidInput(_) | ErrorKind::Busy(_) => None,
         }
     }
 }

@@ -93,6 +93,7 @@ pub mod atomic;
 mod error;
 pub mod import;
 pub mod json_log;
+pub mod lock;
 pub mod pointcloud;
 pub mod protobuf;
 mod reader;
@@ -111,6 +112,7 @@ pub use import::dataset::{
 pub use import::dlf_msgpack::read_dlf_record;
 pub use import::vtk::{find_vtk_series, read_vtk_frame, read_vtk_series};
 pub use json_log::write_json_log;
+pub use lock::DirLock;
 pub use pointcloud::PointCloudFrame;
 pub use reader::{read_metadata, read_point_clouds};
 pub use writer::RolloutWriter;

@@ -4,8 +4,8 @@ use std::marker::PhantomData;
 
 use bytemuck::Pod;
 
-/// A storage buffer of `len` elements of `T`. Zero-length buffers hold one dummy
-/// element so they can still be bound.
+/// A storage buffer of `len` elements of `T`. Zero-length buffers have
+/// `EMPTY_BUFFER_BYTES` of storage so they can still be bound.
 pub struct GpuBuf<T: Pod> {
     pub buffer: wgpu::Buffer,
     pub len: usize,

@@ -9,6 +9,12 @@ use wgpu::util::DeviceExt;
 
 use crate::{GpuBuf, Shader, WG, preprocess};
 
+/// Size of a buffer of no elements. A binding must hold at least one element of the
+/// array type its shader declares (a `vec4<f32>` is 16 bytes, the solvers' structs more),
+/// whatever Rust element type the host gave it; 256 bytes covers every one the engine
+/// declares, so an empty particle set binds like any other.
+pub const EMPTY_BUFFER_BYTES: u64 = 256;
+
 /// Environment variable that forces an adapter: `auto`, `gpu`, `software` or a name substring.
 pub const ADAPTER_ENV: &str = "LF_ADAPTER";
 
@@ -264,7 +270,7 @@ impl Gpu {
     pub fn upload<T: Pod>(&self, label: &str, data: &[T]) -> GpuBuf<T> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
         let buffer = if bytes.is_empty() {
-            self.raw_storage(label, std::mem::size_of::<T>().max(4) as u64)
+            self.raw_storage(label, EMPTY_BUFFER_BYTES)
         } else {
             self.device
                 .create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -278,8 +284,13 @@ impl Gpu {
 
     /// A zeroed storage buffer of `len` elements.
     pub fn zeros<T: Pod>(&self, label: &str, len: usize) -> GpuBuf<T> {
-        let bytes = (len.max(1) * std::mem::size_of::<T>()) as u64;
-        GpuBuf::wrap(self.raw_storage(label, bytes.max(4)), len)
+        let bytes = (len * std::mem::size_of::<T>()) as u64;
+        let bytes = if bytes == 0 {
+            EMPTY_BUFFER_BYTES
+        } else {
+            bytes
+        };
+        GpuBuf::wrap(self.raw_storage(label, bytes), len)
     }
 
     fn raw_storage(&self, label: &str, size: u64) -> wgpu::Buffer {

@@ -53,6 +53,13 @@ pub enum ErrorKind {
     NonFinite { value: f64 },
     /// A value that parsed but makes no sense (step 0, stop <= start, radius <= 0, ...).
     Invalid { expected: String },
+    /// The scene would sample more particles than the caller's limit (estimated from the
+    /// meshes' areas and volumes before any sampling).
+    TooManyParticles {
+        boundary: usize,
+        fluid: usize,
+        max: usize,
+    },
 }
 
 impl SceneError {
@@ -150,6 +157,17 @@ impl fmt::Display for ErrorKind {
                 )
             }
             ErrorKind::Invalid { expected } => write!(f, "expected {expected}"),
+            ErrorKind::TooManyParticles {
+                boundary,
+                fluid,
+                max,
+            } => write!(
+                f,
+                "the scene would have about {} particles ({boundary} boundary from the walls' \
+                 areas, {fluid} fluid from the fluids' volumes), more than the limit of {max}; \
+                 use smaller meshes or a larger particle_radius, or raise --particles-max",
+                boundary + fluid
+            ),
         }
     }
 }

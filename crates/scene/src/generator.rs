@@ -942,15 +942,25 @@ impl GeneratedScene {
     /// (container kind, shapes, scales, rotations, blob seeds, viscosity, density). Returns
     /// the path of `scene.json`.
     pub fn write(&self, dir: impl AsRef<Path>) -> Result<PathBuf, GenerateError> {
+        self.write_with(dir, |path, bytes| std::fs::write(path, bytes))
+    }
+
+    /// [`GeneratedScene::write`] with each file written by `write_file` (e.g. an atomic
+    /// writer), `scene.json` last, so a scene whose `scene.json` exists is complete.
+    pub fn write_with(
+        &self,
+        dir: impl AsRef<Path>,
+        mut write_file: impl FnMut(&Path, &[u8]) -> std::io::Result<()>,
+    ) -> Result<PathBuf, GenerateError> {
         let dir = dir.as_ref();
         let io = |path: &Path| {
             let path = path.to_path_buf();
             move |source| GenerateError::Io { path, source }
         };
         std::fs::create_dir_all(dir).map_err(io(dir))?;
-        let write = |name: &str, text: String| {
+        let mut write = |name: &str, text: String| {
             let path = dir.join(name);
-            std::fs::write(&path, text).map_err(io(&path))
+            write_file(&path, text.as_bytes()).map_err(io(&path))
         };
         write(
             "container.obj",

@@ -43,6 +43,9 @@ pub use generator::{
 pub use json::{FluidJson, SceneJson, WallJson, parse_scene_json};
 pub use mesh::{BoxFaces, Closedness, Mesh};
 pub use particles::{Boundary, Fluid, REMOVAL_INTERVAL, RemovalBounds, remove_out_of_scene};
-pub use scene::{DEFAULT_PARTICLE_RADIUS, FluidBody, Scene, Wall};
+pub use scene::{
+    DEFAULT_PARTICLE_RADIUS, DEFAULT_PARTICLES_MAX, FluidBody, LoadOptions, PROGRESS_PARTICLES,
+    Scene, Wall,
+};
 pub use surface::{boundary_particle_count, sample_points_poisson_disk, sample_surface};
-pub use volume::sample_volume;
+pub use volume::{sample_volume, sample_volume_observed};

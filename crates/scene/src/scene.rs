@@ -22,10 +22,37 @@ use crate::mesh::Mesh;
 use crate::particles::{Boundary, Fluid, RemovalBounds};
 use crate::rng::derive_seed;
 use crate::surface::{boundary_particle_count, sample_surface};
-use crate::volume::sample_volume;
+use crate::volume::sample_volume_observed;
 
 /// DLF's `PARTICLE_RADIUS`.
 pub const DEFAULT_PARTICLE_RADIUS: f64 = 0.025;
+
+/// Default particle limit of a scene (`--particles-max`): 40× the paper's scenes (≈ 10k
+/// fluid + 40k boundary). Beyond it a scene is a mistake more likely than a plan, and
+/// sampling it could exhaust the memory before any step.
+pub const DEFAULT_PARTICLES_MAX: usize = 2_000_000;
+
+/// Estimated particles of a scene, before sampling: scenes above this show progress.
+pub const PROGRESS_PARTICLES: usize = 200_000;
+
+/// How [`Scene::load_with`] samples a scene.
+pub struct LoadOptions<'a> {
+    /// Refuse (before sampling) a scene estimated to exceed this many particles: each
+    /// wall's DLF count from its area, each fluid's volume / (2r)³ once.
+    pub particles_max: usize,
+    /// Told `(estimated particles sampled so far, estimated total)` as sampling goes, for
+    /// a progress bar; called only for scenes above [`PROGRESS_PARTICLES`].
+    pub progress: Option<&'a mut dyn FnMut(usize, usize)>,
+}
+
+impl Default for LoadOptions<'_> {
+    fn default() -> Self {
+        Self {
+            particles_max: DEFAULT_PARTICLES_MAX,
+            progress: None,
+        }
+    }
+}
 
 /// One wall entry, loaded and sampled.
 #[derive(Clone, Debug)]
@@ -87,11 +114,18 @@ pub struct Scene {
 
 impl Scene {
     /// Reads, validates and samples a scene file. Mesh paths are relative to its directory.
+    /// Refuses scenes above [`DEFAULT_PARTICLES_MAX`]; see [`Scene::load_with`].
     pub fn load(path: impl AsRef<Path>) -> Result<Scene, SceneError> {
+        Scene::load_with(path, LoadOptions::default())
+    }
+
+    /// [`Scene::load`] with a particle limit and progress of the caller's.
+    pub fn load_with(path: impl AsRef<Path>, opts: LoadOptions<'_>) -> Result<Scene, SceneError> {
         let path = path.as_ref();
         let text = crate::error::read_text(path)?;
         let base = path.parent().unwrap_or(Path::new(""));
-        Scene::from_json_str(&text, path, base)
+        let json = parse_scene_json(&text, path)?;
+        Scene::from_json_with(json, path, base, opts)
     }
 
     /// Like `load`, from text: `file` names it in messages, `base_dir` resolves mesh paths.
@@ -102,6 +136,16 @@ impl Scene {
 
     /// Builds a scene from already parsed JSON.
     pub fn from_json(json: SceneJson, file: &Path, base_dir: &Path) -> Result<Scene, SceneError> {
+        Scene::from_json_with(json, file, base_dir, LoadOptions::default())
+    }
+
+    /// [`Scene::from_json`] with a particle limit and progress of the caller's.
+    pub fn from_json_with(
+        json: SceneJson,
+        file: &Path,
+        base_dir: &Path,
+        mut opts: LoadOptions<'_>,
+    ) -> Result<Scene, SceneError> {
         let ctx = Ctx { file, base_dir };
         let particle_radius = json.particle_radius.unwrap_or(DEFAULT_PARTICLE_RADIUS);
         if !(particle_radius.is_finite() && particle_radius > 0.0) {
@@ -112,12 +156,64 @@ impl Scene {
         }
         let seed = json.seed.unwrap_or(0);
 
-        let walls = (json.walls.iter().enumerate())
-            .map(|(i, w)| ctx.wall(i, w, particle_radius, derive_seed(seed, i as u64)))
+        // Meshes first (cheap), then the estimate, and only then the sampling, which for
+        // a mistaken scene could run for minutes and exhaust the memory.
+        let wall_meshes = (json.walls.iter().enumerate())
+            .map(|(i, w)| ctx.mesh(format!("walls[{i}].path"), &w.path))
             .collect::<Result<Vec<_>, _>>()?;
-        let fluids = (json.fluids.iter().enumerate())
-            .map(|(i, f)| ctx.fluid(i, f, particle_radius))
+        let fluid_meshes = (json.fluids.iter().enumerate())
+            .map(|(i, f)| ctx.mesh(format!("fluids[{i}].path"), &f.path))
             .collect::<Result<Vec<_>, _>>()?;
+        let wall_counts: Vec<usize> = (wall_meshes.iter())
+            .map(|(_, m)| boundary_particle_count(m.area(), particle_radius))
+            .collect();
+        let fluid_counts: Vec<usize> = (fluid_meshes.iter())
+            .map(|(_, m)| {
+                (m.signed_volume().abs() / (2.0 * particle_radius).powi(3)).round() as usize
+            })
+            .collect();
+        let (boundary_n, fluid_n): (usize, usize) =
+            (wall_counts.iter().sum(), fluid_counts.iter().sum());
+        if boundary_n.saturating_add(fluid_n) > opts.particles_max {
+            return Err(SceneError::new(
+                file,
+                None,
+                ErrorKind::TooManyParticles {
+                    boundary: boundary_n,
+                    fluid: fluid_n,
+                    max: opts.particles_max,
+                },
+            ));
+        }
+        let total = boundary_n + fluid_n;
+        let mut progress = opts.progress.take().filter(|_| total > PROGRESS_PARTICLES);
+        let mut report = |done: usize| {
+            if let Some(p) = progress.as_mut() {
+                p(done, total);
+            }
+        };
+        let mut done = 0;
+        report(done);
+        let mut walls = Vec::with_capacity(json.walls.len());
+        for (i, (w, (resolved, mesh))) in json.walls.iter().zip(wall_meshes).enumerate() {
+            walls.push(ctx.wall(
+                i,
+                w,
+                particle_radius,
+                derive_seed(seed, i as u64),
+                resolved,
+                mesh,
+            )?);
+            done += wall_counts[i];
+            report(done);
+        }
+        let mut fluids = Vec::with_capacity(json.fluids.len());
+        for (i, (f, (resolved, mesh))) in json.fluids.iter().zip(fluid_meshes).enumerate() {
+            let count = fluid_counts[i] as f64;
+            let mut on_slice = |part: f64| report(done + (part * count) as usize);
+            fluids.push(ctx.fluid(i, f, particle_radius, resolved, mesh, &mut on_slice)?);
+            done += fluid_counts[i];
+        }
 
         let mut boundary = Boundary::default();
         for w in &walls {
@@ -214,9 +310,16 @@ impl Ctx<'_> {
         Ok((resolved, mesh))
     }
 
-    fn wall(&self, i: usize, w: &WallJson, radius: f64, seed: u64) -> Result<Wall, SceneError> {
+    fn wall(
+        &self,
+        i: usize,
+        w: &WallJson,
+        radius: f64,
+        seed: u64,
+        resolved_path: PathBuf,
+        mesh: Mesh,
+    ) -> Result<Wall, SceneError> {
         let translation = self.vec3(format!("walls[{i}].translation"), w.translation)?;
-        let (resolved_path, mesh) = self.mesh(format!("walls[{i}].path"), &w.path)?;
         let area = mesh.area();
         if boundary_particle_count(area, radius) == 0 {
             return Err(SceneError::new(
@@ -248,7 +351,15 @@ impl Ctx<'_> {
         })
     }
 
-    fn fluid(&self, i: usize, f: &FluidJson, radius: f64) -> Result<FluidBody, SceneError> {
+    fn fluid(
+        &self,
+        i: usize,
+        f: &FluidJson,
+        radius: f64,
+        resolved_path: PathBuf,
+        mesh: Mesh,
+        on_slice: &mut dyn FnMut(f64),
+    ) -> Result<FluidBody, SceneError> {
         let translation = self.vec3(format!("fluids[{i}].translation"), f.translation)?;
         let velocity = self.vec3(format!("fluids[{i}].velocity"), f.velocity)?;
         if f.step == 0 {
@@ -267,8 +378,7 @@ impl Ctx<'_> {
             ));
         }
         let field = format!("fluids[{i}].path");
-        let (resolved_path, mesh) = self.mesh(field.clone(), &f.path)?;
-        let local = sample_volume(&mesh, radius).map_err(|c| {
+        let local = sample_volume_observed(&mesh, radius, on_slice).map_err(|c| {
             SceneError::new(
                 self.file,
                 Some(field.clone()),

@@ -16,6 +16,16 @@ use crate::mesh::{Closedness, Mesh};
 /// Grid points inside `mesh` at spacing `2·radius`, as f32 (untranslated). Fails with the
 /// edge statistics if the mesh is not closed: an open surface has no inside.
 pub fn sample_volume(mesh: &Mesh, radius: f64) -> Result<Vec<[f32; 3]>, Closedness> {
+    sample_volume_observed(mesh, radius, &mut |_| {})
+}
+
+/// [`sample_volume`], telling `on_slice` the fraction of the lattice done after each
+/// slice of it (for a progress bar on large volumes).
+pub fn sample_volume_observed(
+    mesh: &Mesh,
+    radius: f64,
+    on_slice: &mut dyn FnMut(f64),
+) -> Result<Vec<[f32; 3]>, Closedness> {
     let closedness = mesh.closedness();
     if !closedness.is_closed() {
         return Err(closedness);
@@ -45,6 +55,7 @@ pub fn sample_volume(mesh: &Mesh, radius: f64) -> Result<Vec<[f32; 3]>, Closedne
                 }
             }
         }
+        on_slice((i + 1) as f64 / n[0] as f64);
     }
     Ok(out)
 }

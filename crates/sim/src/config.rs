@@ -94,35 +94,108 @@ impl NetworkConfig {
                 .and_then(|a| a.iter().map(|x| x.as_f64()).collect())
                 .ok_or_else(|| format!("`{k}` is not a list of numbers"))
         };
-        let float = |k: &str| -> Result<f32, String> {
-            field(k)?
-                .as_f64()
-                .map(|x| x as f32)
-                .ok_or_else(|| format!("`{k}` is not a number"))
+        // Every value is used as an f32: one beyond its range is refused here, by name,
+        // rather than turning into infinity in the first step.
+        let to_f32 = |k: String, x: f64| -> Result<f32, String> {
+            let y = x as f32;
+            if y.is_finite() {
+                Ok(y)
+            } else {
+                Err(format!("`{k}` is {x:e}, beyond the f32 range"))
+            }
         };
-        let channels: Vec<usize> = floats("layer_channels")?
-            .iter()
-            .map(|&c| c as usize)
-            .collect();
-        if channels.len() < 2 || channels.contains(&0) || *channels.last().unwrap() != 3 {
+        let float = |k: &str| -> Result<f32, String> {
+            let x = field(k)?
+                .as_f64()
+                .ok_or_else(|| format!("`{k}` is not a number"))?;
+            to_f32(k.to_string(), x)
+        };
+        // Integer fields: whole numbers in 1..=max (a width or size, not a float).
+        let whole = |k: &str, xs: &[f64], max: f64| -> Result<Vec<usize>, String> {
+            xs.iter()
+                .map(|&x| {
+                    if x.fract() == 0.0 && (1.0..=max).contains(&x) {
+                        Ok(x as usize)
+                    } else {
+                        Err(format!(
+                            "`{k}` holds {x:e}, expected whole numbers in 1..={max}"
+                        ))
+                    }
+                })
+                .collect()
+        };
+        let channels = whole("layer_channels", &floats("layer_channels")?, 65536.0)?;
+        if channels.len() < 2 || *channels.last().unwrap() != 3 {
             return Err("`layer_channels` must be ≥ 2 positive widths ending in 3".into());
         }
         let ks = floats("kernel_size")?;
         let gravity = floats("gravity")?;
-        if ks.len() != 3 || ks.iter().any(|&k| k < 1.0) || gravity.len() != 3 {
+        if ks.len() != 3 || gravity.len() != 3 {
             return Err("`kernel_size` and `gravity` must have 3 entries (sizes ≥ 1)".into());
+        }
+        let ks = whole("kernel_size", &ks, 64.0)?;
+        let mut g = [0f32; 3];
+        for i in 0..3 {
+            g[i] = to_f32(format!("gravity[{i}]"), gravity[i])?;
         }
         let c = Self {
             layer_channels: channels,
-            kernel_size: [0, 1, 2].map(|i| ks[i] as usize),
+            kernel_size: [ks[0], ks[1], ks[2]],
             particle_radius: float("particle_radius")?,
             radius_scale: float("radius_scale")?,
             dt: float("dt")?,
-            gravity: [0, 1, 2].map(|i| gravity[i] as f32),
+            gravity: g,
         };
         if !(c.particle_radius > 0.0 && c.radius_scale > 0.0 && c.dt > 0.0) {
             return Err("`particle_radius`, `radius_scale` and `dt` must be positive".into());
         }
         Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_beyond_f32_are_refused_by_field() {
+        let good = NetworkConfig::default().to_json();
+        assert_eq!(
+            NetworkConfig::from_json(&good).unwrap(),
+            NetworkConfig::default()
+        );
+        for (field, value, named) in [
+            (
+                "particle_radius",
+                serde_json::json!(1e39),
+                "`particle_radius` is 1e39",
+            ),
+            ("dt", serde_json::json!(-1e300), "`dt` is -1e300"),
+            (
+                "radius_scale",
+                serde_json::json!(1.5e39),
+                "`radius_scale` is 1.5e39",
+            ),
+            (
+                "gravity",
+                serde_json::json!([0.0, 1e39, 0.0]),
+                "`gravity[1]` is 1e39",
+            ),
+            (
+                "kernel_size",
+                serde_json::json!([4, 4.5, 4]),
+                "`kernel_size` holds 4.5e0",
+            ),
+            (
+                "layer_channels",
+                serde_json::json!([32, 1e30, 3]),
+                "`layer_channels` holds 1e30",
+            ),
+        ] {
+            let mut v = good.clone();
+            v[field] = value;
+            let e = NetworkConfig::from_json(&v).unwrap_err();
+            assert!(e.contains(named), "{field}: {e}");
+        }
     }
 }

@@ -18,6 +18,11 @@ pub enum WeightsError {
         path: PathBuf,
         message: String,
     },
+    /// A safetensors file whose `lfluids.config` metadata does not describe a network.
+    Metadata {
+        path: PathBuf,
+        message: String,
+    },
     Tensor {
         path: PathBuf,
         name: String,
@@ -31,6 +36,9 @@ impl fmt::Display for WeightsError {
             WeightsError::Io { path, message } => write!(f, "{}: {message}", path.display()),
             WeightsError::Format { path, message } => {
                 write!(f, "{}: not a safetensors file: {message}", path.display())
+            }
+            WeightsError::Metadata { path, message } => {
+                write!(f, "{}: metadata {CONFIG_KEY}: {message}", path.display())
             }
             WeightsError::Tensor {
                 path,
@@ -130,9 +138,13 @@ impl Weights {
         let Some(json) = meta.metadata().as_ref().and_then(|m| m.get(CONFIG_KEY)) else {
             return Ok(NetworkConfig::default());
         };
-        let v: serde_json::Value = serde_json::from_str(json)
-            .map_err(|e| format(format!("metadata {CONFIG_KEY}: {e}")))?;
-        NetworkConfig::from_json(&v).map_err(|e| format(format!("metadata {CONFIG_KEY}: {e}")))
+        let metadata = |message: String| WeightsError::Metadata {
+            path: path.to_owned(),
+            message,
+        };
+        let v: serde_json::Value =
+            serde_json::from_str(json).map_err(|e| metadata(e.to_string()))?;
+        NetworkConfig::from_json(&v).map_err(metadata)
     }
 
     pub fn get(&self, name: &str) -> &[f32] {

@@ -25,6 +25,4 @@ pub use lf_scene::rng::SplitMix64;
 pub use noise::TrainingNoise;
 pub use sample::{Sample, SampleGrads};
 pub use schedule::LrSchedule;
-pub use trainer::{
-    IterationStats, MAX_PUSHFORWARD, TrainError, Trainer, UNROLL_STEPS, atomic_write,
-};
+pub use trainer::{IterationStats, MAX_PUSHFORWARD, TrainError, Trainer, UNROLL_STEPS};

@@ -400,7 +400,7 @@ impl<'g> Trainer<'g> {
             self.weights.config.to_json().to_string(),
         )]);
         let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())?;
-        atomic_write(path, &bytes)
+        lf_data::atomic::write(path, &bytes).map_err(|e| e.to_string())
     }
 
     /// Resumes from a checkpoint; its network must be `expect` (when given).
@@ -534,11 +534,4 @@ fn f32s<'a>(
     )
     .expect("shape matches data");
     (name.to_string(), v)
-}
-
-/// Writes `bytes` to `path` via a temporary file in the same directory and a rename.
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), String> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }

@@ -10,10 +10,10 @@ use lf_sph::{Cfl, DfsphConfig};
 
 use crate::CliResult;
 
-/// Default `--particles-max`: 40× the paper's scenes (≈ 10k fluid + 40k boundary). Beyond
-/// it a scene is a mistake more likely than a plan: at about 6 ms per step per 1,000
-/// fluid particles, the CPU solver needs hours per simulated second.
-pub const DEFAULT_PARTICLES_MAX: usize = 2_000_000;
+/// Default `--particles-max`, the scene loader's: beyond it a scene is a mistake more
+/// likely than a plan (at about 6 ms per step per 1,000 fluid particles, the CPU solver
+/// needs hours per simulated second).
+pub use lf_scene::DEFAULT_PARTICLES_MAX;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum SolverKind {

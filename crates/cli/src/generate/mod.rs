@@ -89,6 +89,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             dir.display()
         ));
     }
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    // One run per dataset: a second would redo every scene beside the first.
+    let _lock = lf_data::DirLock::acquire(dir, "lf generate").map_err(|e| e.to_string())?;
     let manifest_path = dir.join("dataset.json");
     if manifest_path.exists() {
         let old: Value = std::fs::read_to_string(&manifest_path)
@@ -177,8 +180,11 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         };
         check_scene(&scene, a.particles_max)
             .map_err(|e| format!("{} (seed {}): {e}", j.name(), j.seed))?;
+        let atomic = |path: &Path, bytes: &[u8]| {
+            lf_data::atomic::write(path, bytes).map_err(std::io::Error::other)
+        };
         scene
-            .write(dir.join("scenes").join(j.name()))
+            .write_with(dir.join("scenes").join(j.name()), atomic)
             .map_err(|e| e.to_string())?;
         let fluid_n = scene.fluid().len();
         let paths = (scene_file(j), failed_file(j));
@@ -306,34 +312,15 @@ fn write_manifest(path: &Path, a: &Args, settings: &Value, plan: &[Job]) -> CliR
         "valid": list("valid"),
     });
     let text = serde_json::to_string_pretty(&manifest).expect("plain JSON") + "\n";
-    let mut f = lf_data::atomic::AtomicFile::create(path).map_err(|e| e.to_string())?;
-    std::io::Write::write_all(&mut f, text.as_bytes())
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    f.commit().map_err(|e| e.to_string())
+    crate::atomic_write(path, text.as_bytes())
 }
 
 /// Deletes `.scene_*.mcap.tmp-<pid>-<n>` and `.dataset.json.tmp-...` files (AtomicFile's
 /// temporaries) of processes that no longer run: what a killed run leaves. Live ones
 /// belong to a concurrent run.
 fn remove_stale_temporaries(dir: &Path) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some((target, tail)) = name
-            .strip_prefix('.')
-            .and_then(|rest| rest.split_once(".tmp-"))
-        else {
-            continue;
-        };
-        let ours =
-            target == "dataset.json" || (target.starts_with("scene_") && target.ends_with(".mcap"));
-        let pid = tail.split('-').next().and_then(|p| p.parse::<u32>().ok());
-        let alive = pid
-            .is_some_and(|p| p == std::process::id() || Path::new(&format!("/proc/{p}")).exists());
-        if ours && pid.is_some() && !alive {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
+    lf_data::atomic::sweep_stale(dir, |target| {
+        let t = target.to_string_lossy();
+        t == "dataset.json" || (t.starts_with("scene_") && t.ends_with(".mcap"))
+    });
 }

@@ -113,8 +113,10 @@ pub(super) fn run_peer(
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let scene_json = dir.join("scene.json");
     let js = peer_scene(scene, viscosity)?;
-    std::fs::write(&scene_json, serde_json::to_string_pretty(&js).unwrap())
-        .map_err(|e| format!("{}: {e}", scene_json.display()))?;
+    crate::atomic_write(
+        &scene_json,
+        serde_json::to_string_pretty(&js).unwrap().as_bytes(),
+    )?;
     let script = fixture::shared("peers/sph_reference.py");
     let mut cmd = Command::new(python);
     cmd.arg(&script)
@@ -288,10 +290,21 @@ fn to_arrays(x: &[Vec3]) -> Vec<[f32; 3]> {
 type SceneParticles = (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>);
 
 pub(crate) fn example_particles(scene: &Path) -> Result<SceneParticles, String> {
-    let s = Scene::load(scene).map_err(|e| e.to_string())?;
+    scene_particles(&crate::load_scene(scene, lf_scene::DEFAULT_PARTICLES_MAX)?)
+}
+
+/// The solver's particles of a loaded scene: its boundary and its fluid at frame 0.
+pub(crate) fn scene_particles(s: &Scene) -> Result<SceneParticles, String> {
+    let scene = &s.file;
     if s.has_emitters() {
         return Err(format!(
             "{}: emitters are not supported here",
+            scene.display()
+        ));
+    }
+    if s.initial_fluid().is_empty() {
+        return Err(format!(
+            "{}: no fluid at frame 0; this command compares or times fluid motion",
             scene.display()
         ));
     }

@@ -22,7 +22,7 @@ mod solvers;
 
 pub use bench::{BenchArgs, bench};
 use dam_break::{DamBreakArgs, dam_break};
-pub(crate) use example::example_particles;
+pub(crate) use example::scene_particles;
 use example::{ExampleArgs, example};
 pub(crate) use solvers::{Dfsph, PAPER_VOLUME_FACTOR};
 
