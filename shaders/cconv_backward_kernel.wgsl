@@ -8,8 +8,8 @@
 // acc = acc + Col_i[t]·G'_i[o] in ascending i, whatever the chunking and the tile: no
 // atomics, no split-K, no partial buffers, same order as cconv_grad_kernel_cpu.
 
-const TM: u32 = 4u;
-const TNV: u32 = 2u;
+const TM: u32 = {{TM}}u;
+const TNV: u32 = {{TNV}}u;
 
 struct Params {
     row0: u32,      // first output point of this chunk
@@ -23,8 +23,26 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
+//!if COL_TEXELS
+// The columns as texels of a TexelRows (floats 4i..4i + 4 in texel i), one fetch per 4
+// consecutive kernel rows: on lavapipe a storage-buffer load loops over the SIMD lanes,
+// and the column loads, one per tile row and point, bound this kernel as the A loads did
+// the forward GEMM.
+@group(0) @binding(1) var col_tex: texture_storage_2d<rgba32float, read>;
+//!else
 @group(0) @binding(1) var<storage, read> columns: array<f32>;
-//G_BEGIN scalar G' loads (any C_out), clamped to the last channel; the vec4 variant replaces this
+//!endif
+//!if G_VEC4
+// G' read as vec4 rows (C_out % 4 == 0), as texels of the caller's TexelRows copy: one
+// lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel on
+// lavapipe, as B's did the forward GEMM's (gemm.rs).
+@group(0) @binding(2) var g_tex: texture_storage_2d<rgba32float, read>;
+fn load_g(i: u32, v: u32) -> vec4<f32> {
+    let t = i * P.gv4 + min(v, P.gv4 - 1u);
+    return textureLoad(g_tex, vec2<u32>(t & 1023u, t >> 10u));
+}
+//!else
+// Scalar G' loads (any C_out), clamped to the last channel.
 @group(0) @binding(2) var<storage, read> g_scaled: array<f32>;
 fn load_g(i: u32, v: u32) -> vec4<f32> {
     let b = i * P.cout;
@@ -33,12 +51,16 @@ fn load_g(i: u32, v: u32) -> vec4<f32> {
     return vec4<f32>(g_scaled[b + min(o, l)], g_scaled[b + min(o + 1u, l)],
                      g_scaled[b + min(o + 2u, l)], g_scaled[b + min(o + 3u, l)]);
 }
-//G_END
+//!endif
 @group(0) @binding(3) var<storage, read_write> grad_kernel: array<f32>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-        @builtin(local_invocation_index) lane: u32) {
+        @builtin(local_invocation_index) lane: u32,
+//!if SUBGROUP
+        @builtin(subgroup_invocation_id) sgl: u32,
+//!endif
+) {
     let wg = wid.x + wid.y * nwg.x;
     let ct = wg % P.col_tiles;
     let rb = wg / P.col_tiles;
@@ -47,34 +69,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let vb = ct * TNV;
     var tt: array<u32, TM>; // the kernel row t of each tile row
 
-    //ACC_BEGIN reference loop form; the host replaces it with the same sums unrolled
-    var tc: array<u32, TM>;
-    for (var r = 0u; r < TM; r++) {
-        tt[r] = t_base + r * 64u;
-        tc[r] = min(tt[r], P.col_len - 1u);
-    }
-    var acc: array<vec4<f32>, TM * TNV>;
-    for (var r = 0u; r < TM; r++) {
-        for (var v = 0u; v < TNV; v++) {
-            var a = vec4<f32>(0.0);
-            if (P.first == 0u) {
-                for (var e = 0u; e < 4u; e++) {
-                    a[e] = grad_kernel[tc[r] * P.cout + min((vb + v) * 4u + e, P.cout - 1u)];
-                }
-            }
-            acc[r * TNV + v] = a;
-        }
-    }
-    for (var i = 0u; i < P.rows; i++) {
-        let cb = i * P.col_len;
-        var gv: array<vec4<f32>, TNV>;
-        for (var v = 0u; v < TNV; v++) { gv[v] = load_g(P.row0 + i, vb + v); }
-        for (var r = 0u; r < TM; r++) {
-            let c = columns[cb + tc[r]];
-            for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] = acc[r * TNV + v] + c * gv[v]; }
-        }
-    }
-    //ACC_END
+    // The accumulation, acc[r·TNV + v] = grad_kernel[tt[r], vb + v] (unless first) +
+    // Σ_{i ascending} Col_i[tt[r]]·G'_i[vb + v], every tile index unrolled into named
+    // registers by grad_kernel.rs (lavapipe spills indexed arrays).
+{{ACC}}
 
     for (var r = 0u; r < TM; r++) {
         let t = tt[r];

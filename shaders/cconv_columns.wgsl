@@ -8,7 +8,7 @@
 //!include index
 //!include cconv_interp
 
-const GW: u32 = 4u; // channels per invocation (the host's private-column variants set it)
+const GW: u32 = {{GW}}u; // channels per invocation
 
 struct Params {
     row0: u32,        // first output point of this chunk
@@ -28,11 +28,25 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
+// The private-column variants may read the geometry and the features as texels of a
+// TexelRows (read-only storage textures); the sums are the same whichever.
+//!if GEOM_TEXELS
+@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;
+//!else
 @group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;
+//!endif
+//!if FEAT_TEXELS
+@group(0) @binding(2) var feat_tex: texture_storage_2d<rgba32float, read>;
+//!else
 @group(0) @binding(2) var<storage, read> inp_feat: array<f32>;
+//!endif
 @group(0) @binding(3) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(4) var<storage, read> nbr_index: array<u32>;
-//COL_BEGIN scalar column access (any C_in); the private-column variants replace it
+//!if PRIVATE
+// Private columns (C_in % 4 == 0, at most 64 cells), from cconv/gpu.rs.
+{{COL}}
+//!else
+// Scalar column access (any C_in).
 @group(0) @binding(5) var<storage, read_write> columns: array<f32>;
 var<private> f: vec4<f32>; // this neighbour's f_j[c]·a_ij, channels c0 + e
 fn feat_load(fb: u32, nc: u32, relu: bool, imp: f32) {
@@ -53,7 +67,7 @@ fn col_add(cbase: u32, s: u32, cin: u32, nc: u32, w: f32) {
     for (var e = 0u; e < nc; e++) { columns[ci + e] = columns[ci + e] + w * f[e]; }
 }
 fn col_finish(cbase: u32, cin: u32, nc: u32, kk: u32) {}
-//COL_END
+//!endif
 @group(0) @binding(6) var<storage, read_write> psi: array<f32>;
 
 @compute @workgroup_size(64)
@@ -78,7 +92,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     var psum = 0.0;
     for (var nb = begin; nb < end; nb++) {
         let j = nbr_index[nb];
+//!if GEOM_TEXELS
+        let gm = textureLoad(geom_tex, vec2<u32>(nb & 1023u, nb >> 10u));
+//!else
         let gm = geom[nb];
+//!endif
         let u = gm.xyz;
         let imp = gm.w;
         psum = psum + imp;

@@ -30,21 +30,27 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
-//GEOM_BEGIN storage geometry; the texel variant replaces it
+//!if TEXELS
+@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;
+fn geom_at(i: u32) -> vec4<f32> { return textureLoad(geom_tex, vec2<u32>(i & 1023u, i >> 10u)); }
+//!else
 @group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;
 fn geom_at(i: u32) -> vec4<f32> { return geom[i]; }
-//GEOM_END
+//!endif
 @group(0) @binding(2) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(3) var<storage, read> nbr_index: array<u32>;
-//G_BEGIN storage G; the texel variant replaces it
+//!if TEXELS
+@group(0) @binding(4) var g_tex: texture_storage_2d<rgba32float, read>;
+fn g_at(i: u32) -> vec4<f32> { return textureLoad(g_tex, vec2<u32>(i & 1023u, i >> 10u)); }
+//!else
 @group(0) @binding(4) var<storage, read> g: array<vec4<f32>>;   // [N_in, cells, oc4]
 fn g_at(i: u32) -> vec4<f32> { return g[i]; }
-//G_END
+//!endif
 @group(0) @binding(5) var<storage, read> bias: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
 @group(0) @binding(7) var<storage, read> residual: array<f32>;
 
-const GQ: u32 = 1u;
+const GQ: u32 = {{GQ}}u;
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
@@ -57,9 +63,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let border = P.interp == 1u;
     let begin = row_splits[i];
     let end = row_splits[i + 1u];
-    //ACC_INIT_BEGIN
-    var acc0 = vec4<f32>(0.0);
-    //ACC_INIT_END
+{{ACC_INIT}}
     var psum = 0.0;
     for (var nb = begin; nb < end; nb++) {
         let gm = geom_at(nb);
@@ -68,26 +72,20 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         let base = nbr_index[nb] * P.cells * P.oc4 + q;
         if (P.interp == 2u) {
             let cb = base + nearest_cell(gm.xyz, kx) * P.oc4;
-            //ACC_NEAREST_BEGIN
-            acc0 = acc0 + a * g_at(cb);
-            //ACC_NEAREST_END
+{{ACC_NEAREST}}
             continue;
         }
         let t = trilinear(gm.xyz, border, kx);
         for (var k = 0u; k < 8u; k++) {
             let c = trilinear_corner(t, k, border, kx);
             let cb = base + c.s * P.oc4;
-            //ACC_LINEAR_BEGIN
-            acc0 = acc0 + c.w * (a * g_at(cb));
-            //ACC_LINEAR_END
+{{ACC_LINEAR}}
         }
     }
     var psi = 1.0;
     let divide = (P.flags & 8u) != 0u;
     if (divide) { psi = select(f32(end - begin), psum, (P.flags & 1u) != 0u); }
-    //STORE_BEGIN
-    store(i, q, acc0, psi, divide);
-    //STORE_END
+{{STORE}}
 }
 
 fn store(i: u32, q: u32, acc: vec4<f32>, psi: f32, divide: bool) {

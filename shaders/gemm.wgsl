@@ -9,8 +9,8 @@
 // where that loop is slow (see gemm.rs).
 // No split-K: each output is one sequential sum over ascending t, like the reference.
 
-const TM: u32 = 4u;
-const TNV: u32 = 2u;
+const TM: u32 = {{TM}}u;
+const TNV: u32 = {{TNV}}u;
 
 struct Params {
     m: u32,          // rows in this dispatch
@@ -32,23 +32,51 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
-//A_BEGIN scalar A loads (any stride); the vec4 variant replaces this block
+//!if A_VEC4
+// A as vec4 rows (4-aligned rows): one 16-byte load per row and 4 reduction steps.
+@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
+fn load_a4(i: u32) -> vec4<f32> { return a[i >> 2u]; }
+fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
+//!elif A_TEXELS
+// A as texels of a TexelRows (vec4 i >> 2 at texel (v % 1024, v / 1024)), for the conv
+// layers' columns, which the fill writes as texels: on lavapipe a texel fetch is one
+// vector gather where a storage-buffer load loops over the SIMD lanes, and the A loads,
+// one per row and 4 reduction steps, took half of conv1's GEMM time.
+@group(0) @binding(1) var a_tex: texture_storage_2d<rgba32float, read>;
+fn load_a4(i: u32) -> vec4<f32> {
+    let v = i >> 2u;
+    return textureLoad(a_tex, vec2<u32>(v & 1023u, v >> 10u));
+}
+fn load_a1(i: u32) -> f32 { return load_a4(i)[i & 3u]; }
+//!else
+// Scalar A loads (any stride).
 @group(0) @binding(1) var<storage, read> a: array<f32>;
 fn load_a4(i: u32) -> vec4<f32> { return vec4<f32>(a[i], a[i + 1u], a[i + 2u], a[i + 3u]); }
 fn load_a1(i: u32) -> f32 { return a[i]; }
-//A_END
+//!endif
 @group(0) @binding(2) var b_tex: texture_storage_2d<rgba32float, read>;
 fn load_b(i: u32) -> vec4<f32> { return textureLoad(b_tex, vec2<u32>(i & 1023u, i >> 10u)); }
 @group(0) @binding(3) var<storage, read> bias: array<vec4<f32>>;
-//OUT_BEGIN storage output with the epilogue's options; the texel-output variant replaces it
+//!if OUT_TEXELS
+// The output as texels of a TexelRows (vec4 v of row r at texel (out_row0 + r)·n/4 + v,
+// n % 4 == 0), without the epilogue's options: for the transform path's G, which its
+// gather reads as texels. On lavapipe the storage epilogue's scalar stores loop over the
+// lanes, and G is as large as the columns.
+@group(0) @binding(4) var out_tex: texture_storage_2d<rgba32float, write>;
+//!else
+// Storage output with the epilogue's options.
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
 @group(0) @binding(5) var<storage, read> residual: array<f32>;
 @group(0) @binding(6) var<storage, read> psi: array<f32>;
-//OUT_END
+//!endif
 
 @compute @workgroup_size(64)
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-        @builtin(local_invocation_index) lane: u32) {
+        @builtin(local_invocation_index) lane: u32,
+//!if SUBGROUP
+        @builtin(subgroup_invocation_id) sgl: u32,
+//!endif
+) {
     let wg = wid.x + wid.y * nwg.x;
     let ct = wg % P.col_tiles;
     let rb = wg / P.col_tiles;
@@ -57,43 +85,22 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     // m are clamped below and never stored.
     if (rb * 64u * TM >= P.m) { return; }
 
-    //ACC_BEGIN reference loop form; the host replaces it with the same sums unrolled
-    var abase: array<u32, TM>;
+    // The accumulation, acc[r·TNV + v] = Σ_{t ascending} max(A[row r, t], lo)·B[t, col v],
+    // every tile index unrolled into named registers by gemm.rs (lavapipe keeps named
+    // vectors in registers but spills indexed arrays).
+{{ACC}}
+
+//!if OUT_TEXELS
     for (var r = 0u; r < TM; r++) {
-        let row = min(row_base + r * 64u, P.m - 1u);
-        abase[r] = (P.a_row0 + row) * P.a_stride + P.a_offset;
-    }
-    let bcol = ct * TNV;
-    var acc: array<vec4<f32>, TM * TNV>;
-    for (var i = 0u; i < TM * TNV; i++) { acc[i] = vec4<f32>(0.0); }
-    let lo = P.relu_floor;
-
-    let k4 = P.k & ~3u;
-    var t = 0u;
-    for (; t < k4; t += 4u) {
-        var av: array<vec4<f32>, TM>;
-        for (var r = 0u; r < TM; r++) { av[r] = max(load_a4(abase[r] + t), vec4<f32>(lo)); }
-        for (var u = 0u; u < 4u; u++) {
-            let brow = (t + u) * P.nv4 + bcol;
-            var bv: array<vec4<f32>, TNV>;
-            for (var v = 0u; v < TNV; v++) { bv[v] = load_b(brow + v); }
-            for (var r = 0u; r < TM; r++) {
-                for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av[r][u] * bv[v]; }
-            }
+        let row = row_base + r * 64u;
+        if (row >= P.m) { continue; }
+        for (var v = 0u; v < TNV; v++) {
+            if ((bcol + v) * 4u >= P.n) { continue; }
+            let t = (P.out_row0 + row) * (P.n / 4u) + bcol + v;
+            textureStore(out_tex, vec2<u32>(t & 1023u, t >> 10u), acc[r * TNV + v] + bias[bcol + v]);
         }
     }
-    for (; t < P.k; t++) {
-        let brow = t * P.nv4 + bcol;
-        var bv: array<vec4<f32>, TNV>;
-        for (var v = 0u; v < TNV; v++) { bv[v] = load_b(brow + v); }
-        for (var r = 0u; r < TM; r++) {
-            let av = max(load_a1(abase[r] + t), lo);
-            for (var v = 0u; v < TNV; v++) { acc[r * TNV + v] += av * bv[v]; }
-        }
-    }
-    //ACC_END
-
-    //EPI_BEGIN
+//!else
     for (var r = 0u; r < TM; r++) {
         let row = row_base + r * 64u;
         if (row >= P.m) { continue; }
@@ -116,5 +123,5 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
             }
         }
     }
-    //EPI_END
+//!endif
 }

@@ -1,6 +1,7 @@
 // Grid build: counting sort of data points into hashed cells of edge = radius.
 // histogram -> (grid_scan, in place over cell_start) -> scatter -> order.
 // Integer atomics only count; `order` removes their nondeterministic order.
+//!include grid_cell
 //!include index
 
 struct BuildParams {

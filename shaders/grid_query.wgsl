@@ -5,6 +5,7 @@
 // searches run the same loop, so the counts and the lists agree, whatever `row_cap` is.
 // Row order: cells by (z, y, x) ascending, then ascending point index within a cell (the
 // build sorted each bucket).
+//!include grid_cell
 //!include index
 
 struct QueryParams {
@@ -22,7 +23,11 @@ struct QueryParams {
 }
 
 @group(0) @binding(0) var<storage, read> queries: array<vec4<f32>>;
+//!if TEXELS
+@group(0) @binding(1) var sorted_tex: texture_storage_2d<rgba32float, read>;
+//!else
 @group(0) @binding(1) var<storage, read> sorted_pos: array<vec4<f32>>;
+//!endif
 @group(0) @binding(2) var<storage, read> sorted_index: array<u32>;
 @group(0) @binding(3) var<storage, read> cell_start: array<u32>;
 @group(0) @binding(4) var<storage, read_write> row_splits: array<u32>;
@@ -53,7 +58,11 @@ fn search_row(i: u32, mode: u32, base: u32) -> u32 {
         let h = cell_hash(c) & params.table_mask;
         let end = cell_start[h + 1u];
         for (var k = cell_start[h]; k < end; k++) {
+//!if TEXELS
+            let p = textureLoad(sorted_tex, vec2<u32>(k & 1023u, k >> 10u)).xyz;
+//!else
             let p = sorted_pos[k].xyz;
+//!endif
             if (any(cell_of(p, params.inv_cell) != c)) { continue; }
             if (params.ignore_query_points != 0u && all(p == q)) { continue; }
             let d = p - q;

@@ -1,5 +1,6 @@
 // boundary_volumes (Akinci et al. 2012): V_b = 1 / (W(0) + sum_{k != b} W(x_b - x_k)), k
 // over the boundary's own CSR lists (boundary -> boundary, self excluded). Run once.
+//!include sph_common
 
 @group(0) @binding(1) var<storage, read> xb: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> bb_splits: array<u32>;

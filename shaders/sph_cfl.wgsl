@@ -1,5 +1,6 @@
 // Input of the CFL step (cfl_time_step): |v_i + a_i h|^2 with the non-pressure
 // accelerations and the step size before the update; sph_reduce (modes 1, 2) takes the max.
+//!include sph_common
 
 @group(0) @binding(1) var<storage, read> v: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> accel: array<vec4<f32>>;

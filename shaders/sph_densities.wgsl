@@ -1,4 +1,6 @@
 // compute_densities: rho_i = rho0 (V W(0) + sum_f V W_ij + sum_b V_b W_ib).
+//!include sph_common
+//!include sph_neighbors
 
 @group(0) @binding(8) var<storage, read_write> density: array<f32>;
 

@@ -1,6 +1,8 @@
 // compute_dfsph_factor: alpha_i = 1 / (sum_f |V grad W_ij|^2 + |sum_f V grad W_ij
 // + sum_b V_b grad W_ib|^2), 0 when the sum is <= EPS. The Akinci boundary enters only
 // the second (summed) term.
+//!include sph_common
+//!include sph_neighbors
 
 @group(0) @binding(8) var<storage, read_write> factor: array<f32>;
 

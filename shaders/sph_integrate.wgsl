@@ -1,5 +1,6 @@
 // Symplectic Euler halves: mode 0, integrate_velocities (v += h a, the non-pressure
 // accelerations); mode 1, integrate_positions (x += h v). dst is v or x, src a or v.
+//!include sph_common
 
 @group(0) @binding(1) var<storage, read> src: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> state: array<f32>;

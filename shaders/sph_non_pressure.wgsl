@@ -10,11 +10,17 @@
 //   a_i -= (1/h) c_f sum_f (m_j/rho_j)(v_i - v_j) W_ij
 //        + (1/h) c_b sum_b (rho0 V_b/rho_i) v_i W_ib
 // d = 10 (3D), h_k the support radius; boundary terms only when their coefficient != 0.
+//!include sph_common
+//!include sph_neighbors
 
-//F8_BEGIN v (crates/sph/src/gpu/shaders.rs may read it as texels)
+// The neighbour field at binding 8, as texels of a TexelRows where the device has them.
+//!if TEXELS
+@group(0) @binding(8) var v_tex: texture_storage_2d<rgba32float, read>;
+fn v_at(j: u32) -> vec3<f32> { return textureLoad(v_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }
+//!else
 @group(0) @binding(8) var<storage, read> v: array<vec4<f32>>;
 fn v_at(j: u32) -> vec3<f32> { return v[j].xyz; }
-//F8_END
+//!endif
 @group(0) @binding(9) var<storage, read> density: array<f32>;
 @group(0) @binding(10) var<storage, read> state: array<f32>;
 @group(0) @binding(11) var<storage, read_write> accel: array<vec4<f32>>;

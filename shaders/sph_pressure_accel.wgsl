@@ -1,6 +1,8 @@
 // compute_pressure_accel: a_i = sum_f (p_i + p_j)(-V grad W_ij) + sum_b p_i (-V_b grad W_ib),
 // p = "p / rho^2" (or "p_v / rho^2" in the divergence solve); fluid terms with
 // |p_i + p_j| <= EPS and all boundary terms when |p_i| <= EPS are skipped, as SPlisHSPlasH.
+//!include sph_common
+//!include sph_neighbors
 
 @group(0) @binding(8) var<storage, read> p_rho2: array<f32>;
 @group(0) @binding(9) var<storage, read_write> pressure_accel: array<vec4<f32>>;

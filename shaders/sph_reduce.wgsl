@@ -8,6 +8,7 @@
 //   mode 1: max (exact in any order).
 //   mode 2: max, then the CFL step (cfl_time_step) from max(0.1, max |v + a h|^2):
 //           h = factor 0.4 (2r) / sqrt(.), clamped, written as the state record.
+//!include sph_common
 
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;

@@ -2,6 +2,7 @@
 // fields are stored step-size independent for the next step's warm start.
 //   mode 0, divergence_solve_finish: alpha *= h, p_v *= h.
 //   mode 1, pressure_solve_finish:   p *= h^2.
+//!include sph_common
 
 @group(0) @binding(1) var<storage, read> pressure_accel: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> state: array<f32>;

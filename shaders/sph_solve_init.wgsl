@@ -5,11 +5,17 @@
 //               source is > 0, else 0.
 //   pressure:   densityAdv = rho/rho0 + h Drho/Dt / rho0; alpha /= h^2;
 //               p = 0.5 min(p_prev, 0.00025) / h^2 where densityAdv > 1, else 0.
+//!include sph_common
+//!include sph_neighbors
 
-//F8_BEGIN v (crates/sph/src/gpu/shaders.rs may read it as texels)
+// The neighbour field at binding 8, as texels of a TexelRows where the device has them.
+//!if TEXELS
+@group(0) @binding(8) var v_tex: texture_storage_2d<rgba32float, read>;
+fn v_at(j: u32) -> vec3<f32> { return textureLoad(v_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }
+//!else
 @group(0) @binding(8) var<storage, read> v: array<vec4<f32>>;
 fn v_at(j: u32) -> vec3<f32> { return v[j].xyz; }
-//F8_END
+//!endif
 @group(0) @binding(9) var<storage, read> density: array<f32>;
 @group(0) @binding(10) var<storage, read> state: array<f32>;
 @group(0) @binding(11) var<storage, read_write> density_adv: array<f32>;

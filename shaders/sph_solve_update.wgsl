@@ -4,11 +4,17 @@
 //           particle is deficient (< 20 neighbours).
 //   mode 1, pressure_solve_update:   s = 1 - densityAdv, Ap = h^2 aij_pj.
 // aij_pj = V sum_f (a_i - a_j).grad W_ij + sum_b V_b a_i.grad W_ib (compute_aij_pj).
+//!include sph_common
+//!include sph_neighbors
 
-//F8_BEGIN pressure_accel (crates/sph/src/gpu/shaders.rs may read it as texels)
+// The neighbour field at binding 8, as texels of a TexelRows where the device has them.
+//!if TEXELS
+@group(0) @binding(8) var pressure_accel_tex: texture_storage_2d<rgba32float, read>;
+fn pressure_accel_at(j: u32) -> vec3<f32> { return textureLoad(pressure_accel_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }
+//!else
 @group(0) @binding(8) var<storage, read> pressure_accel: array<vec4<f32>>;
 fn pressure_accel_at(j: u32) -> vec3<f32> { return pressure_accel[j].xyz; }
-//F8_END
+//!endif
 @group(0) @binding(9) var<storage, read> density_adv: array<f32>;
 @group(0) @binding(10) var<storage, read> factor: array<f32>;
 @group(0) @binding(11) var<storage, read> state: array<f32>;

@@ -84,18 +84,20 @@ fn uniform_gather(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var k = gid.x * PER; k < (gid.x + 1u) * PER; k++) { s += urows[index[k]]; }
     out[gid.x] = s;
 }
+// The lane-uniform walk with constant offsets (unrolled by the host), the one form
+// Mesa 22.3 recognises as uniform.
+@compute @workgroup_size(64)
+fn uniform_const(@builtin(global_invocation_id) gid: vec3<u32>) {
+    var s = vec4<f32>(0.0);
+{{UNROLLED}}
+    out[gid.x] = s;
+}
 "#;
 
-/// The lane-uniform walk with constant offsets (unrolled here), the one form Mesa 22.3
-/// recognises as uniform.
-fn unrolled_source() -> String {
-    let mut s = String::from(SHADER);
-    s.push_str("@compute @workgroup_size(64)\nfn uniform_const(@builtin(global_invocation_id) gid: vec3<u32>) {\n    var s = vec4<f32>(0.0);\n");
-    for k in 0..PER {
-        s.push_str(&format!("    s += urows[{}u];\n", (k * 37) & (TABLE - 1)));
-    }
-    s.push_str("    out[gid.x] = s;\n}\n");
-    s
+fn unrolled() -> String {
+    (0..PER)
+        .map(|k| format!("    s += urows[{}u];\n", (k * 37) & (TABLE - 1)))
+        .collect()
 }
 
 fn main() {
@@ -133,8 +135,10 @@ fn main() {
         .write_buffer(&urows, 0, bytemuck::cast_slice(&rows));
     let shader = Shader {
         name: "uniform_paths",
-        source: Box::leak(unrolled_source().into_boxed_str()),
-    };
+        source: SHADER,
+    }
+    .variant()
+    .set("UNROLLED", unrolled());
     for (pattern, entries) in [
         (
             "same row in every lane",

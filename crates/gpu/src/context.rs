@@ -7,7 +7,7 @@ use std::sync::Mutex;
 use bytemuck::Pod;
 use wgpu::util::DeviceExt;
 
-use crate::{GpuBuf, Shader, WG, preprocess};
+use crate::{GpuBuf, Variant, WG};
 
 /// Size of a buffer of no elements. A binding must hold at least one element of the
 /// array type its shader declares (a `vec4<f32>` is 16 bytes, the solvers' structs more),
@@ -111,7 +111,8 @@ pub struct Gpu {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
     pub info: wgpu::AdapterInfo,
-    pipelines: Mutex<HashMap<(&'static str, &'static str), wgpu::ComputePipeline>>,
+    /// Keyed by everything a pipeline is composed from, owned.
+    pipelines: Mutex<HashMap<(Variant, String), wgpu::ComputePipeline>>,
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
@@ -241,17 +242,25 @@ impl Gpu {
         self.device.limits().max_storage_buffer_binding_size
     }
 
-    /// The compute pipeline for `entry` of `shader`, compiled once per device.
-    pub fn pipeline(&self, shader: &Shader, entry: &'static str) -> wgpu::ComputePipeline {
+    /// The compute pipeline for `entry` of `shader` (a [`crate::Shader`] or a
+    /// [`Variant`]), composed and compiled once per device. Panics when the variant does
+    /// not compose: the `shader_variants_validate` tests compose every variant beforehand.
+    pub fn pipeline<S>(&self, shader: &S, entry: &str) -> wgpu::ComputePipeline
+    where
+        S: Clone + Into<Variant>,
+    {
+        let variant: Variant = shader.clone().into();
         let mut cache = self.pipelines.lock().unwrap();
+        let key = (variant.clone(), entry.to_string());
         cache
-            .entry((shader.name, entry))
+            .entry(key)
             .or_insert_with(|| {
+                let source = variant.compose().unwrap_or_else(|e| panic!("{e}"));
                 let module = self
                     .device
                     .create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some(shader.name),
-                        source: wgpu::ShaderSource::Wgsl(preprocess(shader.source).into()),
+                        label: Some(&variant.label()),
+                        source: wgpu::ShaderSource::Wgsl(source.into()),
                     });
                 self.device
                     .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

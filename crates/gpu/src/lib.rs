@@ -11,7 +11,7 @@ mod texels;
 
 pub use buffer::GpuBuf;
 pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch, list_adapters};
-pub use shader::{Shader, preprocess};
+pub use shader::{ComposeError, Shader, Variant, check_variants, validate};
 pub use slot::ParamSlot;
 pub use texels::{TEXEL_ROW, TexelRows};
 pub use wgpu;

@@ -1,5 +1,5 @@
 //! The plumbing itself: adapter, upload, a 2-D-wrapped dispatch and readback.
-use lf_gpu::{AdapterChoice, Gpu, Shader, dispatch};
+use lf_gpu::{Shader, dispatch};
 
 const DOUBLE: Shader = Shader {
     name: "smoke_double",
@@ -17,8 +17,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
 
 #[test]
 fn doubles_past_one_row_of_workgroups() {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
-    eprintln!("adapter: {}", gpu.describe());
+    let gpu = lf_test_support::gpu();
     // More than 65535 workgroups of 64, so the grid wraps into a second dimension.
     let n = 65535 * 64 + 1000;
     let data: Vec<f32> = (0..n).map(|i| (i % 1000) as f32).collect();

@@ -13,13 +13,7 @@ use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
 use crate::cell::{inv_cell_for, table_size_for};
 use crate::{GridError, Scan};
 
-const SHADER: Shader = Shader {
-    name: "grid_build",
-    source: concat!(
-        include_str!("../../../shaders/grid_cell.wgsl"),
-        include_str!("../../../shaders/grid_build.wgsl")
-    ),
-};
+const SHADER: Shader = lf_gpu::shader!("grid_build");
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]

@@ -12,47 +12,28 @@
 //! cell. Both buffers are capacities and may be longer than the live range.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, Shader, Variant, dispatch, wgpu};
 
 use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
 use crate::cell::{inv_cell_for, reach_for};
 use crate::{Csr, Grid, Scan, SearchError};
 
-const SHADER: Shader = Shader {
-    name: "grid_query",
-    source: concat!(
-        include_str!("../../../shaders/grid_cell.wgsl"),
-        include_str!("../../../shaders/grid_query.wgsl")
-    ),
-};
+const SHADER: Shader = lf_gpu::shader!("grid_query");
 
-/// The query reading the sorted positions as texels of [`Grid::sorted_texels`] (binding
-/// 1 a read-only storage texture): the same candidates in the same order, so the same
-/// lists. On lavapipe, where a storage-buffer load loops over the SIMD lanes, the example
-/// scene's fluid lists took 14 ms against 39 (`lf-sph`'s `gpu_timing`, 8,000 particles,
-/// 2-core AMD EPYC, 2026-12-18).
-fn shader(texels: bool) -> Shader {
-    use std::sync::OnceLock;
-    static TEXELS: OnceLock<Shader> = OnceLock::new();
-    if !texels {
-        return SHADER;
-    }
-    *TEXELS.get_or_init(|| {
-        let src = SHADER
-            .source
-            .replace(
-                "@group(0) @binding(1) var<storage, read> sorted_pos: array<vec4<f32>>;",
-                "@group(0) @binding(1) var sorted_tex: texture_storage_2d<rgba32float, read>;",
-            )
-            .replace(
-                "let p = sorted_pos[k].xyz;",
-                "let p = textureLoad(sorted_tex, vec2<u32>(k & 1023u, k >> 10u)).xyz;",
-            );
-        Shader {
-            name: "grid_query_texels",
-            source: Box::leak(src.into_boxed_str()),
-        }
-    })
+/// The query, with `texels` reading the sorted positions as texels of
+/// [`Grid::sorted_texels`] (binding 1 a read-only storage texture): the same candidates in
+/// the same order, so the same lists. On lavapipe, where a storage-buffer load loops over
+/// the SIMD lanes, the example scene's fluid lists took 14 ms against 39 (`lf-sph`'s
+/// `gpu_timing`, 8,000 particles, 2-core AMD EPYC, 2026-12-18).
+fn shader(texels: bool) -> Variant {
+    SHADER.variant().define("TEXELS", texels)
+}
+
+/// Every variant the search can request, composed and checked by naga.
+#[test]
+fn shader_variants_validate() {
+    let n = lf_gpu::check_variants(&[shader(false), shader(true)]).unwrap();
+    println!("{n} grid query variants");
 }
 
 #[repr(C)]

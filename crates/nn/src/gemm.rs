@@ -4,55 +4,14 @@
 //! A, out and residual are [`MatView`]s (row stride + column offset), so layers read
 //! and write channel slices of concatenated feature buffers.
 
-use std::collections::HashMap;
-use std::sync::{Mutex, OnceLock};
-
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, wgpu};
 
 use crate::MatView;
 
 const GEMM_TEMPLATE: Shader = lf_gpu::shader!("gemm");
 
-/// A operand as vec4 rows: one 16-byte load per row and 4 reduction steps.
-const A_VEC4: &str = "
-@group(0) @binding(1) var<storage, read> a: array<vec4<f32>>;
-fn load_a4(i: u32) -> vec4<f32> { return a[i >> 2u]; }
-fn load_a1(i: u32) -> f32 { return a[i >> 2u][i & 3u]; }
-";
-
-/// A operand as texels of a [`TexelRows`] (vec4 `i >> 2` at texel `(v % 1024, v / 1024)`),
-/// for the conv layers' columns, which the fill writes as texels: on lavapipe a texel
-/// fetch is one vector gather where a storage-buffer load loops over the SIMD lanes, and
-/// the A loads, one per row and 4 reduction steps, took half of conv1's GEMM time.
-const A_TEXELS: &str = "
-@group(0) @binding(1) var a_tex: texture_storage_2d<rgba32float, read>;
-fn load_a4(i: u32) -> vec4<f32> {
-    let v = i >> 2u;
-    return textureLoad(a_tex, vec2<u32>(v & 1023u, v >> 10u));
-}
-fn load_a1(i: u32) -> f32 { return load_a4(i)[i & 3u]; }
-";
-
-/// The output as texels of a [`TexelRows`] (vec4 `v` of row `r` at texel
-/// `(out_row0 + r)·n/4 + v`, `n % 4 == 0`), written without the epilogue's options: for
-/// the transform path's `G`, which its gather reads as texels. On lavapipe the storage
-/// epilogue's scalar stores loop over the lanes, and `G` is as large as the columns.
-const OUT_TEXELS: &str =
-    "@group(0) @binding(4) var out_tex: texture_storage_2d<rgba32float, write>;\n";
-const EPI_TEXELS: &str = "
-    for (var r = 0u; r < TM; r++) {
-        let row = row_base + r * 64u;
-        if (row >= P.m) { continue; }
-        for (var v = 0u; v < TNV; v++) {
-            if ((bcol + v) * 4u >= P.n) { continue; }
-            let t = (P.out_row0 + row) * (P.n / 4u) + bcol + v;
-            textureStore(out_tex, vec2<u32>(t & 1023u, t >> 10u), acc[r * TNV + v] + bias[bcol + v]);
-        }
-    }
-";
-
-/// How the GEMM reads A.
+/// How the GEMM reads A (`gemm.wgsl`'s `A_VEC4` and `A_TEXELS`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ALoad {
     /// Scalar storage loads (any stride and offset).
@@ -63,8 +22,8 @@ pub enum ALoad {
     Texels,
 }
 
-/// The template's accumulation loops with every tile index unrolled into named
-/// variables. Same products, same ascending-t sums, so the same bits; lavapipe keeps
+/// `gemm.wgsl`'s `{{ACC}}`: the accumulation with every tile index unrolled into named
+/// variables. Same products, same ascending-t sums as [`gemm_cpu`]; lavapipe keeps
 /// named vectors in registers but spills indexed arrays, which measured 2× slower.
 /// With `sg` lanes per subgroup (0: off), the `4·tnv` B vec4s of each 4-step block are
 /// loaded once per subgroup, lane `l` fetching vec4s `l, l + sg, ..`, and handed to every
@@ -200,8 +159,12 @@ impl GemmVariant {
     /// kernel, whose loads coalesce; it is tested on lavapipe but has not been timed on a
     /// GPU (none was available).
     pub fn for_gpu_and_width(gpu: &Gpu, n: usize) -> Self {
+        Self::for_adapter(gpu.is_software(), gpu.subgroup_size(), n)
+    }
+
+    fn for_adapter(software: bool, subgroup: Option<u32>, n: usize) -> Self {
         let tnv = n.div_ceil(4).clamp(1, 8) as u32;
-        match (gpu.is_software(), gpu.subgroup_size()) {
+        match (software, subgroup) {
             (true, Some(sg)) => Self::registers(4, tnv).sharing_b(sg),
             (true, None) => Self::registers(8, tnv),
             (false, _) => Self::TILED,
@@ -213,77 +176,52 @@ impl GemmVariant {
         Self::for_gpu_and_width(gpu, 64)
     }
 
-    /// The WGSL of this variant: the template with its tile constants replaced and its
-    /// A loads as `a` says. The tiled kernel reads A from storage only.
-    pub fn shader(self, a: ALoad) -> Shader {
+    /// The WGSL of this variant: `gemm.wgsl` with its tile and its A loads as `a` says.
+    /// The tiled kernel reads A from storage only.
+    pub fn shader(self, a: ALoad) -> Variant {
         self.shader_out(a, false)
     }
 
     /// As [`GemmVariant::shader`], with `out_texels` writing the output as texels
     /// (register tiles only; no accumulate, residual or ψ).
-    pub fn shader_out(self, a: ALoad, out_texels: bool) -> Shader {
+    pub fn shader_out(self, a: ALoad, out_texels: bool) -> Variant {
         if self.tiled {
             assert!(
                 a != ALoad::Texels && !out_texels,
                 "the tiled GEMM reads and writes buffers"
             );
-            return GEMM_TILED;
+            return GEMM_TILED.variant();
         }
-        type Key = (GemmVariant, ALoad, bool);
-        static CACHE: OnceLock<Mutex<HashMap<Key, Shader>>> = OnceLock::new();
-        let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry((self, a, out_texels)).or_insert_with(|| {
-            let mut src = GEMM_TEMPLATE
-                .source
-                .replace(
-                    "const TM: u32 = 4u;",
-                    &format!("const TM: u32 = {}u;", self.tm),
-                )
-                .replace(
-                    "const TNV: u32 = 2u;",
-                    &format!("const TNV: u32 = {}u;", self.tnv),
-                );
-            let (b, e) = (src.find("//A_BEGIN").unwrap(), src.find("//A_END").unwrap());
-            match a {
-                ALoad::Scalar => {}
-                ALoad::Vec4 => src.replace_range(b..e, A_VEC4),
-                ALoad::Texels => src.replace_range(b..e, A_TEXELS),
-            }
-            let (b, e) = (
-                src.find("//ACC_BEGIN").unwrap(),
-                src.find("//ACC_END").unwrap(),
-            );
-            src.replace_range(b..e, &unrolled_accumulation(self.tm, self.tnv, self.subgroup));
-            if self.subgroup > 0 {
-                src = src.replace(
-                    "@builtin(local_invocation_index) lane: u32) {",
-                    "@builtin(local_invocation_index) lane: u32,\n        @builtin(subgroup_invocation_id) sgl: u32) {",
-                );
-            }
-            if out_texels {
-                for (b, e, with) in [("//OUT_BEGIN", "//OUT_END", OUT_TEXELS), ("//EPI_BEGIN", "//EPI_END", EPI_TEXELS)] {
-                    let (b, e) = (src.find(b).unwrap(), src.find(e).unwrap());
-                    src.replace_range(b..e, with);
+        GEMM_TEMPLATE
+            .variant()
+            .set("TM", self.tm)
+            .set("TNV", self.tnv)
+            .define("A_VEC4", a == ALoad::Vec4)
+            .define("A_TEXELS", a == ALoad::Texels)
+            .define("OUT_TEXELS", out_texels)
+            .define("SUBGROUP", self.subgroup > 0)
+            .set(
+                "ACC",
+                unrolled_accumulation(self.tm, self.tnv, self.subgroup),
+            )
+    }
+
+    /// Every shader [`GemmVariant::for_gpu_and_width`]'s tiles can request: any adapter
+    /// kind, every subgroup size [`Gpu::subgroup_size`] returns, every width.
+    #[cfg(test)]
+    pub(crate) fn shader_variants() -> Vec<Variant> {
+        let mut out = vec![Self::TILED.shader(ALoad::Scalar)];
+        for sg in std::iter::once(None).chain((0..=6).map(|i| Some(1 << i))) {
+            for tnv in 1..=8 {
+                let tile = Self::for_adapter(true, sg, 4 * tnv);
+                for a in [ALoad::Scalar, ALoad::Vec4, ALoad::Texels] {
+                    for out_texels in [false, true] {
+                        out.push(tile.shader_out(a, out_texels));
+                    }
                 }
             }
-            // Leaked once per variant: the pipeline cache keys on `'static` names.
-            let name = format!(
-                "gemm_tm{}_tnv{}_sg{}{}{}",
-                self.tm,
-                self.tnv,
-                self.subgroup,
-                match a {
-                    ALoad::Scalar => "",
-                    ALoad::Vec4 => "_a4",
-                    ALoad::Texels => "_atex",
-                },
-                if out_texels { "_otex" } else { "" }
-            );
-            Shader {
-                name: Box::leak(name.into_boxed_str()),
-                source: Box::leak(src.into_boxed_str()),
-            }
-        })
+        }
+        out
     }
 }
 

@@ -21,3 +21,16 @@ pub use dense_backward::{
 };
 pub use gemm::{ALoad, AOperand, CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
 pub use view::{MatView, MatViewMut};
+
+/// Every shader variant this crate's kernel families can request, composed and checked by
+/// naga (no device needed).
+#[test]
+fn shader_variants_validate() {
+    let all: Vec<lf_gpu::Variant> = [
+        gemm::GemmVariant::shader_variants(),
+        cconv::shader_variants(),
+    ]
+    .concat();
+    let n = lf_gpu::check_variants(&all).unwrap_or_else(|e| panic!("{e}"));
+    println!("{n} lf-nn shader variants");
+}

@@ -4,7 +4,7 @@
 //! scratch (N_out × L floats is 197 MB for the paper's conv1) and has no numeric effect.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, dispatch, wgpu};
 
 use super::CConvOptions;
 use super::geometry::{CConvGeometry, GeometryInputs};
@@ -32,7 +32,7 @@ fn private_columns(o: &CConvOptions) -> bool {
     o.in_channels.is_multiple_of(4) && o.cells() <= 64
 }
 
-/// Column access of the private-column variants, `w` vec4 groups (4·w channels) per
+/// `cconv_columns.wgsl`'s `{{COL}}`: column access of the private-column variants, `w` vec4 groups (4·w channels) per
 /// invocation: the invocation sums its slice of the column in private memory (one vec4
 /// per cell and group, the same per-channel arithmetic and order as the scalar template)
 /// and writes it out once. On lavapipe the scattered storage read-modify-writes of the
@@ -117,60 +117,48 @@ pub(crate) struct FillVariant {
 
 /// The column-fill shader for `o`: the scalar template, or a private-column variant of
 /// [`fill_channels`] channels reading and writing as `v` says.
-pub(crate) fn columns_shader(o: &CConvOptions, v: FillVariant) -> Shader {
-    use std::collections::HashMap;
-    use std::sync::{Mutex, OnceLock};
-    static CACHE: OnceLock<Mutex<HashMap<(usize, FillVariant), Shader>>> = OnceLock::new();
-    if !private_columns(o) {
-        assert!(
-            v == FillVariant::default(),
-            "only the private-column fills read or write texels"
-        );
-        return COLUMNS;
-    }
+pub(crate) fn columns_shader(o: &CConvOptions, v: FillVariant) -> Variant {
+    let private = private_columns(o);
+    assert!(
+        private || v == FillVariant::default(),
+        "only the private-column fills read or write texels"
+    );
     let gw = fill_channels(o);
-    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-    *cache.entry((gw, v)).or_insert_with(|| {
-        let mut src = COLUMNS
-            .source
-            .replace("const GW: u32 = 4u;", &format!("const GW: u32 = {gw}u;"));
-        if v.feat_texels {
-            src = src.replace(
-                "@group(0) @binding(2) var<storage, read> inp_feat: array<f32>;",
-                "@group(0) @binding(2) var feat_tex: texture_storage_2d<rgba32float, read>;",
-            );
+    let shader = COLUMNS
+        .variant()
+        .set("GW", gw)
+        .define("PRIVATE", private)
+        .define("FEAT_TEXELS", v.feat_texels)
+        .define("GEOM_TEXELS", v.geom_texels);
+    if private {
+        shader.set(
+            "COL",
+            private_columns_block(gw / 4, v.feat_texels, v.col_texels),
+        )
+    } else {
+        shader
+    }
+}
+
+/// Every fill shader [`columns_shader`] can compose: the scalar one, and each private
+/// one of 4 and 8 channels with each of its operands as texels or not.
+#[cfg(test)]
+pub(crate) fn columns_variants() -> Vec<Variant> {
+    let mut out = vec![columns_shader(
+        &CConvOptions::dlf(3, 1),
+        FillVariant::default(),
+    )];
+    for cin in [4, 8] {
+        for bits in 0..8 {
+            let v = FillVariant {
+                feat_texels: bits & 1 != 0,
+                geom_texels: bits & 2 != 0,
+                col_texels: bits & 4 != 0,
+            };
+            out.push(columns_shader(&CConvOptions::dlf(cin, 1), v));
         }
-        if v.geom_texels {
-            src = src
-                .replace(
-                    "@group(0) @binding(1) var<storage, read> geom: array<vec4<f32>>;",
-                    "@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;",
-                )
-                .replace(
-                    "let gm = geom[nb];",
-                    "let gm = textureLoad(geom_tex, vec2<u32>(nb & 1023u, nb >> 10u));",
-                );
-        }
-        let (b, e) = (
-            src.find("//COL_BEGIN").unwrap(),
-            src.find("//COL_END").unwrap(),
-        );
-        src.replace_range(
-            b..e,
-            &private_columns_block(gw / 4, v.feat_texels, v.col_texels),
-        );
-        let name = format!(
-            "cconv_columns_private{gw}{}{}{}",
-            if v.feat_texels { "_ftex" } else { "" },
-            if v.geom_texels { "_gtex" } else { "" },
-            if v.col_texels { "_ctex" } else { "" }
-        );
-        // Leaked once per variant: the pipeline cache keys on `'static` names.
-        Shader {
-            name: Box::leak(name.into_boxed_str()),
-            source: Box::leak(src.into_boxed_str()),
-        }
-    })
+    }
+    out
 }
 
 /// The fill pipeline of `o` for `v`, from the device's cache.

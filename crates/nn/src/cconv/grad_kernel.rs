@@ -3,31 +3,10 @@
 //! one dispatch per column chunk, each entry one sequential sum in ascending i (the
 //! order of [`super::cconv_grad_kernel_cpu`]), continued across chunks.
 
-use std::collections::HashMap;
-use std::sync::{Mutex, OnceLock};
-
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, wgpu};
 
 const TEMPLATE: Shader = lf_gpu::shader!("cconv_backward_kernel");
-
-/// G' read as vec4 rows (C_out % 4 == 0), as texels of the caller's [`TexelRows`] copy:
-/// one lane-uniform fetch per 4 channels. As storage-buffer loads these bound the kernel
-/// on lavapipe, as B's did the forward GEMM's (`gemm.rs`).
-const G_VEC4: &str = "
-@group(0) @binding(2) var g_tex: texture_storage_2d<rgba32float, read>;
-fn load_g(i: u32, v: u32) -> vec4<f32> {
-    let t = i * P.gv4 + min(v, P.gv4 - 1u);
-    return textureLoad(g_tex, vec2<u32>(t & 1023u, t >> 10u));
-}
-";
-
-/// The columns read as texels of a [`TexelRows`] (floats `4i..4i + 4` in texel `i`), one
-/// fetch per 4 consecutive kernel rows: on lavapipe a storage-buffer load loops over the
-/// SIMD lanes, and the column loads, one per tile row and point, bound this kernel as the
-/// A loads did the forward GEMM.
-const COL_TEXELS: &str =
-    "@group(0) @binding(1) var col_tex: texture_storage_2d<rgba32float, read>;";
 
 /// Register tile of one invocation: `tm` kernel rows (`t = base + lane + 64·r`; with
 /// texel columns, `tm` a multiple of 4, `t = base + 4·(lane + 64·q) + e` for `r = 4q + e`)
@@ -55,9 +34,13 @@ impl KernelGradTile {
     /// thirds of the forward GEMM's throughput. Real GPUs get a small tile (more
     /// invocations; lanes read consecutive column entries); untimed on one.
     pub fn for_gpu(gpu: &Gpu, cout: usize) -> Self {
+        Self::for_adapter(gpu.is_software(), gpu.subgroup_size(), cout)
+    }
+
+    fn for_adapter(software: bool, subgroup: Option<u32>, cout: usize) -> Self {
         let tnv = cout.div_ceil(4).clamp(1, 8) as u32;
-        if gpu.is_software() {
-            let subgroup = gpu.subgroup_size().unwrap_or(0);
+        if software {
+            let subgroup = subgroup.unwrap_or(0);
             KernelGradTile {
                 tm: if subgroup > 0 { 4 } else { 8 },
                 tnv,
@@ -77,65 +60,46 @@ impl KernelGradTile {
     /// The WGSL of this tile: the template's constants replaced, its accumulation
     /// unrolled into named registers (lavapipe spills indexed arrays), with `g_vec4` G'
     /// read as texels and with `col_texels` the columns.
-    pub fn shader(self, g_vec4: bool, col_texels: bool) -> Shader {
-        type Key = (KernelGradTile, bool, bool);
-        static CACHE: OnceLock<Mutex<HashMap<Key, Shader>>> = OnceLock::new();
+    pub fn shader(self, g_vec4: bool, col_texels: bool) -> Variant {
         assert!(self.tm >= 1 && self.tnv >= 1 && [1, 2, 4, 8].contains(&self.unroll));
         assert!(
             !col_texels || self.tm.is_multiple_of(4),
             "texel columns take 4 rows a fetch"
         );
-        let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-        *cache.entry((self, g_vec4, col_texels)).or_insert_with(|| {
-            let mut src = TEMPLATE
-                .source
-                .replace(
-                    "const TM: u32 = 4u;",
-                    &format!("const TM: u32 = {}u;", self.tm),
-                )
-                .replace(
-                    "const TNV: u32 = 2u;",
-                    &format!("const TNV: u32 = {}u;", self.tnv),
-                );
-            if g_vec4 {
-                let (b, e) = (src.find("//G_BEGIN").unwrap(), src.find("//G_END").unwrap());
-                src.replace_range(b..e, G_VEC4);
-            }
-            if col_texels {
-                src = src.replace(
-                    "@group(0) @binding(1) var<storage, read> columns: array<f32>;",
-                    COL_TEXELS,
-                );
-            }
-            let (b, e) = (
-                src.find("//ACC_BEGIN").unwrap(),
-                src.find("//ACC_END").unwrap(),
-            );
-            src.replace_range(b..e, &self.unrolled(col_texels));
-            if self.subgroup > 0 {
-                src = src.replace(
-                    "@builtin(local_invocation_index) lane: u32) {",
-                    "@builtin(local_invocation_index) lane: u32,\n        @builtin(subgroup_invocation_id) sgl: u32) {",
-                );
-            }
-            let name = format!(
-                "cconv_backward_kernel_tm{}_tnv{}_u{}_sg{}{}{}",
-                self.tm,
-                self.tnv,
-                self.unroll,
-                self.subgroup,
-                if g_vec4 { "_g4" } else { "" },
-                if col_texels { "_ctex" } else { "" }
-            );
-            // Leaked once per variant: the pipeline cache keys on `'static` names.
-            Shader {
-                name: Box::leak(name.into_boxed_str()),
-                source: Box::leak(src.into_boxed_str()),
-            }
-        })
+        TEMPLATE
+            .variant()
+            .set("TM", self.tm)
+            .set("TNV", self.tnv)
+            .define("G_VEC4", g_vec4)
+            .define("COL_TEXELS", col_texels)
+            .define("SUBGROUP", self.subgroup > 0)
+            .set("ACC", self.unrolled(col_texels))
     }
 
-    /// The template's accumulation with every tile index in a named variable: the same
+    /// Every shader [`KernelGradTile::for_gpu`]'s tiles can request: any adapter kind,
+    /// every subgroup size [`Gpu::subgroup_size`] returns, every `C_out`.
+    #[cfg(test)]
+    pub(crate) fn shader_variants() -> Vec<Variant> {
+        let mut out = Vec::new();
+        for (software, sg) in [(false, None), (true, None)]
+            .into_iter()
+            .chain((0..=6).map(|i| (true, Some(1 << i))))
+        {
+            for tnv in 1..=if software { 8 } else { 2 } {
+                let tile = Self::for_adapter(software, sg, 4 * tnv);
+                for (g_vec4, col_texels) in
+                    [(false, false), (true, false), (false, true), (true, true)]
+                {
+                    if !col_texels || tile.tm.is_multiple_of(4) {
+                        out.push(tile.shader(g_vec4, col_texels));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// `cconv_backward_kernel.wgsl`'s `{{ACC}}`, every tile index in a named variable: the same
     /// products and the same ascending-i chain per entry, so the same bits.
     fn unrolled(self, col_texels: bool) -> String {
         use std::fmt::Write;

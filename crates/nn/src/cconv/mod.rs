@@ -119,3 +119,14 @@ impl CConvOptions {
         0.5 * self.extent
     }
 }
+
+/// The CConv stages' shader variants (fill, gather, kernel gradient).
+#[cfg(test)]
+pub(crate) fn shader_variants() -> Vec<lf_gpu::Variant> {
+    [
+        gpu::columns_variants(),
+        transform::gather_variants(),
+        grad_kernel::KernelGradTile::shader_variants(),
+    ]
+    .concat()
+}

@@ -6,7 +6,7 @@
 //! smaller than C_in. Output channels are chunked so `G` fits one storage binding.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, dispatch, wgpu};
 
 use super::geometry::CConvGeometry;
 use super::{CConvInputs, CConvOptions};
@@ -21,62 +21,36 @@ const GATHER: Shader = lf_gpu::shader!("cconv_gather");
 /// (named accumulators, unrolled), sharing one neighbour's index, geometry and weights.
 /// Every output channel gets the same products in the same order whatever `gq` and
 /// `texels`, so the same bits.
-fn gather_shader(texels: bool, gq: u32) -> Shader {
-    use std::collections::HashMap;
-    use std::fmt::Write;
-    use std::sync::{Mutex, OnceLock};
-    static CACHE: OnceLock<Mutex<HashMap<(bool, u32), Shader>>> = OnceLock::new();
-    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-    *cache.entry((texels, gq)).or_insert_with(|| {
-        let mut src = GATHER
-            .source
-            .replace("const GQ: u32 = 1u;", &format!("const GQ: u32 = {gq}u;"));
-        let mut blocks: Vec<(&str, String)> = Vec::new();
-        if texels {
-            blocks.push((
-                "GEOM",
-                "@group(0) @binding(1) var geom_tex: texture_storage_2d<rgba32float, read>;\n\
-                 fn geom_at(i: u32) -> vec4<f32> { return textureLoad(geom_tex, vec2<u32>(i & 1023u, i >> 10u)); }\n"
-                    .into(),
-            ));
-            blocks.push((
-                "G",
-                "@group(0) @binding(4) var g_tex: texture_storage_2d<rgba32float, read>;\n\
-                 fn g_at(i: u32) -> vec4<f32> { return textureLoad(g_tex, vec2<u32>(i & 1023u, i >> 10u)); }\n"
-                    .into(),
-            ));
-        }
-        let each = |f: &dyn Fn(u32) -> String| (0..gq).fold(String::new(), |mut s, e| {
-            let _ = writeln!(s, "{}", f(e));
-            s
-        });
-        blocks.push(("ACC_INIT", each(&|e| format!("    var acc{e} = vec4<f32>(0.0);"))));
-        blocks.push((
+fn gather_shader(texels: bool, gq: u32) -> Variant {
+    let each = |f: &dyn Fn(u32) -> String| (0..gq).map(|e| f(e) + "\n").collect::<String>();
+    GATHER
+        .variant()
+        .define("TEXELS", texels)
+        .set("GQ", gq)
+        .set(
+            "ACC_INIT",
+            each(&|e| format!("    var acc{e} = vec4<f32>(0.0);")),
+        )
+        .set(
             "ACC_NEAREST",
             each(&|e| format!("            acc{e} = acc{e} + a * g_at(cb + {e}u);")),
-        ));
-        blocks.push((
+        )
+        .set(
             "ACC_LINEAR",
             each(&|e| format!("            acc{e} = acc{e} + c.w * (a * g_at(cb + {e}u));")),
-        ));
-        blocks.push((
+        )
+        .set(
             "STORE",
             each(&|e| format!("    store(i, q + {e}u, acc{e}, psi, divide);")),
-        ));
-        for (name, with) in blocks {
-            let (b, e) = (
-                src.find(&format!("//{name}_BEGIN")).unwrap(),
-                src.find(&format!("//{name}_END")).unwrap(),
-            );
-            src.replace_range(b..e, &with);
-        }
-        let name = format!("cconv_gather_gq{gq}{}", if texels { "_texels" } else { "" });
-        // Leaked once per variant: the pipeline cache keys on `'static` names.
-        Shader {
-            name: Box::leak(name.into_boxed_str()),
-            source: Box::leak(src.into_boxed_str()),
-        }
-    })
+        )
+}
+
+/// Every gather shader the layer can request ([`gather_groups`] gives 1 or 4).
+#[cfg(test)]
+pub(crate) fn gather_variants() -> Vec<Variant> {
+    let gq = [1, 4].into_iter();
+    gq.flat_map(|gq| [false, true].map(|t| gather_shader(t, gq)))
+        .collect()
 }
 
 /// Vec4 groups of output channels per gather invocation for `oc4` groups in a chunk:

@@ -41,7 +41,7 @@ use std::fmt;
 
 use bytemuck::Zeroable;
 use glam::Vec3;
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, TexelRows, Variant, dispatch, wgpu};
 use lf_grid::{Csr, Grid, GridError, NeighborSearch, SearchError, read_totals};
 
 use crate::dfsph::SolveStats;
@@ -164,10 +164,10 @@ struct Kernel {
 }
 
 impl Kernel {
-    fn new(gpu: &Gpu, shader: &Shader, params: Params, threads: usize) -> Self {
+    fn new(gpu: &Gpu, shader: Variant, params: Params, threads: usize) -> Self {
         Kernel {
-            pipe: gpu.pipeline(shader, "main"),
-            slot: ParamSlot::new(gpu, shader.name, params),
+            slot: ParamSlot::new(gpu, shader.shader.name, params),
+            pipe: gpu.pipeline(&shader, "main"),
             threads: threads as u32,
         }
     }
@@ -213,13 +213,8 @@ const PRESSURE: u32 = 1;
 
 impl Kernels {
     fn new(gpu: &Gpu, base: Params, n: usize, non_pressure_mode: u32, texels: bool) -> Self {
-        let k = |shader: &Shader, mode: u32| {
-            let shader = if shader.source.contains("//XB_BEGIN") {
-                positions_as(shader, texels)
-            } else {
-                *shader
-            };
-            Kernel::new(gpu, &shader, base.with_mode(mode), n)
+        let k = |stage: &SphStage, mode: u32| {
+            Kernel::new(gpu, positions_as(stage, texels), base.with_mode(mode), n)
         };
         Kernels {
             densities: k(&DENSITIES, 0),
@@ -581,7 +576,7 @@ impl<'g> GpuSolver<'g> {
         boundary_grid.build(gpu, &b.xb, nb, kernel.radius)?;
         bb.search(gpu, &boundary_grid, &b.xb, nb, true)?;
         if nb > 0 {
-            let mut volumes = Kernel::new(gpu, &BOUNDARY_VOLUMES, base, nb);
+            let mut volumes = Kernel::new(gpu, BOUNDARY_VOLUMES.shader.variant(), base, nb);
             let mut enc = gpu.encoder();
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
@@ -670,6 +665,11 @@ impl<'g> GpuSolver<'g> {
     /// The boundary → boundary lists the volumes were summed over (blocks).
     pub fn boundary_neighborhood(&self) -> Csr {
         self.bb.read_csr(self.gpu)
+    }
+
+    /// The device the solver runs on.
+    pub fn gpu(&self) -> &'g Gpu {
+        self.gpu
     }
 
     pub fn positions(&self) -> Vec<Vec3> {

@@ -47,7 +47,7 @@ impl Reduction {
             l = outs;
         }
         Reduction {
-            pipe: gpu.pipeline(&REDUCE, "main"),
+            pipe: gpu.pipeline(&REDUCE.shader, "main"),
             levels,
             partials,
         }

@@ -1,90 +1,73 @@
 //! The WGSL stages of the GPU solver (`shaders/sph_*.wgsl`) and their uniform parameters.
-//! Every stage is prepended with `sph_common.wgsl` (constants, cubic spline, state
-//! record); neighbour-sum stages also with `sph_neighbors.wgsl` (bindings 1–7).
+//! Every stage includes `common/sph_common.wgsl` (constants, cubic spline, state record);
+//! neighbour-sum stages also `common/sph_neighbors.wgsl` (bindings 1–7).
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::Shader;
+use lf_gpu::{Shader, Variant};
 
-macro_rules! sph_shader {
-    ($name:literal) => {
-        Shader {
-            name: $name,
-            source: concat!(
-                include_str!("../../../../shaders/sph_common.wgsl"),
-                include_str!(concat!("../../../../shaders/", $name, ".wgsl"))
-            ),
-        }
-    };
-    ($name:literal, neighbors) => {
-        Shader {
-            name: $name,
-            source: concat!(
-                include_str!("../../../../shaders/sph_common.wgsl"),
-                include_str!("../../../../shaders/sph_neighbors.wgsl"),
-                include_str!(concat!("../../../../shaders/", $name, ".wgsl"))
-            ),
+/// A solver stage; `neighbors`: it sums over neighbours, so it may read the positions (and
+/// its neighbour field at binding 8) as texels (`TEXELS`).
+#[derive(Clone, Copy)]
+pub(crate) struct SphStage {
+    pub shader: Shader,
+    pub neighbors: bool,
+}
+
+macro_rules! stage {
+    ($name:literal, $neighbors:expr) => {
+        SphStage {
+            shader: lf_gpu::shader!($name),
+            neighbors: $neighbors,
         }
     };
 }
 
-/// The fluid and boundary positions of a neighbour-sum stage as texels of [`TexelRows`]
-/// (read-only storage textures at bindings 1 and 2) instead of storage buffers: the same
-/// values, so the same sums. On lavapipe a storage-buffer load loops over the SIMD lanes,
-/// an image load gathers.
-const XB_TEXELS: &str = "@group(0) @binding(1) var x_tex: texture_storage_2d<rgba32float, read>;
-@group(0) @binding(2) var xb_tex: texture_storage_2d<rgba32float, read>;
-fn xj(j: u32) -> vec3<f32> { return textureLoad(x_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }
-fn xbj(b: u32) -> vec3<f32> { return textureLoad(xb_tex, vec2<u32>(b & 1023u, b >> 10u)).xyz; }
-";
-
-/// `shader` (a neighbour-sum stage) reading the positions, and its neighbour field at
-/// binding 8 where it has one (`//F8_BEGIN`), as texels where `texels`.
-pub(crate) fn positions_as(shader: &Shader, texels: bool) -> Shader {
-    use std::collections::HashMap;
-    use std::sync::{Mutex, OnceLock};
-    static CACHE: OnceLock<Mutex<HashMap<&'static str, Shader>>> = OnceLock::new();
-    if !texels {
-        return *shader;
+/// `stage` reading the positions as texels of [`lf_gpu::TexelRows`] where `texels` (a
+/// neighbour-sum stage; the others read no positions of neighbours).
+pub(crate) fn positions_as(stage: &SphStage, texels: bool) -> Variant {
+    let v = stage.shader.variant();
+    if stage.neighbors {
+        v.define("TEXELS", texels)
+    } else {
+        v
     }
-    let mut cache = CACHE.get_or_init(Default::default).lock().unwrap();
-    *cache.entry(shader.name).or_insert_with(|| {
-        let mut src = shader.source.to_string();
-        let (b, e) = (
-            src.find("//XB_BEGIN").unwrap(),
-            src.find("//XB_END").unwrap(),
-        );
-        src.replace_range(b..e, XB_TEXELS);
-        // The stage's neighbour field at binding 8 (velocities or pressure accelerations).
-        if let Some(b) = src.find("//F8_BEGIN ") {
-            let e = src.find("//F8_END").unwrap();
-            let name = src[b + 11..].split_whitespace().next().unwrap().to_string();
-            src.replace_range(
-                b..e,
-                &format!(
-                    "@group(0) @binding(8) var {name}_tex: texture_storage_2d<rgba32float, read>;\n\
-                     fn {name}_at(j: u32) -> vec3<f32> {{ return textureLoad({name}_tex, vec2<u32>(j & 1023u, j >> 10u)).xyz; }}\n"
-                ),
-            );
-        }
-        // Leaked once per stage: the pipeline cache keys on `'static` names.
-        Shader {
-            name: Box::leak(format!("{}_texels", shader.name).into_boxed_str()),
-            source: Box::leak(src.into_boxed_str()),
-        }
-    })
 }
 
-pub(crate) const BOUNDARY_VOLUMES: Shader = sph_shader!("sph_boundary_volumes");
-pub(crate) const DENSITIES: Shader = sph_shader!("sph_densities", neighbors);
-pub(crate) const FACTOR: Shader = sph_shader!("sph_factor", neighbors);
-pub(crate) const SOLVE_INIT: Shader = sph_shader!("sph_solve_init", neighbors);
-pub(crate) const PRESSURE_ACCEL: Shader = sph_shader!("sph_pressure_accel", neighbors);
-pub(crate) const SOLVE_UPDATE: Shader = sph_shader!("sph_solve_update", neighbors);
-pub(crate) const SOLVE_FINISH: Shader = sph_shader!("sph_solve_finish");
-pub(crate) const NON_PRESSURE: Shader = sph_shader!("sph_non_pressure", neighbors);
-pub(crate) const CFL: Shader = sph_shader!("sph_cfl");
-pub(crate) const INTEGRATE: Shader = sph_shader!("sph_integrate");
-pub(crate) const REDUCE: Shader = sph_shader!("sph_reduce");
+pub(crate) const BOUNDARY_VOLUMES: SphStage = stage!("sph_boundary_volumes", false);
+pub(crate) const DENSITIES: SphStage = stage!("sph_densities", true);
+pub(crate) const FACTOR: SphStage = stage!("sph_factor", true);
+pub(crate) const SOLVE_INIT: SphStage = stage!("sph_solve_init", true);
+pub(crate) const PRESSURE_ACCEL: SphStage = stage!("sph_pressure_accel", true);
+pub(crate) const SOLVE_UPDATE: SphStage = stage!("sph_solve_update", true);
+pub(crate) const SOLVE_FINISH: SphStage = stage!("sph_solve_finish", false);
+pub(crate) const NON_PRESSURE: SphStage = stage!("sph_non_pressure", true);
+pub(crate) const CFL: SphStage = stage!("sph_cfl", false);
+pub(crate) const INTEGRATE: SphStage = stage!("sph_integrate", false);
+pub(crate) const REDUCE: SphStage = stage!("sph_reduce", false);
+
+/// Every stage with the positions as texels and not, composed and checked by naga.
+#[test]
+fn shader_variants_validate() {
+    let stages = [
+        BOUNDARY_VOLUMES,
+        DENSITIES,
+        FACTOR,
+        SOLVE_INIT,
+        PRESSURE_ACCEL,
+        SOLVE_UPDATE,
+        SOLVE_FINISH,
+        NON_PRESSURE,
+        CFL,
+        INTEGRATE,
+        REDUCE,
+    ];
+    let all: Vec<Variant> = stages
+        .iter()
+        .flat_map(|s| [positions_as(s, false), positions_as(s, true)])
+        .collect();
+    let n = lf_gpu::check_variants(&all).unwrap_or_else(|e| panic!("{e}"));
+    println!("{n} lf-sph shader variants");
+}
 
 /// `sph_common.wgsl`'s `Params` (96 bytes; `gravity` is a vec3 at offset 48).
 #[repr(C)]

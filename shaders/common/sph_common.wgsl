@@ -1,4 +1,4 @@
-// Shared by every sph_*.wgsl stage (prepended by crates/sph/src/gpu/shaders.rs): the
+// Shared by every sph_*.wgsl stage (`//!include sph_common`): the
 // solver constants, SPlisHSPlasH's cubic spline (crates/sph/src/kernel.rs, same float
 // order) and the time-step record.
 //!include index

@@ -1,4 +1,4 @@
-// Grid geometry shared by grid_build and grid_query (prepended to both by the host).
+// Grid geometry shared by grid_build and grid_query (`//!include grid_cell`).
 // The Rust copy is crates/grid/src/cell.rs; the two must stay identical.
 
 // Cell coordinates are clamped to ±2^20 before the f32 -> i32 conversion, so far-out
