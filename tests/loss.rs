@@ -149,6 +149,7 @@ fn rel(a: f32, b: f32) -> f64 {
 
 #[test]
 fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     let (w1, w2) = (c.weights(1, 0.0), c.weights(2, 0.0));
     let cpu = sample_loss_cpu(&c.x1_pred, &c.x1_gt, &w1, &c.x2_pred, &c.x2_gt, &w2);
@@ -195,6 +196,7 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
 
 #[test]
 fn multi_level_reduction_matches_its_twin() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     let w1 = c.weights(1, 0.0);
     let gpu = common::gpu();
@@ -213,6 +215,7 @@ fn multi_level_reduction_matches_its_twin() {
 
 #[test]
 fn gpu_gradient_matches_cpu_twin() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     let (w1, w2) = (c.weights(1, 0.0), c.weights(2, 0.0));
     let gpu = common::gpu();
@@ -253,6 +256,7 @@ fn gpu_gradient_matches_cpu_twin() {
 
 #[test]
 fn gradient_matches_central_differences() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     let w1 = c.weights(1, 0.0);
     let grad = step_loss_grad_cpu(&c.x1_pred, &c.x1_gt, &w1, 1.0);
@@ -278,6 +282,7 @@ fn gradient_matches_central_differences() {
 
 #[test]
 fn same_inputs_same_bits() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     let gpu = common::gpu();
     let zeros = vec![0.0; 3 * c.x2_pred.len()];
@@ -307,6 +312,7 @@ fn same_inputs_same_bits() {
 /// every third particle gets one boundary neighbour.
 #[test]
 fn wall_weight_scales_the_particles_at_the_walls() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let c = case();
     assert!(
         c.brs1.iter().all(|&e| e == 0) && c.brs2.iter().all(|&e| e == 0),

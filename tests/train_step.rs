@@ -26,6 +26,8 @@ fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
 
 #[test]
 fn gradients_match_open3d_training_step() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_train_step.safetensors");
     let gpu = common::gpu();
     let cfg = NetworkConfig::default();
     let w = Weights::load(&common::fixture("dlf_pretrained.safetensors"), &cfg).unwrap();

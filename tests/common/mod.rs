@@ -1,20 +1,13 @@
-//! Shared by the integration tests: the adapter and the shared fixtures beside the checkout.
+//! Shared by the integration tests: the adapter (`lf-test-support`) and the shared fixtures
+//! beside the checkout.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
 
-use lfluids::gpu::{AdapterChoice, Gpu};
+pub use lf_test_support::gpu;
 
-/// `../shared/fixtures/dlf/<name>` relative to the workspace root.
+/// `../shared/fixtures/dlf/<name>` relative to the workspace root (or under `$LF_SHARED`),
+/// for a test that starts with `require_shared!` on it (skipped, saying so, without it).
 pub fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/fixtures/dlf")
-        .join(name)
-}
-
-pub fn gpu() -> Gpu {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None))
-        .expect("a wgpu adapter (install mesa-vulkan-drivers)");
-    eprintln!("adapter: {}", gpu.describe());
-    gpu
+    lf_test_support::shared_path("fixtures/dlf").join(name)
 }

@@ -2,16 +2,19 @@
 //! series written here become dataset files that `lf_data::read_dataset` reads back with
 //! the importers' frames; bad input gives one `error:` line naming the file or flag.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Output};
 
 use lf_data::{find_vtk_series, read_dataset, read_dlf_record, read_vtk_series};
 
+/// `../shared/fixtures/formats/<rel>` (or under `$LF_SHARED`), for a test that starts with
+/// `require_shared!` on it (skipped, saying so, where it is missing).
 fn shared(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/fixtures/formats")
-        .join(rel)
+    lf_test_support::shared_path("fixtures/formats").join(rel)
 }
+
+const VTK: &str = "fixtures/formats/splishsplash/vtk";
+const RECORD: &str = "fixtures/formats/dlf_record.msgpack.zst";
 
 fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("lf-import-{name}-{}", std::process::id()));
@@ -45,6 +48,7 @@ fn one_error(run: &Output, needles: &[&str]) {
 
 #[test]
 fn vtk_directory_imports_with_the_prefix_found() {
+    lf_test_support::require_shared!(VTK);
     let dir = scratch("vtk");
     let out = dir.join("vtk.mcap");
     let from = shared("splishsplash/vtk");
@@ -67,6 +71,7 @@ fn vtk_directory_imports_with_the_prefix_found() {
 
 #[test]
 fn dlf_record_imports_with_its_boundary() {
+    lf_test_support::require_shared!(RECORD);
     let dir = scratch("dlf");
     let out = dir.join("sub/dlf.mcap");
     let from = shared("dlf_record.msgpack.zst");
@@ -230,21 +235,24 @@ fn bad_input_is_one_error_line() {
         ]),
         &["not a directory"],
     );
-    let vtk = shared("splishsplash/vtk");
-    one_error(
-        &lf(&[
-            "import",
-            "--format",
-            "vtk",
-            "--from",
-            vtk.to_str().unwrap(),
-            "--out",
-            o,
-            "--fps",
-            "0",
-        ]),
-        &["--fps"],
-    );
+    // A valid series with a bad flag: the shared VTK export (this case alone is skipped,
+    // saying so, without it).
+    if let Some(vtk) = lf_test_support::shared(VTK) {
+        one_error(
+            &lf(&[
+                "import",
+                "--format",
+                "vtk",
+                "--from",
+                vtk.to_str().unwrap(),
+                "--out",
+                o,
+                "--fps",
+                "0",
+            ]),
+            &["--fps"],
+        );
+    }
     assert!(!out.exists());
     std::fs::remove_dir_all(&dir).unwrap();
 }

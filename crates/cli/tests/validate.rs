@@ -71,6 +71,7 @@ fn dam_break_refuses_bad_sizes_naming_the_flag() {
 #[test]
 #[ignore = "runs SPlisHSPlasH (about 3 minutes) and 2,000 DFSPH steps; needs LF_PEERS_PYTHON"]
 fn example_scene_against_splishsplash() {
+    lf_test_support::require_shared!("peers/sph_reference.py");
     let Some(py) = std::env::var_os("LF_PEERS_PYTHON") else {
         panic!("set LF_PEERS_PYTHON to the peers' venv python (../shared/peers/setup.sh)");
     };

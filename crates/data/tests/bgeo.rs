@@ -4,17 +4,15 @@
 //! files fail with the file and the field in the message.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use lf_data::{
     BgeoType, DatasetSource, find_bgeo_series, find_vtk_series, read_bgeo, read_bgeo_frame,
     read_bgeo_series, read_dataset, read_vtk_series, write_dataset,
 };
 
-const FIXTURES: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/formats"
-);
+/// SPlisHSPlasH's exports of one run under `../shared` (or `$LF_SHARED`).
+const SPLISHSPLASH: &str = "fixtures/formats/splishsplash";
 
 /// A point attribute for the test writer: name, Houdini type, values per point, and the
 /// raw 32-bit words of every point.
@@ -239,7 +237,7 @@ fn a_series_sorts_numerically_and_round_trips_through_a_dataset() {
 /// such files rather than import x ≈ 0.
 #[test]
 fn splishsplash_partio_export_matches_its_vtk_export() {
-    let dir = Path::new(FIXTURES).join("splishsplash");
+    let dir = lf_test_support::require_shared!(SPLISHSPLASH);
     let bgeo = find_bgeo_series(dir.join("partio"), "ParticleData_fluid0_").unwrap();
     assert_eq!(bgeo.len(), 6);
     let vtk = read_vtk_series(&find_vtk_series(dir.join("vtk"), "ParticleData_fluid0_").unwrap())

@@ -1,7 +1,7 @@
 //! Importers against the shared fixtures (one SPlisHSPlasH run in several formats) and
 //! their expected decoded contents, plus the dataset round trip and failure paths.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use lf_data::{
     DATASET_METADATA, DatasetSource, Frames, find_vtk_series, read_dataset, read_dlf_record,
@@ -9,14 +9,15 @@ use lf_data::{
 };
 use safetensors::SafeTensors;
 
-const FIXTURES: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/formats"
-);
-
+/// `../shared/fixtures/formats/<rel>` (or under `$LF_SHARED`), for a test that starts with
+/// `require_shared!` on what it reads (skipped, saying so, where it is missing).
 fn fixture(rel: &str) -> PathBuf {
-    Path::new(FIXTURES).join(rel)
+    lf_test_support::shared_path("fixtures/formats").join(rel)
 }
+
+const VTK: &str = "fixtures/formats/splishsplash/vtk";
+const EXPECTED: &str = "fixtures/formats/expected.safetensors";
+const RECORD: &str = "fixtures/formats/dlf_record.msgpack.zst";
 
 struct Expected {
     positions: Vec<Vec<[f32; 3]>>,
@@ -81,6 +82,8 @@ fn vtk_files() -> Vec<PathBuf> {
 
 #[test]
 fn vtk_series_matches_expected() {
+    lf_test_support::require_shared!(VTK);
+    lf_test_support::require_shared!(EXPECTED);
     let files = vtk_files();
     assert_eq!(files.len(), 6);
     let frames = read_vtk_series(&files).unwrap();
@@ -93,6 +96,8 @@ fn vtk_series_matches_expected() {
 
 #[test]
 fn dlf_record_matches_expected() {
+    lf_test_support::require_shared!(RECORD);
+    lf_test_support::require_shared!(EXPECTED);
     let frames = read_dlf_record(fixture("dlf_record.msgpack.zst")).unwrap();
     let e = expected();
     assert_close("positions", &frames.positions, &e.positions);
@@ -142,6 +147,7 @@ fn round_trip(frames: &Frames, format: &str, files: Vec<PathBuf>, name: &str) {
 
 #[test]
 fn vtk_round_trip_through_dataset() {
+    lf_test_support::require_shared!(VTK);
     let files = vtk_files();
     let frames = read_vtk_series(&files).unwrap();
     round_trip(&frames, "splishsplash-vtk", files, "vtk");
@@ -149,6 +155,7 @@ fn vtk_round_trip_through_dataset() {
 
 #[test]
 fn dlf_round_trip_through_dataset_with_boundary() {
+    lf_test_support::require_shared!(RECORD);
     let file = fixture("dlf_record.msgpack.zst");
     let frames = read_dlf_record(&file).unwrap();
     assert!(frames.box_positions.is_some());
@@ -170,6 +177,7 @@ fn vtk_bytes() -> Vec<u8> {
 
 #[test]
 fn vtk_truncated_names_file_and_section() {
+    lf_test_support::require_shared!(VTK);
     let b = vtk_bytes();
     let p = scratch("trunc_1.vtk", &b[..b.len() / 2]);
     let e = read_vtk_frame(&p).unwrap_err().to_string();
@@ -179,6 +187,7 @@ fn vtk_truncated_names_file_and_section() {
 
 #[test]
 fn vtk_wrong_header_is_reported() {
+    lf_test_support::require_shared!(VTK);
     let mut b = vtk_bytes();
     b[2..5].copy_from_slice(b"xyz");
     let p = scratch("magic_1.vtk", &b);
@@ -191,6 +200,7 @@ fn vtk_wrong_header_is_reported() {
 
 #[test]
 fn vtk_missing_attribute_is_named() {
+    lf_test_support::require_shared!(VTK);
     // Renaming the array in its FIELD header removes `velocity` but keeps the layout.
     let mut b = vtk_bytes();
     let at = b.windows(9).position(|w| w == b"velocity ").unwrap();
@@ -205,6 +215,7 @@ fn vtk_missing_attribute_is_named() {
 
 #[test]
 fn dlf_truncated_and_wrong_magic_are_reported() {
+    lf_test_support::require_shared!(RECORD);
     let b = std::fs::read(fixture("dlf_record.msgpack.zst")).unwrap();
     let p = scratch("trunc.msgpack.zst", &b[..b.len() / 2]);
     let e = read_dlf_record(&p).unwrap_err().to_string();
@@ -224,7 +235,9 @@ fn dlf_missing_key_and_truncated_msgpack_are_named() {
         e.contains("novel.msgpack.zst") && e.contains("key `pos` missing"),
         "{e}"
     );
-    // A valid zstd stream whose msgpack array promises more frames than it has.
+    // A valid zstd stream whose msgpack array promises more frames than it has (from the
+    // fixture: this half is skipped without it).
+    lf_test_support::require_shared!(RECORD);
     let raw =
         zstd::decode_all(&std::fs::read(fixture("dlf_record.msgpack.zst")).unwrap()[..]).unwrap();
     let rec = zstd::encode_all(&raw[..raw.len() - 100], 1).unwrap();
@@ -232,6 +245,24 @@ fn dlf_missing_key_and_truncated_msgpack_are_named() {
     let e = read_dlf_record(&p).unwrap_err().to_string();
     assert!(
         e.contains("short.msgpack.zst") && e.contains("truncated msgpack"),
+        "{e}"
+    );
+}
+
+/// `_7` and `_07` both read as frame 7: either file could be that frame, so the series is
+/// refused with both named (as the BGEO series always was).
+#[test]
+fn vtk_series_with_a_repeated_frame_number_is_refused() {
+    lf_test_support::require_shared!(VTK);
+    let dir = std::env::temp_dir().join(format!("lf-data-import-repeat-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for name in ["f_6.vtk", "f_7.vtk", "f_07.vtk"] {
+        std::fs::write(dir.join(name), vtk_bytes()).unwrap();
+    }
+    let e = find_vtk_series(&dir, "f_").unwrap_err().to_string();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(
+        e.contains("frame 7 appears twice") && e.contains("f_7.vtk") && e.contains("f_07.vtk"),
         "{e}"
     );
 }

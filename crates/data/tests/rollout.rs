@@ -8,29 +8,19 @@ use lf_data::{
     BOUNDARY_TOPIC, ErrorKind, FLUID_TOPIC, PointCloudFrame, ROLLOUT_METADATA, RolloutWriter,
     read_metadata, read_point_clouds,
 };
+use lf_scene::rng::SplitMix64 as Rng;
 
-/// splitmix64: reproducible random bits without a dependency.
-struct Rng(u64);
+/// Uniform in [−1, 1) on 24 bits.
+fn unit(rng: &mut Rng) -> f32 {
+    (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+}
 
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
-    }
-    fn points(&mut self, n: usize) -> Vec<[f32; 3]> {
-        (0..n)
-            .map(|_| [self.f32(), self.f32(), self.f32()])
-            .collect()
-    }
-    fn column(&mut self, n: usize) -> Vec<f32> {
-        (0..n).map(|_| self.f32()).collect()
-    }
+fn points(rng: &mut Rng, n: usize) -> Vec<[f32; 3]> {
+    (0..n).map(|_| [unit(rng), unit(rng), unit(rng)]).collect()
+}
+
+fn column(rng: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| unit(rng)).collect()
 }
 
 /// A fresh directory per test, removed on success.
@@ -106,8 +96,8 @@ fn write_rollout(
     n: usize,
 ) -> Vec<(f64, Vec<[f32; 3]>, Vec<f32>)> {
     let mut w = RolloutWriter::create(path, settings()).unwrap();
-    let boundary = rng.points(n / 2);
-    let normals: Vec<Vec<f32>> = (0..3).map(|_| rng.column(n / 2)).collect();
+    let boundary = points(rng, n / 2);
+    let normals: Vec<Vec<f32>> = (0..3).map(|_| column(rng, n / 2)).collect();
     w.write_frame(
         BOUNDARY_TOPIC,
         0.0,
@@ -122,8 +112,8 @@ fn write_rollout(
     let mut written = Vec::new();
     for k in 0..frames {
         let t = k as f64 / 50.0;
-        let pos = rng.points(n);
-        let speed = rng.column(n);
+        let pos = points(rng, n);
+        let speed = column(rng, n);
         w.write_frame(FLUID_TOPIC, t, &pos, &[("speed", &speed)])
             .unwrap();
         written.push((t, pos, speed));
@@ -149,7 +139,7 @@ fn write_rollout(
 fn rollout_round_trips_bitwise_on_two_topics() {
     let dir = Scratch::new("roundtrip");
     let path = dir.path("rollout.mcap");
-    let mut rng = Rng(1);
+    let mut rng = Rng::new(1);
     let written = write_rollout(&path, &mut rng, 5, 1000);
 
     let frames = read_point_clouds(&path, FLUID_TOPIC).unwrap();
@@ -188,7 +178,7 @@ fn metadata_round_trips() {
 fn frames_larger_than_a_chunk_round_trip() {
     let dir = Scratch::new("bigframes");
     let path = dir.path("big.mcap");
-    let mut rng = Rng(2);
+    let mut rng = Rng::new(2);
     // 100k points with speed is 1.6 MB per frame: each frame closes a 1 MiB chunk.
     let written = write_rollout(&path, &mut rng, 3, 100_000);
     let frames = read_point_clouds(&path, FLUID_TOPIC).unwrap();
@@ -202,7 +192,7 @@ fn frames_larger_than_a_chunk_round_trip() {
 fn file_has_foxglove_schema_channels_and_sim_time_stamps() {
     let dir = Scratch::new("records");
     let path = dir.path("rollout.mcap");
-    write_rollout(&path, &mut Rng(3), 3, 10);
+    write_rollout(&path, &mut Rng::new(3), 3, 10);
     let bytes = fs::read(&path).unwrap();
     let summary = mcap::Summary::read(&bytes)
         .unwrap()
@@ -256,7 +246,7 @@ fn finish_replaces_an_existing_file() {
     let dir = Scratch::new("replace");
     let path = dir.path("rollout.mcap");
     fs::write(&path, b"previous contents").unwrap();
-    write_rollout(&path, &mut Rng(4), 2, 10);
+    write_rollout(&path, &mut Rng::new(4), 2, 10);
     assert_eq!(read_point_clouds(&path, FLUID_TOPIC).unwrap().len(), 2);
     assert_eq!(dir.entries(), ["rollout.mcap"]);
 }
@@ -265,7 +255,7 @@ fn finish_replaces_an_existing_file() {
 fn dropped_writer_leaves_existing_file_and_no_temporary() {
     let dir = Scratch::new("dropped");
     let good = dir.path("good.mcap");
-    write_rollout(&good, &mut Rng(5), 2, 10);
+    write_rollout(&good, &mut Rng::new(5), 2, 10);
     let before = fs::read(&good).unwrap();
     {
         let mut w = RolloutWriter::create(&good, settings()).unwrap();
@@ -307,7 +297,7 @@ fn invalid_frames_are_rejected_with_the_file_and_field() {
 fn truncated_file_is_a_clear_error_naming_the_file() {
     let dir = Scratch::new("truncated");
     let path = dir.path("rollout.mcap");
-    write_rollout(&path, &mut Rng(6), 4, 200);
+    write_rollout(&path, &mut Rng::new(6), 4, 200);
     let bytes = fs::read(&path).unwrap();
     let cut = dir.path("cut.mcap");
     fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
@@ -352,7 +342,7 @@ fn non_mcap_file_is_a_clear_error_naming_the_file() {
 fn missing_topic_lists_the_topics_present() {
     let dir = Scratch::new("topic");
     let path = dir.path("rollout.mcap");
-    write_rollout(&path, &mut Rng(7), 1, 5);
+    write_rollout(&path, &mut Rng::new(7), 1, 5);
     let msg = read_point_clouds(&path, "/velocity")
         .unwrap_err()
         .to_string();
@@ -366,7 +356,7 @@ fn missing_topic_lists_the_topics_present() {
 fn every_truncation_is_an_error_not_a_partial_read() {
     let dir = Scratch::new("cuts");
     let path = dir.path("rollout.mcap");
-    write_rollout(&path, &mut Rng(8), 3, 50);
+    write_rollout(&path, &mut Rng::new(8), 3, 50);
     let bytes = fs::read(&path).unwrap();
     let cut = dir.path("cut.mcap");
     for len in (0..bytes.len())

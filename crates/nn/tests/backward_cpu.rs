@@ -28,6 +28,7 @@ fn grads(c: &Case) -> lf_nn::CConvGrads {
 
 #[test]
 fn fixture_gradients() {
+    lf_test_support::require_shared!(common::FIXTURE);
     for name in CASES {
         let c = fixture(name);
         let g = grads(&c);

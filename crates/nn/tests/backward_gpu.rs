@@ -2,22 +2,12 @@
 //! the neighbour lists; determinism and chunk independence.
 mod common;
 
-use common::{CASES, Case, Rng, fixture, random_case, rel_err};
-use lf_gpu::{AdapterChoice, Gpu};
+use common::{CASES, Case, Rng, fixture, gpu, random_case, rel_err, vec4};
+use lf_gpu::Gpu;
 use lf_nn::{
     CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvOptions, CoordinateMapping,
     GeometryInputs, Interpolation, KernelGradTile, MatView, Window, cconv_backward_cpu,
 };
-
-fn gpu() -> Gpu {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
-    eprintln!("adapter: {}", gpu.describe());
-    gpu
-}
-
-fn vec4(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
-    p.iter().map(|q| [q[0], q[1], q[2], 0.0]).collect()
-}
 
 /// The CPU twin; `grad_features` picks the kernel gradient's formulation as the GPU's.
 fn cpu_gf(c: &Case, grad_features: bool) -> CConvGrads {
@@ -166,6 +156,7 @@ fn transpose_gpu_matches_cpu() {
 
 #[test]
 fn fixture_gradients() {
+    lf_test_support::require_shared!(common::FIXTURE);
     let gpu = gpu();
     for name in CASES {
         let c = fixture(name);

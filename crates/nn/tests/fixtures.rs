@@ -6,6 +6,7 @@ use common::{ConvCase, fixture, gpu, rel_err, run_gpu_path};
 use lf_nn::{ConvPath, cconv_forward_cpu};
 
 fn check_case(name: &str) {
+    lf_test_support::require_shared!(common::FIXTURE);
     // Options from the header, lists by the CPU search with counts checked.
     let c = fixture(name);
     let want = c.output;

@@ -21,12 +21,12 @@
 //! noise, viscosity, density) from a second stream derived from the seed, so the default
 //! configuration gives the same scenes as before those options existed.
 
-use std::collections::HashMap;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
 use glam::{DQuat, DVec3};
 
+use crate::grid::PointGrid;
 use crate::mesh::Mesh;
 use crate::particles::{Boundary, Fluid};
 use crate::rng::{SplitMix64, derive_seed};
@@ -610,10 +610,7 @@ pub fn generate_scene(cfg: &GeneratorConfig, seed: u64) -> Result<GeneratedScene
 
     let (nlo, nhi) = cfg.bodies;
     let count = nlo + (rng.next_u64() % (nhi - nlo + 1) as u64) as usize;
-    let mut occupied = PointGrid::new(cfg.gap);
-    for p in &boundary.positions {
-        occupied.insert(*p);
-    }
+    let mut occupied = PointGrid::of(boundary.positions.iter().map(|&p| dvec(p)), cfg.gap);
 
     let mut bodies = Vec::with_capacity(count);
     for body in 0..count {
@@ -650,8 +647,8 @@ pub fn generate_scene(cfg: &GeneratorConfig, seed: u64) -> Result<GeneratedScene
         };
         let translation = place(&local, &free, cfg, body, &mut rng)?;
         let positions: Vec<[f32; 3]> = local.iter().map(|&p| add(p, translation)).collect();
-        for p in &positions {
-            occupied.insert(*p);
+        for &p in &positions {
+            occupied.insert(dvec(p));
         }
         bodies.push(GeneratedBody {
             shape,
@@ -699,10 +696,10 @@ fn place_obstacles(
     }
     let count = lo + (extra.next_u64() % (hi - lo + 1) as u64) as usize;
     let clearance = 2.0 * cfg.gap;
-    let mut taken = PointGrid::new(clearance);
-    for p in &container_points.positions {
-        taken.insert(*p);
-    }
+    let mut taken = PointGrid::of(
+        container_points.positions.iter().map(|&p| dvec(p)),
+        clearance,
+    );
     let (cmin, cmax) = container.bounds();
     let mut out = Vec::with_capacity(count);
     for i in 0..count {
@@ -738,9 +735,8 @@ fn place_obstacles(
         for _ in 0..cfg.max_attempts {
             let t = [0, 1, 2].map(|k| uniform(extra, (tlo[k], thi[k])) as f32);
             let free = local.positions.iter().all(|&p| {
-                let q = add(p, t);
-                !taken.any_within(q, clearance)
-                    && container.winding_number(DVec3::from_array(q.map(f64::from))) > 0.5
+                let q = dvec(add(p, t));
+                !taken.any_within(q, clearance) && container.winding_number(q) > 0.5
             });
             if free {
                 placed = Some(t);
@@ -755,7 +751,7 @@ fn place_obstacles(
         };
         for p in &mut local.positions {
             *p = add(*p, t);
-            taken.insert(*p);
+            taken.insert(dvec(*p));
         }
         out.push(GeneratedObstacle {
             shape,
@@ -774,10 +770,7 @@ fn place_obstacles(
 fn point_bounds(points: &[[f32; 3]]) -> (DVec3, DVec3) {
     points.iter().fold(
         (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-        |(lo, hi), p| {
-            let v = DVec3::from_array(p.map(f64::from));
-            (lo.min(v), hi.max(v))
-        },
+        |(lo, hi), &p| (lo.min(dvec(p)), hi.max(dvec(p))),
     )
 }
 
@@ -792,8 +785,8 @@ struct Free<'a> {
 
 impl Free<'_> {
     fn admits(&self, q: [f32; 3], gap: f64) -> bool {
-        let v = DVec3::from_array(q.map(f64::from));
-        !self.occupied.any_within(q, gap)
+        let v = dvec(q);
+        !self.occupied.any_within(v, gap)
             && self.container.winding_number(v) > 0.5
             && self.obstacles.iter().all(|(m, lo, hi)| {
                 v.cmplt(*lo).any() || v.cmpgt(*hi).any() || m.winding_number(v) < 0.5
@@ -846,55 +839,13 @@ fn random_unit(rng: &mut SplitMix64) -> DVec3 {
     DVec3::new(rho * phi.cos(), rho * phi.sin(), z)
 }
 
+fn dvec(p: [f32; 3]) -> DVec3 {
+    DVec3::from_array(p.map(f64::from))
+}
+
 /// Same f32 addition as `Scene` uses to translate sampled particles.
 fn add(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-/// Hash grid of points with cells `cell` wide, for "any point closer than cell" queries.
-struct PointGrid {
-    cell: f64,
-    cells: HashMap<[i64; 3], Vec<[f32; 3]>>,
-}
-
-impl PointGrid {
-    fn new(cell: f64) -> Self {
-        PointGrid {
-            cell,
-            cells: HashMap::new(),
-        }
-    }
-
-    fn key(&self, p: [f32; 3]) -> [i64; 3] {
-        p.map(|c| (c as f64 / self.cell).floor() as i64)
-    }
-
-    fn insert(&mut self, p: [f32; 3]) {
-        let k = self.key(p);
-        self.cells.entry(k).or_default().push(p);
-    }
-
-    /// Whether any stored point is strictly closer than `d` (d <= cell) to `p`.
-    fn any_within(&self, p: [f32; 3], d: f64) -> bool {
-        let k = self.key(p);
-        let q = DVec3::from_array(p.map(f64::from));
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(pts) = self.cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) else {
-                        continue;
-                    };
-                    if pts
-                        .iter()
-                        .any(|s| DVec3::from_array(s.map(f64::from)).distance_squared(q) < d * d)
-                    {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
-    }
 }
 
 impl GeneratedScene {

@@ -26,6 +26,7 @@
 pub mod assets;
 pub mod error;
 pub mod generator;
+pub mod grid;
 pub mod json;
 pub mod mesh;
 pub mod particles;
@@ -40,6 +41,7 @@ pub use generator::{
     BodyShape, ContainerKind, ContainerShape, DEFAULT_BLOB, GenerateError, GeneratedBody,
     GeneratedObstacle, GeneratedScene, GeneratorConfig, generate_scene,
 };
+pub use grid::PointGrid;
 pub use json::{FluidJson, SceneJson, WallJson, parse_scene_json};
 pub use mesh::{BoxFaces, Closedness, Mesh};
 pub use particles::{Boundary, Fluid, REMOVAL_INTERVAL, RemovalBounds, remove_out_of_scene};

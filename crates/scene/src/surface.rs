@@ -11,6 +11,7 @@
 
 use glam::DVec3;
 
+use crate::grid::PointGrid;
 use crate::mesh::Mesh;
 use crate::particles::Boundary;
 use crate::rng::SplitMix64;
@@ -78,20 +79,12 @@ pub fn sample_points_poisson_disk(mesh: &Mesh, count: usize, seed: u64) -> Surfa
     let cand = sample_uniform(mesh, INIT_FACTOR * count, &mut rng);
     let r_max = elimination_radius(area, count);
     // Reorder the candidates by grid cell so that neighbours are close in memory.
-    let grid = Grid::new(&cand.points, r_max);
-    let points: Vec<DVec3> = grid.ids.iter().map(|&i| cand.points[i as usize]).collect();
-    let triangles: Vec<u32> = grid
-        .ids
-        .iter()
-        .map(|&i| cand.triangles[i as usize])
-        .collect();
-    let grid = Grid {
-        ids: (0..points.len() as u32).collect(),
-        ..grid
-    };
-    let keep = eliminate(&points, &grid, count, r_max);
+    let mut grid = candidate_grid(&cand.points, r_max);
+    let order = grid.sort_cells();
+    let triangles: Vec<u32> = order.iter().map(|&i| cand.triangles[i as usize]).collect();
+    let keep = eliminate(&grid, count, r_max);
     SurfaceSamples {
-        points: keep.iter().map(|&i| points[i as usize]).collect(),
+        points: keep.iter().map(|&i| grid.points()[i as usize]).collect(),
         triangles: keep.iter().map(|&i| triangles[i as usize]).collect(),
     }
 }
@@ -120,8 +113,10 @@ pub fn sample_surface(mesh: &Mesh, radius: f64, seed: u64) -> Boundary {
 }
 
 /// Yuksel's weighted sample elimination; returns the kept candidate indices in order.
-/// `grid` indexes `points` with cells at least `r_max` wide.
-fn eliminate(points: &[DVec3], grid: &Grid, count: usize, r_max: f64) -> Vec<u32> {
+/// `grid` holds the candidates, cells sorted ([`PointGrid::sort_cells`]) and at least
+/// `r_max` wide.
+fn eliminate(grid: &PointGrid, count: usize, r_max: f64) -> Vec<u32> {
+    let points = grid.points();
     const ALPHA: i32 = 8;
     const BETA: f64 = 0.5;
     const GAMMA: f64 = 1.5;
@@ -139,16 +134,31 @@ fn eliminate(points: &[DVec3], grid: &Grid, count: usize, r_max: f64) -> Vec<u32
     let mut nbrs: Vec<u32> = Vec::with_capacity(n * 20);
     let mut weights = vec![0.0f64; n];
     starts.push(0u32);
+    // The candidates come in cell order, so a cell holds a run of indices and the x-adjacent
+    // cells' runs join: look up a cell's 27 neighbours once, as at most 9 runs.
+    let (mut cell, mut near) = (None, Vec::<std::ops::Range<usize>>::new());
     for i in 0..n {
         let p = points[i];
-        let mut w = 0.0;
-        grid.for_each_near(p, |j| {
-            let d2 = p.distance_squared(points[j as usize]);
-            if j as usize != i && d2 < r2 {
-                w += weight(d2);
-                nbrs.push(j);
+        let c = grid.cell_of(p);
+        if cell != Some(c) {
+            cell = Some(c);
+            near.clear();
+            for js in grid.cells(c, 0..=1) {
+                let run = js[0] as usize..js[js.len() - 1] as usize + 1;
+                match near.last_mut() {
+                    Some(last) if last.end == run.start => last.end = run.end,
+                    _ => near.push(run),
+                }
             }
-        });
+        }
+        let mut w = 0.0;
+        for j in near.iter().cloned().flatten() {
+            let d2 = p.distance_squared(points[j]);
+            if j != i && d2 < r2 {
+                w += weight(d2);
+                nbrs.push(j as u32);
+            }
+        }
         weights[i] = w;
         starts.push(nbrs.len() as u32);
     }
@@ -168,86 +178,23 @@ fn eliminate(points: &[DVec3], grid: &Grid, count: usize, r_max: f64) -> Vec<u32
     (0..n as u32).filter(|&i| !deleted[i as usize]).collect()
 }
 
-/// Uniform grid (counting sort) over the candidates, cells at least `r` wide, so all
-/// neighbours within `r` lie in the 3×3×3 cells around a point.
-struct Grid {
-    origin: DVec3,
-    inv_cell: f64,
-    dims: [usize; 3],
-    starts: Vec<u32>,
-    ids: Vec<u32>,
-}
-
-impl Grid {
+/// A grid over `points` with cells at least `r` wide, so all neighbours within `r` lie in
+/// the 3×3×3 cells around a point; cell [0, 0, 0] at the points' lower corner. Huge
+/// sparse scenes get wider cells (at most 2²⁴ over the bounds): a bound the candidate
+/// order and the weight sums were fixed under.
+fn candidate_grid(points: &[DVec3], r: f64) -> PointGrid {
     const MAX_CELLS: f64 = (1u64 << 24) as f64;
-
-    fn new(points: &[DVec3], r: f64) -> Grid {
-        let (lo, hi) = points.iter().fold(
-            (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-            |(lo, hi), &p| (lo.min(p), hi.max(p)),
-        );
-        let ext = (hi - lo).max(DVec3::splat(r));
-        // Grow the cell for huge sparse scenes so the dense cell table stays bounded.
-        let cells = (ext / r).ceil() + 1.0;
-        let cell = r
-            * (cells.x * cells.y * cells.z / Self::MAX_CELLS)
-                .cbrt()
-                .max(1.0);
-        let inv_cell = 1.0 / cell;
-        let d = (ext * inv_cell).floor() + 1.0;
-        let dims = [d.x as usize, d.y as usize, d.z as usize];
-        let mut grid = Grid {
-            origin: lo,
-            inv_cell,
-            dims,
-            starts: vec![0; dims[0] * dims[1] * dims[2] + 1],
-            ids: vec![0; points.len()],
-        };
-        let keys: Vec<usize> = points.iter().map(|&p| grid.key(grid.cell_of(p))).collect();
-        for &k in &keys {
-            grid.starts[k + 1] += 1;
-        }
-        for k in 1..grid.starts.len() {
-            grid.starts[k] += grid.starts[k - 1];
-        }
-        let mut fill = grid.starts.clone();
-        for (i, &k) in keys.iter().enumerate() {
-            grid.ids[fill[k] as usize] = i as u32;
-            fill[k] += 1;
-        }
-        grid
+    let (lo, hi) = points.iter().fold(
+        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+        |(lo, hi), &p| (lo.min(p), hi.max(p)),
+    );
+    let cells = ((hi - lo).max(DVec3::splat(r)) / r).ceil() + 1.0;
+    let cell = r * (cells.x * cells.y * cells.z / MAX_CELLS).cbrt().max(1.0);
+    let mut grid = PointGrid::with_origin(lo, cell);
+    for &p in points {
+        grid.insert(p);
     }
-
-    fn cell_of(&self, p: DVec3) -> [usize; 3] {
-        let c = ((p - self.origin) * self.inv_cell).floor();
-        [
-            (c.x.max(0.0) as usize).min(self.dims[0] - 1),
-            (c.y.max(0.0) as usize).min(self.dims[1] - 1),
-            (c.z.max(0.0) as usize).min(self.dims[2] - 1),
-        ]
-    }
-
-    fn key(&self, c: [usize; 3]) -> usize {
-        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
-    }
-
-    fn for_each_near(&self, p: DVec3, mut f: impl FnMut(u32)) {
-        let c = self.cell_of(p);
-        let range = |a: usize, n: usize| a.saturating_sub(1)..=(a + 1).min(n - 1);
-        for z in range(c[2], self.dims[2]) {
-            for y in range(c[1], self.dims[1]) {
-                let row = self.key([0, y, z]);
-                let xs = range(c[0], self.dims[0]);
-                let (s, e) = (
-                    self.starts[row + xs.start()],
-                    self.starts[row + xs.end() + 1],
-                );
-                for &j in &self.ids[s as usize..e as usize] {
-                    f(j);
-                }
-            }
-        }
-    }
+    grid
 }
 
 /// Max-heap of candidates keyed by weight, with decrease-key. Keys live in the entries
@@ -373,14 +320,14 @@ mod tests {
             .iter()
             .map(|p| glam::Vec3::from_array(*p).as_dvec3())
             .collect();
-        let grid = Grid::new(&pts, 0.05);
+        let grid = candidate_grid(&pts, 0.05);
         let mut min_nn = f64::INFINITY;
         let mut close = 0usize;
         for (i, &p) in pts.iter().enumerate() {
             let mut best = f64::INFINITY;
-            grid.for_each_near(p, |j| {
+            grid.visit_near(p, |j, q| {
                 if j as usize != i {
-                    best = best.min(p.distance(pts[j as usize]));
+                    best = best.min(p.distance(q));
                 }
             });
             min_nn = min_nn.min(best);

@@ -1,22 +1,15 @@
 //! Our example scenes against the DLF reference fixture (`../shared/fixtures/dlf/`, made by
-//! `peers/dlf_reference.py` with Open3D). Skipped when the fixture is not there.
+//! `peers/dlf_reference.py` with Open3D). Skipped, saying so, when the fixture is not there
+//! (an error instead under `CI` or `LF_REQUIRE_SHARED`).
 
 use std::path::PathBuf;
 
 use lf_scene::Scene;
 use safetensors::SafeTensors;
 
-fn fixture(name: &str) -> Option<Vec<u8>> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../../shared/fixtures/dlf")
-        .join(name);
-    match std::fs::read(&path) {
-        Ok(b) => Some(b),
-        Err(_) => {
-            eprintln!("skipping: {} not found", path.display());
-            None
-        }
-    }
+fn fixture(name: &str) -> Vec<u8> {
+    let path = lf_test_support::shared_path("fixtures/dlf").join(name);
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 fn f32s(st: &SafeTensors, name: &str) -> Vec<[f32; 3]> {
@@ -39,11 +32,13 @@ fn scene(name: &str) -> Scene {
 
 #[test]
 fn example_scenes_match_the_reference_set_up() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_small.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_full.safetensors");
     for (file, scene_name, n) in [
         ("dlf_rollout_small.safetensors", "example_small.json", 1000),
         ("dlf_rollout_full.safetensors", "example.json", 8000),
     ] {
-        let Some(bytes) = fixture(file) else { return };
+        let bytes = fixture(file);
         let st = SafeTensors::deserialize(&bytes).unwrap();
         let s = scene(scene_name);
         let fluid = s.initial_fluid();

@@ -3,6 +3,9 @@
 
 use std::path::Path;
 
+use glam::DVec3;
+use lf_scene::PointGrid;
+
 use crate::WeightsError;
 
 /// A rollout of the pretrained network computed by Open3D's own ops.
@@ -94,48 +97,25 @@ pub fn mean_nearest_distance(reference: &[[f32; 3]], predicted: &[[f32; 3]]) -> 
     // A grid of cell 0.05 m over `predicted`; search rings outward until the ring's
     // inner distance exceeds the best found.
     let cell = 0.05f64;
-    let key = |p: &[f32; 3]| p.map(|c| (c as f64 / cell).floor() as i64);
-    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
-    for (j, p) in predicted.iter().enumerate() {
-        grid.entry(key(p)).or_default().push(j);
-    }
+    let dvec = |p: &[f32; 3]| DVec3::from_array(p.map(f64::from));
+    let grid = PointGrid::of(predicted.iter().map(dvec), cell);
     let mut total = 0.0;
-    for p in reference {
-        let k = key(p);
+    for p in reference.iter().map(dvec) {
+        let k = grid.cell_of(p);
         let mut best = f64::INFINITY;
         for ring in 0i64.. {
-            if (ring - 1).max(0) as f64 * cell > best.sqrt() || ring > 200 {
+            if (ring - 1).max(0) as f64 * cell > best.sqrt() {
                 break;
             }
-            for dx in -ring..=ring {
-                for dy in -ring..=ring {
-                    for dz in -ring..=ring {
-                        if dx.abs().max(dy.abs()).max(dz.abs()) != ring {
-                            continue;
-                        }
-                        if let Some(js) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                            for &j in js {
-                                let q = predicted[j];
-                                let d2 = (0..3)
-                                    .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
-                                    .sum::<f64>();
-                                best = best.min(d2);
-                            }
-                        }
-                    }
-                }
+            // Far from every point (a shell of more cells than points): brute force.
+            if (2 * ring + 1).pow(3) as usize > 27 + predicted.len() {
+                let d2 = grid.points().iter().map(|q| q.distance_squared(p));
+                best = d2.fold(f64::INFINITY, f64::min);
+                break;
             }
-        }
-        if best.is_infinite() {
-            // Farther than 200 cells: fall back to brute force.
-            best = predicted
-                .iter()
-                .map(|q| {
-                    (0..3)
-                        .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
-                        .sum::<f64>()
-                })
-                .fold(f64::INFINITY, f64::min);
+            grid.visit(k, ring..=ring, |_, q| {
+                best = best.min(q.distance_squared(p))
+            });
         }
         total += best.sqrt();
     }
@@ -196,6 +176,36 @@ impl ContainerBox {
             }
         }
         c
+    }
+}
+
+#[cfg(test)]
+mod nearest_tests {
+    use lf_scene::rng::SplitMix64;
+
+    #[test]
+    fn the_grid_search_equals_brute_force_bit_for_bit() {
+        let mut rng = SplitMix64::new(3);
+        let mut cloud = |n, a: f32| -> Vec<[f32; 3]> {
+            (0..n)
+                .map(|_| [0; 3].map(|_| rng.uniform_f32(-a, a)))
+                .collect()
+        };
+        // Some reference particles far from all: the brute-force path.
+        let (mut reference, predicted) = (cloud(300, 0.5), cloud(400, 0.5));
+        reference.extend(cloud(5, 30.0));
+        let brute: f64 = (reference.iter())
+            .map(|p| {
+                let d2 = predicted.iter().map(|q| {
+                    (0..3)
+                        .map(|a| (p[a] as f64 - q[a] as f64).powi(2))
+                        .sum::<f64>()
+                });
+                d2.fold(f64::INFINITY, f64::min).sqrt()
+            })
+            .sum();
+        let got = super::mean_nearest_distance(&reference, &predicted);
+        assert_eq!(got, brute / reference.len() as f64);
     }
 }
 

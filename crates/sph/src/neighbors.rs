@@ -1,33 +1,29 @@
-//! Fixed-radius neighbour lists for the CPU twin: a simple uniform grid (cells of edge =
-//! support radius, a hash map from cell to its points), rows in ascending neighbour index.
+//! Fixed-radius neighbour lists for the CPU twin: [`lf_scene::PointGrid`] (cells of edge =
+//! support radius, keyed in f32), rows in ascending neighbour index.
 //!
 //! The GPU solver uses `lf-grid` (counting-sort grid + CSR) instead; both produce
 //! [`lf_grid::Csr`] rows with the same membership rule as `lf_grid::neighbors_cpu`:
 //! `(dx² + dy²) + dz² ≤ fl(radius²)`. Every stage takes its lists as arguments, so a GPU
 //! comparison can feed the CPU stages the GPU's own lists (same sum order).
 
-use std::collections::HashMap;
-
 use glam::Vec3;
 pub use lf_grid::Csr;
+use lf_scene::PointGrid;
 
 use crate::par::par_ranges;
 
 /// Points bucketed into cubic cells of edge `cell`.
 pub struct UniformGrid {
     inv_cell: f32,
-    cells: HashMap<[i32; 3], Vec<u32>>,
+    cells: PointGrid,
 }
 
 impl UniformGrid {
     pub fn new(points: &[Vec3], cell: f32) -> Self {
         let inv_cell = 1.0 / cell;
-        let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
-        for (j, &p) in points.iter().enumerate() {
-            cells
-                .entry(cell_of(p, inv_cell))
-                .or_default()
-                .push(j as u32);
+        let mut cells = PointGrid::new(cell as f64);
+        for &p in points {
+            cells.insert_in(cell_of(p, inv_cell), p.as_dvec3());
         }
         UniformGrid { inv_cell, cells }
     }
@@ -66,25 +62,10 @@ impl UniformGrid {
             for i in range {
                 let q = queries[i];
                 row.clear();
-                let c = cell_of(q, self.inv_cell);
-                for dz in -1..=1 {
-                    for dy in -1..=1 {
-                        for dx in -1..=1 {
-                            let Some(list) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
-                            else {
-                                continue;
-                            };
-                            for &j in list {
-                                if exclude_self && j as usize == i {
-                                    continue;
-                                }
-                                if dist2(points[j as usize], q) <= r2 {
-                                    row.push(j);
-                                }
-                            }
-                        }
-                    }
-                }
+                let near = self.cells.cells(cell_of(q, self.inv_cell), 0..=1);
+                row.extend(near.flatten().filter(|&&j| {
+                    !(exclude_self && j as usize == i) && dist2(points[j as usize], q) <= r2
+                }));
                 row.sort_unstable();
                 index.extend_from_slice(&row);
                 counts.push(row.len() as u32);
@@ -112,9 +93,9 @@ pub fn dist2(a: Vec3, b: Vec3) -> f32 {
     (d.x * d.x + d.y * d.y) + d.z * d.z
 }
 
-fn cell_of(p: Vec3, inv_cell: f32) -> [i32; 3] {
-    let c = (p * inv_cell).floor();
-    [c.x as i32, c.y as i32, c.z as i32]
+/// The cell rule these lists always had: f32, saturating at i32's range.
+fn cell_of(p: Vec3, inv_cell: f32) -> [i64; 3] {
+    (p * inv_cell).floor().as_ivec3().to_array().map(i64::from)
 }
 
 /// The neighbourhoods one DFSPH step uses, both over the fluid particles as queries.

@@ -2,7 +2,6 @@
 //! fluid with no boundary) without a panic, and report it as it is.
 
 use glam::Vec3;
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_sph::{DfsphConfig, GpuSolver, Solver};
 
 const R: f32 = 0.025;
@@ -51,7 +50,7 @@ fn the_cpu_solver_steps_an_empty_fluid_and_a_fluid_without_walls() {
 
 #[test]
 fn the_gpu_solver_steps_an_empty_fluid_and_a_fluid_without_walls() {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("an adapter");
+    let gpu = lf_test_support::gpu();
     let cfg = DfsphConfig::default();
     let mut empty = GpuSolver::new(&gpu, cfg.clone(), &floor(), &[], &[]).unwrap();
     for _ in 0..3 {

@@ -17,40 +17,12 @@
 //! margin of ~10; element-wise stages (integration, finishing scales) get 1e-6; the
 //! fixed-order sum is compared bit for bit.
 
-use std::sync::OnceLock;
-
 use glam::Vec3;
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_sph::gpu::{Stage, reduce_sum_gpu};
 use lf_sph::*;
+use lf_test_support::{Rng, shared_gpu as gpu};
 
 const R: f32 = 0.025;
-
-fn gpu() -> &'static Gpu {
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| {
-        let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("no adapter for the SPH tests");
-        eprintln!("adapter: {}", gpu.describe());
-        gpu
-    })
-}
-
-/// xorshift64*.
-struct Rng(u64);
-impl Rng {
-    fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-    fn unit(&mut self) -> f32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) as f32) / (1u64 << 24) as f32
-    }
-    fn sym(&mut self) -> f32 {
-        2.0 * self.unit() - 1.0
-    }
-}
 
 struct Scene {
     boundary: Vec<Vec3>,

@@ -5,7 +5,6 @@
 //! `cargo test --release -p lf-sph --test gpu_timing -- --ignored --nocapture --test-threads 1`.
 
 use glam::Vec3;
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_scene::Mesh;
 use lf_sph::{DfsphConfig, GpuSolver, Solver, sample_boundary};
 
@@ -28,8 +27,7 @@ fn scene(cube: &str) -> (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>) {
 #[test]
 #[ignore]
 fn example_scene_step_times() {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).unwrap();
-    eprintln!("adapter: {}", gpu.describe());
+    let gpu = lf_test_support::gpu();
     let cfg = DfsphConfig::default();
     for (cube, steps) in [("cube_0p5m.obj", 100), ("cube_1m.obj", 40)] {
         let (walls, fluid, v) = scene(cube);
@@ -72,7 +70,7 @@ fn example_scene_step_times() {
 #[ignore]
 fn example_scene_stage_times() {
     use lf_sph::gpu::Stage;
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).unwrap();
+    let gpu = lf_test_support::gpu();
     let (walls, fluid, v) = scene("cube_1m.obj");
     let mut s = GpuSolver::new(&gpu, DfsphConfig::default(), &walls, &fluid, &v).unwrap();
     for _ in 0..3 {
@@ -114,7 +112,7 @@ fn example_scene_stage_times() {
 #[ignore]
 fn example_scene_search_parts() {
     use lf_grid::{Grid, NeighborSearch, read_totals};
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).unwrap();
+    let gpu = lf_test_support::gpu();
     let (walls, fluid, _v) = scene("cube_1m.obj");
     let radius = 4.0 * 0.025; // the cubic spline's support, 4r
     let vec4 = |p: &[Vec3]| p.iter().map(|p| [p.x, p.y, p.z, 0.0]).collect::<Vec<_>>();

@@ -3,24 +3,13 @@
 //! wall particles come from `lf_scene::sample_surface`. The column starts at 0.8 ρ0,
 //! compacts under gravity (its top drops ≈ 5 cm) and must come to rest at ρ0.
 
-use std::sync::OnceLock;
-
 use glam::{DVec3, Vec3};
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_scene::{BoxFaces, Mesh};
 use lf_sph::{DfsphConfig, GpuSolver, StepStats, sample_boundary};
+use lf_test_support::shared_gpu as gpu;
 
 const R: f32 = 0.025;
 const RHO0: f32 = 1000.0;
-
-fn gpu() -> &'static Gpu {
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| {
-        let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("no adapter for the SPH tests");
-        eprintln!("adapter: {}", gpu.describe());
-        gpu
-    })
-}
 
 fn column(cfg: DfsphConfig) -> GpuSolver<'static> {
     let cube = Mesh::cuboid(DVec3::ZERO, DVec3::splat(0.4), BoxFaces::ALL);

@@ -1,14 +1,9 @@
 //! Adam: GPU against its CPU twin, the closed-form constant-gradient case, determinism,
 //! and checkpoint restore continuing bit for bit.
 
-use lf_gpu::{AdapterChoice, Gpu};
+use lf_gpu::Gpu;
+use lf_test_support::gpu;
 use lf_train::{Adam, AdamConfig, AdamState, SplitMix64, adam_step_cpu};
-
-fn gpu() -> Gpu {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
-    eprintln!("adapter: {}", gpu.describe());
-    gpu
-}
 
 /// Not a multiple of 64, so the kernel's tail guard is exercised.
 const N: usize = 1000;

@@ -185,10 +185,13 @@ fn twin_matches_finite_differences(steps: usize, step_decay: f32) {
     assert!(worst < 1.5e-2, "worst relative difference {worst:.3e}");
 }
 
+/// The paper's weights under `../shared` (a test using them starts with
+/// `require_shared!(PRETRAINED)`).
+const PRETRAINED: &str = "fixtures/dlf/dlf_pretrained.safetensors";
+
 fn pretrained() -> Weights {
     Weights::load(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../../shared/fixtures/dlf/dlf_pretrained.safetensors"),
+        &lf_test_support::shared_path(PRETRAINED),
         &NetworkConfig::default(),
     )
     .expect("pretrained weights")
@@ -274,6 +277,7 @@ fn check_against_twin(
 
 #[test]
 fn gpu_graph_matches_twin_and_is_deterministic() {
+    lf_test_support::require_shared!(PRETRAINED);
     let gpu = gpu();
     let w = pretrained();
     let s = sample(7, 4);
@@ -339,6 +343,7 @@ fn bits(v: &[Vec<f32>]) -> Vec<u32> {
 /// between unrolls gives each the bits of a fresh graph.
 #[test]
 fn gpu_unroll_of_three_matches_twin() {
+    lf_test_support::require_shared!(PRETRAINED);
     let gpu = gpu();
     let w = pretrained();
     let s = unroll_sample(7, 4, 3);

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{gpu, sample};
-use lf_sim::{NetworkConfig, Simulator};
+use lf_sim::{NetworkConfig, ParticleSet, Simulator};
 use lf_train::dataset::{Scene, rotate_y};
 use lf_train::{TrainError, Trainer, init_weights};
 
@@ -108,10 +108,12 @@ fn pushforward_inputs_are_the_networks_own_rollout() {
         let mut sim = Simulator::new(
             &gpu,
             &w,
-            &clean.box_positions,
-            &clean.box_normals,
-            &start.x0,
-            &start.v0,
+            ParticleSet {
+                boundary_positions: &clean.box_positions,
+                boundary_normals: &clean.box_normals,
+                positions: &start.x0,
+                velocities: &start.v0,
+            },
         )
         .unwrap();
         (0..steps).for_each(|_| sim.step().unwrap());

@@ -1,7 +1,7 @@
 //! The bad-input rules every generated scene must pass before it is simulated.
 
 use glam::DVec3;
-use lf_scene::GeneratedScene;
+use lf_scene::{GeneratedScene, PointGrid};
 
 /// Checks a generated scene against the issue's bad-input rules: a closed container,
 /// every body inside it and clear of the walls, and the particle limit.
@@ -14,18 +14,21 @@ pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<()
         ));
     }
     let r = s.particle_radius;
-    let walls = PointGrid::new(&s.boundary.positions, 2.0 * r);
+    let dvec = |p: &[f32; 3]| DVec3::from_array(p.map(f64::from));
+    let walls = PointGrid::of(s.boundary.positions.iter().map(dvec), 2.0 * r);
     for (b, body) in s.bodies.iter().enumerate() {
         for (i, p) in body.particles.positions.iter().enumerate() {
-            let q = DVec3::from_array(p.map(f64::from));
+            let q = dvec(p);
             if s.container.winding_number(q) < 0.5 {
                 return Err(format!(
                     "fluid body {b}: particle {i} at {p:?} lies outside the container"
                 ));
             }
+            let mut d = f64::INFINITY;
+            walls.visit_near(q, |_, w| d = d.min(w.distance(q)));
             // 2r is what DFSPH survives (see lf_scene::generator); the 0.1% absorbs f32
             // rounding of points the generator placed exactly at the gap.
-            if let Some(d) = walls.nearest_within(q, 2.0 * r * 0.999) {
+            if d < 2.0 * r * 0.999 {
                 return Err(format!(
                     "fluid body {b}: particle {i} at {p:?} overlaps the container wall \
                      ({d:.4} m from a wall particle, less than 2r = {} m)",
@@ -43,49 +46,6 @@ pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<()
         ));
     }
     Ok(())
-}
-
-/// Uniform grid over points with cells `cell` wide, for "any point within d ≤ cell".
-struct PointGrid {
-    cell: f64,
-    cells: std::collections::HashMap<[i64; 3], Vec<DVec3>>,
-}
-
-impl PointGrid {
-    fn new(points: &[[f32; 3]], cell: f64) -> Self {
-        let mut cells: std::collections::HashMap<[i64; 3], Vec<DVec3>> = Default::default();
-        for p in points {
-            let q = DVec3::from_array(p.map(f64::from));
-            cells.entry(Self::key(q, cell)).or_default().push(q);
-        }
-        PointGrid { cell, cells }
-    }
-
-    fn key(q: DVec3, cell: f64) -> [i64; 3] {
-        (q / cell).floor().as_i64vec3().to_array()
-    }
-
-    /// The distance to some point closer than `d` (d ≤ cell), if any.
-    fn nearest_within(&self, q: DVec3, d: f64) -> Option<f64> {
-        let k = Self::key(q, self.cell);
-        let mut best: Option<f64> = None;
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(pts) = self.cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) else {
-                        continue;
-                    };
-                    for p in pts {
-                        let dist = p.distance(q);
-                        if dist < d && best.is_none_or(|b| dist < b) {
-                            best = Some(dist);
-                        }
-                    }
-                }
-            }
-        }
-        best
-    }
 }
 
 #[cfg(test)]

@@ -453,73 +453,16 @@ pub fn bgeo_particles(points: &BgeoPoints, path: &Path) -> Result<Particles> {
     Ok((positions, velocities))
 }
 
-/// `name` without `.bgeo.gz` / `.bgeo`, if it has one of them.
-fn bgeo_stem(name: &str) -> Option<&str> {
-    name.strip_suffix(".bgeo.gz")
-        .or_else(|| name.strip_suffix(".bgeo"))
-}
+/// partio's names; gzip is detected from the bytes, not the name.
+const BGEO: &[&str] = &[".bgeo", ".bgeo.gz"];
 
-/// The trailing number of a BGEO file name (`ParticleData_Fluid_12.bgeo[.gz]` → 12).
-pub fn bgeo_frame_number(path: &Path) -> Option<i64> {
-    let stem = bgeo_stem(path.file_name()?.to_str()?)?;
-    let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
-    stem[stem.len() - digits..].parse().ok()
-}
-
-/// The files `<dir>/<prefix><k>.bgeo` (or `.bgeo.gz`), in order of `k`.
+/// The files `<dir>/<prefix><k>.bgeo` (or `.bgeo.gz`), in order of `k` (a repeated `k`
+/// is refused).
 pub fn find_bgeo_series(dir: impl AsRef<Path>, prefix: &str) -> Result<Vec<PathBuf>> {
-    let dir = dir.as_ref();
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, "listing the directory", e))?;
-    let mut files = Vec::new();
-    for entry in entries {
-        let p = entry
-            .map_err(|e| Error::io(dir, "listing the directory", e))?
-            .path();
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with(prefix)
-            && bgeo_stem(name).is_some()
-            && let Some(k) = bgeo_frame_number(&p)
-        {
-            files.push((k, p));
-        }
-    }
-    if files.is_empty() {
-        return Err(Error::format(
-            dir,
-            format!("no `{prefix}<k>.bgeo` or `{prefix}<k>.bgeo.gz` files in the directory"),
-        ));
-    }
-    files.sort();
-    if let Some(w) = files.windows(2).find(|w| w[0].0 == w[1].0) {
-        return Err(Error::format(
-            dir,
-            format!(
-                "frame {} appears twice: {} and {}",
-                w[0].0,
-                w[0].1.display(),
-                w[1].1.display()
-            ),
-        ));
-    }
-    Ok(files.into_iter().map(|(_, p)| p).collect())
+    super::find_series(dir.as_ref(), prefix, BGEO)
 }
 
-/// A sequence of frames, one file each, in the given order; frame ids are the trailing
-/// numbers of the file names (SPlisHSPlasH counts exported frames from 1).
+/// The frames of `paths` in the given order, ids the trailing numbers of the file names.
 pub fn read_bgeo_series(paths: &[impl AsRef<Path>]) -> Result<Frames> {
-    let mut frames = Frames::default();
-    for p in paths {
-        let p = p.as_ref();
-        let id = bgeo_frame_number(p).ok_or_else(|| {
-            Error::invalid_input(
-                p,
-                "file name has no trailing frame number (expected `..._<k>.bgeo`)",
-            )
-        })?;
-        let (x, v) = read_bgeo_frame(p)?;
-        frames.positions.push(x);
-        frames.velocities.push(v);
-        frames.frame_ids.push(id);
-    }
-    Ok(frames)
+    super::read_series(paths, BGEO, |p| read_bgeo_frame(p))
 }

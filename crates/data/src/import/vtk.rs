@@ -250,56 +250,12 @@ pub fn read_vtk_frame(path: impl AsRef<Path>) -> Result<Particles> {
     Ok((positions, velocities))
 }
 
-/// The trailing number of a file stem (`ParticleData_fluid0_12` → 12).
-fn trailing_number(path: &Path) -> Option<i64> {
-    let stem = path.file_stem()?.to_str()?;
-    let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
-    stem[stem.len() - digits..].parse().ok()
-}
-
-/// The files `<dir>/<prefix><k>.vtk`, in order of `k` (numerically, so 10 follows 9).
+/// The files `<dir>/<prefix><k>.vtk`, in order of `k` (a repeated `k` is refused).
 pub fn find_vtk_series(dir: impl AsRef<Path>, prefix: &str) -> Result<Vec<PathBuf>> {
-    let dir = dir.as_ref();
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, "listing the directory", e))?;
-    let mut files = Vec::new();
-    for entry in entries {
-        let p = entry
-            .map_err(|e| Error::io(dir, "listing the directory", e))?
-            .path();
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with(prefix)
-            && name.ends_with(".vtk")
-            && let Some(k) = trailing_number(&p)
-        {
-            files.push((k, p));
-        }
-    }
-    if files.is_empty() {
-        return Err(Error::format(
-            dir,
-            format!("no `{prefix}<k>.vtk` files in the directory"),
-        ));
-    }
-    files.sort();
-    Ok(files.into_iter().map(|(_, p)| p).collect())
+    super::find_series(dir.as_ref(), prefix, &[".vtk"])
 }
 
-/// A sequence of frames, one file each, in the given order. Frame ids are the trailing
-/// numbers of the file names (SPlisHSPlasH counts exported frames from 1).
+/// The frames of `paths` in the given order, ids the trailing numbers of the file names.
 pub fn read_vtk_series(paths: &[impl AsRef<Path>]) -> Result<Frames> {
-    let mut frames = Frames::default();
-    for p in paths {
-        let p = p.as_ref();
-        let id = trailing_number(p).ok_or_else(|| {
-            Error::invalid_input(
-                p,
-                "file name has no trailing frame number (expected `..._<k>.vtk`)",
-            )
-        })?;
-        let (x, v) = read_vtk_frame(p)?;
-        frames.positions.push(x);
-        frames.velocities.push(v);
-        frames.frame_ids.push(id);
-    }
-    Ok(frames)
+    super::read_series(paths, &[".vtk"], |p| read_vtk_frame(p))
 }

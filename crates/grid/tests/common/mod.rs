@@ -1,37 +1,8 @@
 //! Shared test set-up: one device per test binary and a small deterministic RNG.
 #![allow(dead_code)]
 
-use std::sync::OnceLock;
-
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_grid::{Csr, Grid, NeighborSearch};
-
-pub fn gpu() -> &'static Gpu {
-    static GPU: OnceLock<Gpu> = OnceLock::new();
-    GPU.get_or_init(|| {
-        let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("no adapter for the grid tests");
-        eprintln!("adapter: {}", gpu.describe());
-        gpu
-    })
-}
-
-/// xorshift64*: reproducible inputs without a dependency.
-pub struct Rng(u64);
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-    }
-    pub fn next_u32(&mut self) -> u32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 32) as u32
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f32 {
-        (self.next_u32() >> 8) as f32 / (1u32 << 24) as f32
-    }
-}
+pub use lf_test_support::{Rng, shared_gpu as gpu};
 
 pub const SPACING: f32 = 0.05;
 pub const RADIUS: f32 = 0.1125;

@@ -3,47 +3,15 @@
 //! loss `Σ out·G` for finite differences.
 #![allow(dead_code)]
 
-use lf_gpu::{AdapterChoice, Gpu};
+use lf_gpu::Gpu;
 use lf_grid::Csr;
 use lf_nn::cconv::mapping::{ExtentScalars, filter_coordinates, interpolate, map_to_cube, poly6};
 use lf_nn::{CConvInputs, CConvLayer, CConvOptions, ConvPath, GemmEpilogue, MatView};
 use lf_nn::{CoordinateMapping, Interpolation, Window};
 use safetensors::SafeTensors;
 
-pub fn gpu() -> Gpu {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
-    eprintln!("adapter: {}", gpu.describe());
-    gpu
-}
-
-/// xorshift64*: reproducible random data without a dependency.
-pub struct Rng(pub u64);
-impl Rng {
-    pub fn next_u32(&mut self) -> u32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545F4914F6CDD1D) >> 32) as u32
-    }
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * (self.next_u32() as f32 / 4294967296.0)
-    }
-    pub fn vec(&mut self, n: usize, lo: f32, hi: f32) -> Vec<f32> {
-        (0..n).map(|_| self.uniform(lo, hi)).collect()
-    }
-    pub fn points(&mut self, n: usize, lo: f32, hi: f32) -> Vec<[f32; 3]> {
-        (0..n)
-            .map(|_| {
-                [
-                    self.uniform(lo, hi),
-                    self.uniform(lo, hi),
-                    self.uniform(lo, hi),
-                ]
-            })
-            .collect()
-    }
-}
+#[allow(unused_imports)] // the CPU-only binaries take the RNG alone
+pub use lf_test_support::{Rng, gpu};
 
 pub fn vec4(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|q| [q[0], q[1], q[2], 0.0]).collect()
@@ -125,10 +93,9 @@ pub fn run_layer(gpu: &Gpu, layer: &mut CConvLayer, c: &ConvCase) -> Vec<f32> {
     gpu.read(&out)
 }
 
-pub const FIXTURE: &str = concat!(
-    env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/dlf/cconv_layer_cases.safetensors"
-);
+/// The Open3D layer cases under `../shared` (a test using them starts with
+/// `require_shared!(FIXTURE)`).
+pub const FIXTURE: &str = "fixtures/dlf/cconv_layer_cases.safetensors";
 
 pub const CASES: [&str; 4] = [
     "dlf",
@@ -193,7 +160,7 @@ fn options(meta: &serde_json::Value, offset: [f32; 3], ks: &[usize]) -> CConvOpt
 
 /// A case of `cconv_layer_cases.safetensors`, lists by the CPU search (counts checked).
 pub fn fixture(name: &str) -> Case {
-    let bytes = std::fs::read(FIXTURE).expect("fixture");
+    let bytes = std::fs::read(lf_test_support::shared_path(FIXTURE)).expect("fixture");
     let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
     let cases: serde_json::Value =
         serde_json::from_str(&header.metadata().as_ref().unwrap()["cases"]).unwrap();

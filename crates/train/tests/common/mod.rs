@@ -1,14 +1,8 @@
 //! Shared by lf-train's tests: the adapter, small synthetic samples and error measures.
 #![allow(dead_code)]
 
-use lf_gpu::{AdapterChoice, Gpu};
+pub use lf_test_support::gpu;
 use lf_train::{Sample, SplitMix64};
-
-pub fn gpu() -> Gpu {
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("adapter");
-    eprintln!("adapter: {}", gpu.describe());
-    gpu
-}
 
 /// `‖a − b‖ / ‖b‖` in f64.
 pub fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
