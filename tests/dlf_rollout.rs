@@ -5,7 +5,7 @@ mod common;
 use lfluids::gpu::Gpu;
 use lfluids::gpu::wgpu;
 use lfluids::sim::reference::{RolloutFixture, max_position_error};
-use lfluids::sim::{NetworkConfig, SimError, Simulator, Weights, cpu::step_cpu};
+use lfluids::sim::{NetworkConfig, ParticleSet, SimError, Simulator, Weights, cpu::step_cpu};
 
 fn weights() -> Weights {
     Weights::load(
@@ -20,10 +20,12 @@ fn simulator<'g>(gpu: &'g Gpu, w: &Weights, fx: &RolloutFixture) -> Simulator<'g
     Simulator::new(
         gpu,
         w,
-        &fx.box_positions,
-        &fx.box_normals,
-        &fx.fluid_positions0,
-        &fx.fluid_velocities0,
+        ParticleSet {
+            boundary_positions: &fx.box_positions,
+            boundary_normals: &fx.box_normals,
+            positions: &fx.fluid_positions0,
+            velocities: &fx.fluid_velocities0,
+        },
     )
     .expect("simulator")
 }
@@ -69,6 +71,8 @@ fn check_rollout(name: &str, last: i32, tolerance: impl Fn(i32) -> f32) -> Vec<(
 
 #[test]
 fn small_rollout_matches_open3d_for_20_steps() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_small.safetensors");
     // 1e-5 m at step 1, 1e-4 m at step 20 (Open3D itself differs by 3.4e-6 m at step 20
     // between one and two threads); in between the bound grows linearly.
     check_rollout("dlf_rollout_small.safetensors", 20, |s| {
@@ -82,11 +86,15 @@ fn small_rollout_matches_open3d_for_20_steps() {
 
 #[test]
 fn full_rollout_matches_open3d_over_steps_1_to_5() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_full.safetensors");
     check_rollout("dlf_rollout_full.safetensors", 5, |_| 1e-4);
 }
 
 #[test]
 fn gpu_step_matches_cpu_twin() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_small.safetensors");
     let fx =
         RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
     let gpu = common::gpu();
@@ -114,6 +122,8 @@ fn gpu_step_matches_cpu_twin() {
 
 #[test]
 fn same_inputs_same_bits() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_small.safetensors");
     let fx =
         RolloutFixture::load(&common::fixture("dlf_rollout_small.safetensors")).expect("fixture");
     let gpu = common::gpu();
@@ -142,6 +152,8 @@ fn same_inputs_same_bits() {
 
 #[test]
 fn buffers_past_the_binding_limit_are_a_clear_error() {
+    lf_test_support::require_shared!("fixtures/dlf/dlf_pretrained.safetensors");
+    lf_test_support::require_shared!("fixtures/dlf/dlf_rollout_full.safetensors");
     // A device whose largest storage binding (4 MiB) holds the 8,000-particle example's
     // buffers but not its 6.3 MB of fluid neighbour geometry.
     let (device, queue, info) = pollster::block_on(async {

@@ -4,7 +4,7 @@
 
 mod common;
 
-use lfluids::sim::{NetworkConfig, Simulator};
+use lfluids::sim::{NetworkConfig, ParticleSet, Simulator};
 use lfluids::train::init_weights;
 
 fn tiny() -> NetworkConfig {
@@ -43,7 +43,17 @@ fn fluid_comes_and_goes_between_steps() {
     let gpu = common::gpu();
     let weights = init_weights(&tiny(), 1);
     let (b, bn) = walls();
-    let mut sim = Simulator::new(&gpu, &weights, &b, &bn, &[], &[]).unwrap();
+    let mut sim = Simulator::new(
+        &gpu,
+        &weights,
+        ParticleSet {
+            boundary_positions: &b,
+            boundary_normals: &bn,
+            positions: &[],
+            velocities: &[],
+        },
+    )
+    .unwrap();
     sim.step().unwrap();
     assert!(sim.positions().is_empty() && sim.velocities().is_empty());
     assert!(sim.fluid_neighbor_counts().is_empty());
@@ -64,7 +74,17 @@ fn fluid_without_a_boundary_steps() {
     let gpu = common::gpu();
     let weights = init_weights(&tiny(), 2);
     let (x, v) = block(32);
-    let mut sim = Simulator::new(&gpu, &weights, &[], &[], &x, &v).unwrap();
+    let mut sim = Simulator::new(
+        &gpu,
+        &weights,
+        ParticleSet {
+            boundary_positions: &[],
+            boundary_normals: &[],
+            positions: &x,
+            velocities: &v,
+        },
+    )
+    .unwrap();
     sim.step().unwrap();
     let after = sim.positions();
     assert_eq!(after.len(), 32);

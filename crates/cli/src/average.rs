@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 
-use lf_sim::Weights;
 use lf_train::average_weights;
 
 use crate::{CliResult, atomic_write};
@@ -23,7 +22,16 @@ pub fn run(a: Args) -> CliResult {
     let models = a
         .inputs
         .iter()
-        .map(|p| Weights::load_described(p).map_err(|e| e.to_string()))
+        .map(|p| {
+            let net = lf_sim::load_network(p).map_err(|e| e.to_string())?;
+            net.cconv().cloned().ok_or_else(|| {
+                format!(
+                    "{}: architecture `{}`: averaging reads the CConv network's tensors",
+                    p.display(),
+                    net.architecture()
+                )
+            })
+        })
         .collect::<Result<Vec<_>, _>>()?;
     for (p, m) in a.inputs.iter().zip(&models).skip(1) {
         if m.config != models[0].config {

@@ -14,7 +14,7 @@ use glam::DVec3;
 use lf_gpu::Gpu;
 use lf_scene::{BoxFaces, Mesh, sample_surface};
 use lf_sim::reference::{RolloutFixture, rows};
-use lf_sim::{NetworkConfig, Simulator, Weights};
+use lf_sim::{Network, NetworkConfig, ParticleSet, Simulator, Weights};
 use lf_train::{Adam, AdamConfig, Sample, SceneBoundary, TrainGraph};
 
 use crate::{CliResult, fixture, open_gpu};
@@ -48,17 +48,23 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median ms per step of `steps` steps after two warm-up steps.
+/// Median ms per step of `steps` steps after two warm-up steps, of any network.
 fn time_steps(
     gpu: &Gpu,
-    w: &Weights,
+    net: &dyn Network,
     bp: &[[f32; 3]],
     bn: &[[f32; 3]],
     x: &[[f32; 3]],
     v: &[[f32; 3]],
     steps: usize,
 ) -> Result<f64, String> {
-    let mut sim = Simulator::new(gpu, w, bp, bn, x, v).map_err(|e| e.to_string())?;
+    let set = ParticleSet {
+        boundary_positions: bp,
+        boundary_normals: bn,
+        positions: x,
+        velocities: v,
+    };
+    let mut sim = net.simulator(gpu, set).map_err(|e| e.to_string())?;
     let mut times = Vec::new();
     for i in 0..steps + 2 {
         let t = Instant::now();
@@ -85,55 +91,26 @@ fn container(hx: f64, h: f64, hz: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
 fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
     let script = fixture::shared("peers/dlf_reference.py");
     let out = std::env::temp_dir().join(format!("lf-bench-peer-{}.npz", std::process::id()));
-    let o = Command::new(python)
-        .arg(&script)
+    let mut cmd = Command::new(python);
+    cmd.arg(&script)
         .arg(fixture::pretrained())
         .arg(&out)
-        .args(["--steps", &(steps + 3).to_string(), "--threads", "2"])
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        .args(["--steps", &(steps + 3).to_string(), "--threads", "2"]);
+    let ms = crate::peer::figure(cmd, &script, "median_step_ms");
     let _ = std::fs::remove_file(&out);
-    let text = String::from_utf8_lossy(&o.stdout);
-    if !o.status.success() {
-        return Err(format!(
-            "{} failed: {}{}",
-            script.display(),
-            text,
-            String::from_utf8_lossy(&o.stderr)
-        ));
-    }
-    eprintln!("peer: {}", text.trim());
-    text.split_whitespace()
-        .find_map(|t| t.strip_prefix("median_step_ms="))
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("no median_step_ms in the peer's output: {text}"))
+    ms
 }
 
 /// The peer's median ms per training sample (`dlf_reference.py --train-step`).
 fn peer_train(python: &PathBuf, sample: &Path, steps: usize) -> Result<f64, String> {
     let script = fixture::shared("peers/dlf_reference.py");
-    let o = Command::new(python)
-        .arg(&script)
+    let mut cmd = Command::new(python);
+    cmd.arg(&script)
         .arg(fixture::pretrained())
         .arg("--train-step")
         .arg(sample)
-        .args(["--steps", &(steps + 1).to_string(), "--threads", "2"])
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
-    let text = String::from_utf8_lossy(&o.stdout);
-    if !o.status.success() {
-        return Err(format!(
-            "{} failed: {}{}",
-            script.display(),
-            text,
-            String::from_utf8_lossy(&o.stderr)
-        ));
-    }
-    eprintln!("peer: {}", text.trim());
-    text.split_whitespace()
-        .find_map(|t| t.strip_prefix("train_sample_median_ms="))
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("no train_sample_median_ms in the peer's output: {text}"))
+        .args(["--steps", &(steps + 1).to_string(), "--threads", "2"]);
+    crate::peer::figure(cmd, &script, "train_sample_median_ms")
 }
 
 /// `--train`: ms per training sample and iterations/s at the paper's batch of 16.
@@ -228,8 +205,14 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         gpu.describe()
     );
     if a.profile {
-        let mut sim = Simulator::new(&gpu, &w, &fx.box_positions, &fx.box_normals, x, v)
-            .map_err(|e| e.to_string())?;
+        let set = ParticleSet {
+            boundary_positions: &fx.box_positions,
+            boundary_normals: &fx.box_normals,
+            positions: x,
+            velocities: v,
+        };
+        // The stage profile is the CConv network's own (its stages are Open3D's ops).
+        let mut sim = Simulator::new(&gpu, &w, set).map_err(|e| e.to_string())?;
         sim.set_profiling(true);
         for _ in 0..3 {
             sim.step().map_err(|e| e.to_string())?;

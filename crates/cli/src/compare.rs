@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 use lf_sim::reference::{ContainerBox, RolloutFixture, max_position_error, mean_nearest_distance};
-use lf_sim::{Simulator, Weights};
+use lf_sim::{ParticleSet, load_network};
 
 use crate::{CliResult, fixture, open_gpu};
 
@@ -23,19 +23,17 @@ pub struct Args {
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let fx = RolloutFixture::load(&a.fixture).map_err(|e| e.to_string())?;
-    let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
+    let net = load_network(&a.model).map_err(|e| e.to_string())?;
     let gpu = open_gpu(adapter)?;
     let last = a.steps.unwrap_or(*fx.trajectory_steps.last().unwrap_or(&0));
     let container = ContainerBox::of(&fx.box_positions);
-    let mut sim = Simulator::new(
-        &gpu,
-        &weights,
-        &fx.box_positions,
-        &fx.box_normals,
-        &fx.fluid_positions0,
-        &fx.fluid_velocities0,
-    )
-    .map_err(|e| e.to_string())?;
+    let set = ParticleSet {
+        boundary_positions: &fx.box_positions,
+        boundary_normals: &fx.box_normals,
+        positions: &fx.fluid_positions0,
+        velocities: &fx.fluid_velocities0,
+    };
+    let mut sim = net.simulator(&gpu, set).map_err(|e| e.to_string())?;
     println!("step  max_error_m  mean_nearest_m  outside_container");
     let mut failed = None;
     for step in 1..=last {

@@ -1,11 +1,15 @@
-//! Paths of the shared reference data beside the checkout.
+//! Paths of the shared reference data (the original implementations' fixtures, under
+//! their own licences): `$LF_SHARED`, else `shared/` beside the project's root.
 
 use std::path::PathBuf;
 
 use crate::workspace_path;
 
 pub fn shared(rel: &str) -> PathBuf {
-    workspace_path("../shared").join(rel)
+    match std::env::var_os("LF_SHARED") {
+        Some(dir) => PathBuf::from(dir).join(rel),
+        None => workspace_path("../shared").join(rel),
+    }
 }
 
 pub fn pretrained() -> PathBuf {

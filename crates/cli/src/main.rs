@@ -7,6 +7,7 @@ mod compare;
 mod fixture;
 mod generate;
 mod import;
+mod peer;
 mod rollout;
 mod train;
 mod validate;
@@ -17,20 +18,47 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use lf_gpu::{AdapterChoice, Gpu};
 
-/// Where the workspace keeps its files, for defaults that work from a clean clone.
+/// Environment variable naming the project's root (the folder holding `assets/`), for an
+/// installed `lf` run outside a checkout.
+pub const HOME_ENV: &str = "LF_HOME";
+
+/// `rel` under the project's root, for the defaults of flags: `$LF_HOME` when set, else
+/// the nearest folder at or above the working directory that holds `assets/scenes/`, else
+/// the working directory itself (a missing default is then named in its error). Found at
+/// run time, so an installed binary carries no path of the machine that built it.
 pub fn workspace_path(rel: &str) -> PathBuf {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2);
-    root.expect("crates/cli lies two levels below the workspace root")
-        .join(rel)
+    let root = std::env::var_os(HOME_ENV).map(PathBuf::from).or_else(|| {
+        let cwd = std::env::current_dir().ok()?;
+        cwd.ancestors()
+            .find(|d| d.join("assets/scenes").is_dir())
+            .map(std::path::Path::to_path_buf)
+    });
+    root.unwrap_or_default().join(rel)
 }
+
+/// One example per command, for `lf --help`.
+const EXAMPLES: &str = "\
+Examples (from a checkout; elsewhere set LF_HOME to one):
+  lf rollout --scene assets/scenes/dam_break.json --frames 100 --out out/dam.mcap
+  lf generate --out data --scenes 20 --validation 2 --seconds 2
+  lf import --format vtk --from run/vtk --out data/imported.mcap
+  lf train --data data --out runs/small --preset small --iterations 1000
+  lf eval --model runs/small/model.safetensors --data data --out eval.json
+  lf average runs/small/a.safetensors runs/small/b.safetensors --out mean.safetensors
+  lf validate dam-break
+  lf bench --peer-python target/peers-venv/bin/python
+  lf bench-sph --seconds 0.5
+  lf chart --seconds 1 --out out/chart
+  lf compare --steps 50
+  lf adapters
+Each command's options: lf <command> --help";
 
 #[derive(Parser)]
 #[command(
     name = "lf",
     version,
-    about = "Learned Lagrangian fluids on any wgpu adapter"
+    about = "Learned Lagrangian fluids on any wgpu adapter",
+    after_help = EXAMPLES
 )]
 struct Cli {
     /// Adapter: auto (a GPU if present, else software), gpu, software, or a name substring.
@@ -77,6 +105,19 @@ pub fn atomic_write(path: &std::path::Path, bytes: &[u8]) -> CliResult {
     lf_data::atomic::write(path, bytes).map_err(|e| e.to_string())
 }
 
+/// Refuses a flag's default file that is not there with how to point at one: an
+/// installed `lf` run outside a checkout finds the project's files through `LF_HOME`.
+pub fn check_default(path: &std::path::Path, default: &std::path::Path, flag: &str) -> CliResult {
+    if path != default || path.exists() || std::env::var_os(HOME_ENV).is_some() {
+        return Ok(());
+    }
+    Err(format!(
+        "{}: no such file; {flag}'s default is the project's file, found from a checkout of \
+         lfluids (run inside it) or from ${HOME_ENV} (set it to the checkout); or pass {flag}",
+        path.display()
+    ))
+}
+
 /// Loads a scene for a command: refused above `particles_max` (estimated before
 /// sampling), a progress bar while a large one samples, a warning when it has no walls.
 pub fn load_scene(path: &std::path::Path, particles_max: usize) -> Result<lf_scene::Scene, String> {
@@ -117,10 +158,10 @@ pub fn load_scene(path: &std::path::Path, particles_max: usize) -> Result<lf_sce
 /// network's filters are sized by its radius, so it would run on particles it never saw.
 pub fn scene_fits_model(
     scene: &lf_scene::Scene,
-    weights: &lf_sim::Weights,
+    net: &dyn lf_sim::Network,
     model: &std::path::Path,
 ) -> CliResult {
-    let (s, m) = (scene.particle_radius as f32, weights.config.particle_radius);
+    let (s, m) = (scene.particle_radius as f32, net.particle_radius());
     if s != m {
         return Err(format!(
             "{}: particle_radius is {s} m, but the model {} was trained at {m} m; set the \

@@ -7,9 +7,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
 use lf_scene::{Fluid, REMOVAL_INTERVAL, remove_out_of_scene};
 use lf_sim::reference::ContainerBox;
-use lf_sim::{Simulator, Weights};
+use lf_sim::{ParticleSet, load_network};
 
 use crate::{CliResult, load_scene, open_gpu, scene_fits_model, workspace_path};
+
+/// The paper's example scene.
+const DEFAULT_SCENE: &str = "assets/scenes/example.json";
 
 /// The container's faces in `ContainerBox::crossed_faces` order.
 const FACES: [&str; 6] = ["x-", "x+", "y-", "y+", "z-", "z+"];
@@ -17,9 +20,11 @@ const FACES: [&str; 6] = ["x-", "x+", "y-", "y+", "z-", "z+"];
 #[derive(clap::Args)]
 pub struct Args {
     /// Scene JSON in the CConv release's format.
-    #[arg(long, default_value_os_t = workspace_path("assets/scenes/example.json"))]
+    #[arg(long, default_value_os_t = workspace_path(DEFAULT_SCENE))]
     scene: PathBuf,
-    /// Network weights (safetensors, the paper's state_dict names).
+    /// Model file (safetensors; its metadata names the architecture, e.g. the paper's
+    /// pretrained weights or one `lf train` wrote). Default: the model this project
+    /// trained (assets/models/README.md).
     #[arg(long, default_value_os_t = default_model())]
     model: PathBuf,
     /// Network steps (frames at 50 fps) to run.
@@ -34,10 +39,9 @@ pub struct Args {
     particles_max: usize,
 }
 
-/// Until the project ships a model of its own, the paper's pretrained weights from the
-/// shared fixtures beside the checkout.
-fn default_model() -> PathBuf {
-    crate::fixture::pretrained()
+/// The model this project trained, shipped in the repository.
+pub fn default_model() -> PathBuf {
+    workspace_path("assets/models/cconv_small.safetensors")
 }
 
 fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
@@ -49,9 +53,11 @@ fn speeds(v: &[[f32; 3]]) -> Vec<f32> {
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     // Every refusal before the first step: a bad --out is not found after the rollout.
     lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
-    let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
+    crate::check_default(&a.model, &default_model(), "--model")?;
+    crate::check_default(&a.scene, &workspace_path(DEFAULT_SCENE), "--scene")?;
+    let net = load_network(&a.model).map_err(|e| e.to_string())?;
     let scene = load_scene(&a.scene, a.particles_max)?;
-    scene_fits_model(&scene, &weights, &a.model)?;
+    scene_fits_model(&scene, net.as_ref(), &a.model)?;
     let emitted: usize = (scene.fluids.iter())
         .map(|f| {
             f.particles.len()
@@ -74,9 +80,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let gpu = open_gpu(adapter)?;
     // The decimal the f32 dt stands for (0.02, not 0.019999999552965164): frame k is at
     // k·0.02 s exactly, where k·(0.02f32 as f64) would put frame 2 at 39 999 999 ns.
-    let dt: f64 = weights
-        .config
-        .dt
+    let dt: f64 = net
+        .dt()
         .to_string()
         .parse()
         .expect("a float prints as a float");
@@ -94,9 +99,10 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         ("model".to_string(), a.model.display().to_string()),
         ("frames".to_string(), a.frames.to_string()),
         ("dt".to_string(), dt.to_string()),
+        ("architecture".to_string(), net.architecture().to_string()),
         (
             "particle_radius".to_string(),
-            weights.config.particle_radius.to_string(),
+            net.particle_radius().to_string(),
         ),
         ("boundary_particles".to_string(), boundary.len().to_string()),
         (
@@ -133,15 +139,13 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         ],
     )
     .map_err(|e| e.to_string())?;
-    let mut sim = Simulator::new(
-        &gpu,
-        &weights,
-        &boundary.positions,
-        &boundary.normals,
-        &fluid.positions,
-        &fluid.velocities,
-    )
-    .map_err(|e| e.to_string())?;
+    let set = ParticleSet {
+        boundary_positions: &boundary.positions,
+        boundary_normals: &boundary.normals,
+        positions: &fluid.positions,
+        velocities: &fluid.velocities,
+    };
+    let mut sim = net.simulator(&gpu, set).map_err(|e| e.to_string())?;
     eprintln!(
         "scene {}: {} fluid, {} boundary particles; {} frames",
         a.scene.display(),

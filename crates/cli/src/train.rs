@@ -2,15 +2,14 @@
 //! with validation, a JSON-lines log, atomic checkpoints and exact resume; and the
 //! paper's metrics of a model on a dataset, as JSON.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::dataset::{Scene, load_split};
-use lf_train::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
-use lf_train::{MAX_PUSHFORWARD, Trainer, TrainingNoise, UNROLL_STEPS, init_weights};
+use lf_train::metrics::{pool, sequence_rollout, window_errors};
+use lf_train::run::{Cadence, Event, RunDir, sequence_summary, validation_json};
+use lf_train::{MAX_PUSHFORWARD, TrainingNoise, UNROLL_STEPS, init_weights};
 
 use crate::{CliResult, atomic_write, open_gpu};
 
@@ -159,9 +158,22 @@ pub fn network_config(
     Ok(c)
 }
 
+/// The weights the trainer's backward runs on: only architectures that have one.
+fn trainable<'n>(net: &'n dyn lf_sim::Network, path: &Path) -> Result<&'n Weights, String> {
+    net.cconv().ok_or_else(|| {
+        format!(
+            "{}: architecture `{}` has no backward yet; lf train trains `{}`",
+            path.display(),
+            net.architecture(),
+            lf_sim::CCONV
+        )
+    })
+}
+
 /// The weights of `path` (model or checkpoint), which must be of network `config`.
 fn init_from(path: &Path, config: &NetworkConfig) -> Result<Weights, String> {
-    let w = Weights::load_described(path).map_err(|e| format!("--init: {e}"))?;
+    let net = lf_sim::load_network(path).map_err(|e| format!("--init: {e}"))?;
+    let w = trainable(net.as_ref(), path)?.clone();
     if w.config != *config {
         return Err(format!(
             "--init {}: weights of another network ({}), this run asks for {}",
@@ -186,74 +198,6 @@ fn splits(data: &Path) -> Result<(Vec<Scene>, Vec<Scene>), String> {
     } else {
         Ok((load_split(data)?, Vec::new()))
     }
-}
-
-/// Keeps the log lines of iterations a checkpoint covers (a resumed run redoes the rest).
-/// A last line without its newline is a write that a kill cut short and goes; any other
-/// line that is not a log record is refused, never silently dropped.
-fn trim_log(path: &Path, upto: u64) -> Result<(), String> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let complete = text
-        .strip_suffix('\n')
-        .unwrap_or_else(|| match text.rfind('\n') {
-            Some(i) => &text[..i],
-            None => "",
-        });
-    let mut kept = String::new();
-    for (i, l) in complete.lines().enumerate() {
-        let it = serde_json::from_str::<serde_json::Value>(l)
-            .ok()
-            .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
-            .ok_or_else(|| {
-                format!(
-                    "{}: line {} is not a log record with an `iteration`; \
-                     repair or remove the file to resume",
-                    path.display(),
-                    i + 1
-                )
-            })?;
-        if it <= upto {
-            kept.push_str(l);
-            kept.push('\n');
-        }
-    }
-    atomic_write(path, kept.as_bytes())
-}
-
-/// The JSON-lines log as an MCAP channel `/train/metrics`, one message per line stamped
-/// at `iteration` seconds (wall time restarts on resume; iterations do not), rewritten
-/// whole (atomically) at each checkpoint.
-fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), String> {
-    let text = std::fs::read_to_string(log).map_err(|e| format!("{}: {e}", log.display()))?;
-    let records: Vec<(u64, String)> = text
-        .lines()
-        .map(|l| {
-            let it = serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .and_then(|v| v.get("iteration").and_then(|s| s.as_u64()))
-                .unwrap_or(0);
-            (it * 1_000_000_000, l.to_string())
-        })
-        .collect();
-    lf_data::write_json_log(out, "/train/metrics", &records).map_err(|e| e.to_string())
-}
-
-/// The mean over scenes of their sequence distances, and the sum over scenes of each
-/// one's most particles outside the container in any frame (0: every rollout stayed in).
-fn sequence_summary(d: &[SequenceScore]) -> (f64, usize) {
-    let mean = d.iter().map(|s| s.mean_nearest).sum::<f64>() / d.len() as f64;
-    (mean, d.iter().map(|s| s.max_outside).sum())
-}
-
-fn validation_json(e: &WindowErrors) -> serde_json::Value {
-    serde_json::json!({
-        "windows": e.windows,
-        "n1": e.n1, "n2": e.n2,
-        "n1_gravity_only": e.n1_gravity, "n2_gravity_only": e.n2_gravity,
-        "n1_outside": e.n1_outside, "n1_outside_gravity_only": e.n1_outside_gravity,
-    })
 }
 
 pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
@@ -304,8 +248,7 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
     {
         return Err(format!("--step-decay: {g} is not in (0, 1]"));
     }
-    let ckpt = a.out.join("checkpoint.safetensors");
-    let log_path = a.out.join("metrics.jsonl");
+    let ckpt = lf_train::run::checkpoint_path(&a.out);
     // Everything that can refuse the run does so before the run directory exists.
     let init = match (&a.init, ckpt.exists()) {
         (Some(path), false) => Some(init_from(path, &config)?),
@@ -318,28 +261,19 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         valid.extend(v);
     }
     let gpu = open_gpu(adapter)?;
-    if a.out.exists() && !a.out.is_dir() {
-        return Err(format!(
-            "{}: --out exists and is not a directory",
-            a.out.display()
-        ));
-    }
-    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    // One run per directory: two would interleave metrics.jsonl and each other's checkpoints.
-    let _lock = lf_data::DirLock::acquire(&a.out, "lf train").map_err(|e| e.to_string())?;
-    let mut trainer = if ckpt.exists() {
-        let t = Trainer::load(&gpu, &ckpt, Some(&config))?;
-        eprintln!("resuming {} at iteration {}", ckpt.display(), t.iteration);
+    let dir = RunDir::open(&a.out)?;
+    let init = || init.unwrap_or_else(|| init_weights(&config, a.seed));
+    let (mut trainer, resumed) = dir.resume_or_start(&gpu, &config, init, a.batch, a.seed)?;
+    if resumed {
+        eprintln!(
+            "resuming {} at iteration {}",
+            ckpt.display(),
+            trainer.iteration
+        );
         if let Some(init) = &a.init {
             eprintln!("--init {}: ignored, the run resumes", init.display());
         }
-        trim_log(&log_path, t.iteration)?;
-        t
-    } else {
-        let weights = init.unwrap_or_else(|| init_weights(&config, a.seed));
-        let _ = std::fs::remove_file(&log_path);
-        Trainer::new(&gpu, weights, a.batch, a.seed)
-    };
+    }
     if let Some(n) = a.schedule_iterations {
         if n == 0 {
             return Err("--schedule-iterations: must be at least 1".into());
@@ -408,71 +342,35 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         valid.len(),
         config.to_json()
     );
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)
-        .map_err(|e| format!("{}: {e}", log_path.display()))?;
     let bar = ProgressBar::new(a.iterations);
     bar.set_position(trainer.iteration);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} it  loss {msg}  {elapsed} eta {eta}")
             .expect("template"),
     );
-    let t0 = Instant::now();
-    while trainer.iteration < a.iterations {
-        let s = trainer.step(&train).map_err(|e| e.to_string())?;
-        bar.set_position(s.iteration);
-        bar.set_message(format!("{:.4}", s.loss));
-        let mut line = serde_json::json!({
-            "iteration": s.iteration, "loss": s.loss, "lr": s.lr,
-            "seconds": t0.elapsed().as_secs_f64(),
-        });
-        if !valid.is_empty() && (s.iteration % a.validate_every == 0 || s.iteration == a.iterations)
-        {
-            let per: Vec<WindowErrors> = valid
-                .iter()
-                .map(|sc| window_errors(&gpu, &trainer.weights, sc, a.valid_stride))
-                .collect::<Result<_, _>>()
-                .map_err(|e| e.to_string())?;
-            let v = pool(&per);
-            let mut j = validation_json(&v);
-            let mut seq = String::new();
-            if a.valid_frames > 1 {
-                let d: Vec<SequenceScore> = valid
-                    .iter()
-                    .map(|sc| sequence_rollout(&gpu, &trainer.weights, sc, a.valid_frames))
-                    .collect::<Result<_, _>>()
-                    .map_err(|e| e.to_string())?;
-                let (mean, outside) = sequence_summary(&d);
-                j["sequence_mean_nearest_distance"] = mean.into();
-                j["sequence_most_outside"] = outside.into();
-                seq = format!(", sequence {mean:.3e} m, {outside} particles outside at worst");
+    let cadence = Cadence {
+        iterations: a.iterations,
+        validate_every: a.validate_every,
+        valid_stride: a.valid_stride,
+        valid_frames: a.valid_frames,
+        checkpoint_every: a.checkpoint_every,
+    };
+    let model = lf_train::run::run(
+        &gpu,
+        &mut trainer,
+        &train,
+        &valid,
+        &dir,
+        cadence,
+        &mut |e| match e {
+            Event::Iteration(s) => {
+                bar.set_position(s.iteration);
+                bar.set_message(format!("{:.4}", s.loss));
             }
-            bar.println(format!(
-                "iteration {}: validation n+1 {:.3e} m, n+2 {:.3e} m (gravity only {:.3e}, {:.3e}), \
-                 {} outside after one step (gravity only {}){seq}",
-                s.iteration,
-                v.n1,
-                v.n2,
-                v.n1_gravity,
-                v.n2_gravity,
-                v.n1_outside,
-                v.n1_outside_gravity
-            ));
-            line["validation"] = j;
-        }
-        writeln!(log, "{line}").map_err(|e| format!("{}: {e}", log_path.display()))?;
-        if s.iteration % a.checkpoint_every == 0 || s.iteration == a.iterations {
-            log.flush().map_err(|e| e.to_string())?;
-            trainer.save(&ckpt)?;
-            write_metrics_mcap(&log_path, &a.out.join("metrics.mcap"))?;
-        }
-    }
+            Event::Validation(line) => bar.println(line),
+        },
+    )?;
     bar.finish();
-    trainer.save(&ckpt)?;
-    let model = a.out.join("model.safetensors");
-    atomic_write(&model, &trainer.weights.to_bytes())?;
     eprintln!("wrote {} and {}", model.display(), ckpt.display());
     Ok(())
 }
@@ -501,7 +399,7 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     if let Some(out) = &a.out {
         lf_data::atomic::check_target(out).map_err(|e| format!("--out: {e}"))?;
     }
-    let weights = Weights::load_described(&a.model).map_err(|e| e.to_string())?;
+    let net = lf_sim::load_network(&a.model).map_err(|e| e.to_string())?;
     let mut scenes = Vec::new();
     for data in &a.data {
         let valid = data.join("valid");
@@ -511,8 +409,9 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     let mut per = Vec::new();
     let mut rows = Vec::new();
     for sc in &scenes {
-        let e = window_errors(&gpu, &weights, sc, a.stride).map_err(|e| e.to_string())?;
-        let d = sequence_rollout(&gpu, &weights, sc, a.max_frames).map_err(|e| e.to_string())?;
+        let e = window_errors(&gpu, net.as_ref(), sc, a.stride).map_err(|e| e.to_string())?;
+        let d =
+            sequence_rollout(&gpu, net.as_ref(), sc, a.max_frames).map_err(|e| e.to_string())?;
         let mut j = validation_json(&e);
         j["scene"] = sc.path.display().to_string().into();
         j["sequence_frames"] = d.frames.into();
@@ -529,7 +428,8 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     overall["sequence_most_outside"] = outside.into();
     let report = serde_json::json!({
         "model": a.model.display().to_string(),
-        "network": weights.config.to_json(),
+        "architecture": net.architecture(),
+        "network": net.config_json(),
         "adapter": gpu.describe(),
         "scenes": rows,
         "overall": overall,

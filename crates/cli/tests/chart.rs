@@ -67,7 +67,7 @@ fn tiny_scene(dir: &Path) -> PathBuf {
 }
 
 #[test]
-fn charts_dfsph_settings_and_the_pretrained_network() {
+fn charts_dfsph_settings_and_the_shipped_network() {
     let dir = temp_dir("run");
     let scene = tiny_scene(&dir);
     let out = dir.join("chart");
@@ -94,7 +94,7 @@ fn charts_dfsph_settings_and_the_pretrained_network() {
         [
             "DFSPH cpu 0.001:0.01",
             "DFSPH cpu 0.004:1",
-            "CConv dlf_pretrained"
+            "CConv cconv_small"
         ]
     );
     for r in rows {

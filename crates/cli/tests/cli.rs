@@ -19,9 +19,12 @@ fn mesh(name: &str) -> String {
     workspace("assets/meshes").join(name).display().to_string()
 }
 
-/// `../shared/fixtures/dlf/dlf_pretrained.safetensors` relative to the workspace root.
+/// The paper's weights under `../shared` (or `$LF_SHARED`); a test using them starts with
+/// `require_shared!(PRETRAINED)` (skipped, saying so, without them).
+const PRETRAINED: &str = "fixtures/dlf/dlf_pretrained.safetensors";
+
 fn pretrained() -> PathBuf {
-    workspace("../shared/fixtures/dlf/dlf_pretrained.safetensors")
+    lf_test_support::shared_path(PRETRAINED)
 }
 
 /// A fresh directory per test; the output goes to `out/r.mcap` under it.
@@ -173,6 +176,7 @@ fn shown(p: &Path) -> String {
 
 #[test]
 fn malformed_scene_json_names_file_line_and_column() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("syntax");
     let scene = s.write("bad.json", "{\n  \"walls\": [,],\n  \"fluids\": []\n}\n");
     let run = rollout(&scene, &pretrained(), &s.out(), &[]);
@@ -186,6 +190,7 @@ fn malformed_scene_json_names_file_line_and_column() {
 
 #[test]
 fn missing_scene_file_is_named() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("no-scene");
     let scene = s.path("no_such_scene.json");
     let run = rollout(&scene, &pretrained(), &s.out(), &[]);
@@ -195,6 +200,7 @@ fn missing_scene_file_is_named() {
 
 #[test]
 fn missing_mesh_names_scene_field_and_path() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("no-mesh");
     let scene = s.scene(
         "scene.json",
@@ -218,6 +224,7 @@ fn missing_mesh_names_scene_field_and_path() {
 
 #[test]
 fn open_fluid_mesh_is_rejected() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("open-mesh");
     // A 0.5 m box without its top face: four boundary edges.
     s.write(
@@ -249,6 +256,7 @@ fn open_fluid_mesh_is_rejected() {
 
 #[test]
 fn number_out_of_json_range_names_the_field() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("inf");
     // serde_json refuses 1e999 (it would be inf) while parsing.
     let scene = s.scene(
@@ -272,6 +280,7 @@ fn number_out_of_json_range_names_the_field() {
 
 #[test]
 fn number_out_of_f32_range_names_the_field() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("f32-range");
     // A fine f64 that is inf as f32.
     let scene = s.scene(
@@ -303,6 +312,7 @@ fn missing_weights_file_is_named() {
 
 #[test]
 fn weights_missing_a_tensor_name_file_and_tensor() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("missing-tensor");
     let model = s.write(
         "w.safetensors",
@@ -315,6 +325,7 @@ fn weights_missing_a_tensor_name_file_and_tensor() {
 
 #[test]
 fn misshapen_tensor_names_expected_and_found_shapes() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("shape");
     let model = s.write(
         "w.safetensors",
@@ -345,6 +356,7 @@ fn misshapen_tensor_names_expected_and_found_shapes() {
 
 #[test]
 fn nan_in_a_tensor_names_the_tensor() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("nan");
     let model = s.write(
         "w.safetensors",
@@ -383,6 +395,7 @@ fn random_bytes_are_not_safetensors() {
 
 #[test]
 fn truncated_weights_are_not_safetensors() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("truncated");
     let bytes = std::fs::read(pretrained()).unwrap();
     let model = s.write("truncated.safetensors", &bytes[..bytes.len() / 2]);
@@ -410,6 +423,7 @@ fn adapters_lists_at_least_one() {
 
 #[test]
 fn unknown_adapter_lists_the_available_ones() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("adapter");
     let run = rollout(
         &small_scene(),
@@ -472,6 +486,7 @@ fn assert_only(out: &Path, contents: &[u8]) {
 
 #[test]
 fn failing_run_keeps_an_existing_output() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("keep-early");
     let (out, old) = precious(&s);
     let model = s.write(
@@ -485,6 +500,7 @@ fn failing_run_keeps_an_existing_output() {
 
 #[test]
 fn run_failing_after_the_writer_opened_keeps_an_existing_output() {
+    lf_test_support::require_shared!(PRETRAINED);
     let s = Scratch::new("keep-late");
     let (out, old) = precious(&s);
     // Valid, finite weights whose output overflows: the rollout diverges at frame 1,

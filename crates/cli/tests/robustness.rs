@@ -26,7 +26,7 @@ fn mesh(name: &str) -> String {
 
 /// A small-preset model this project trained (particle radius 0.025, as the scenes').
 fn model() -> PathBuf {
-    workspace("assets/models/training/14_more_impacts/average_1250_1350.safetensors")
+    workspace("assets/models/cconv_small.safetensors")
 }
 
 struct Scratch(PathBuf);
@@ -676,18 +676,10 @@ fn stderr_has_no_wayland_note_without_a_runtime_dir() {
 
 // ---- killed at random points ----
 
-/// SplitMix64: the kill times of one seed.
+/// The kill times of one seed.
 fn kill_times(seed: u64, n: usize, max_ms: u64) -> Vec<u64> {
-    let mut z = seed;
-    (0..n)
-        .map(|_| {
-            z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut x = z;
-            x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            (x ^ (x >> 31)) % max_ms
-        })
-        .collect()
+    let mut rng = lf_scene::rng::SplitMix64::new(seed);
+    (0..n).map(|_| rng.next_u64() % max_ms).collect()
 }
 
 /// Runs `args`, killing it (SIGKILL) after each of `times` ms, then lets it finish.

@@ -7,9 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use lf_data::pointcloud::{FLOAT32, PointCloud, seconds_to_ns};
-use lf_gpu::{AdapterChoice, Gpu};
 use lf_scene::{REMOVAL_INTERVAL, Scene, remove_out_of_scene};
-use lf_sim::{NetworkConfig, Simulator, Weights};
+use lf_sim::{NetworkConfig, ParticleSet, Simulator, Weights};
 
 const FRAMES: u32 = 3;
 
@@ -23,9 +22,12 @@ fn scene_path() -> PathBuf {
     workspace("assets/scenes/example_small.json")
 }
 
-/// `../shared/fixtures/dlf/dlf_pretrained.safetensors` relative to the workspace root.
+/// The paper's weights under `../shared` (or `$LF_SHARED`); a test using them starts with
+/// `require_shared!(PRETRAINED)` (skipped, saying so, without them).
+const PRETRAINED: &str = "fixtures/dlf/dlf_pretrained.safetensors";
+
 fn model_path() -> PathBuf {
-    workspace("../shared/fixtures/dlf/dlf_pretrained.safetensors")
+    lf_test_support::shared_path(PRETRAINED)
 }
 
 fn scratch_dir(name: &str) -> PathBuf {
@@ -46,7 +48,7 @@ struct Expected {
 fn in_process_rollout() -> Expected {
     let scene = Scene::load(scene_path()).expect("scene");
     let weights = Weights::load(&model_path(), &NetworkConfig::default()).expect("weights");
-    let gpu = Gpu::new(&AdapterChoice::resolve(None)).expect("a wgpu adapter");
+    let gpu = lf_test_support::gpu();
     let boundary = scene.boundary();
     let mut fluid = scene.initial_fluid();
     let speeds = |v: &[[f32; 3]]| -> Vec<f32> {
@@ -57,10 +59,12 @@ fn in_process_rollout() -> Expected {
     let mut sim = Simulator::new(
         &gpu,
         &weights,
-        &boundary.positions,
-        &boundary.normals,
-        &fluid.positions,
-        &fluid.velocities,
+        ParticleSet {
+            boundary_positions: &boundary.positions,
+            boundary_normals: &boundary.normals,
+            positions: &fluid.positions,
+            velocities: &fluid.velocities,
+        },
     )
     .expect("simulator");
     let mut frames = vec![fluid.positions.clone()];
@@ -104,6 +108,7 @@ fn field_names(pc: &PointCloud) -> Vec<(String, u32, u32)> {
 
 #[test]
 fn rollout_writes_foxglove_point_clouds_matching_the_engine() {
+    lf_test_support::require_shared!(PRETRAINED);
     let dir = scratch_dir("rollout-mcap");
     let out = dir.join("r.mcap");
     let run = Command::new(env!("CARGO_BIN_EXE_lf"))

@@ -6,6 +6,7 @@ mod config;
 pub mod cpu;
 pub mod integrate;
 mod layers;
+pub mod learned;
 pub mod loss;
 mod network;
 pub mod reference;
@@ -13,7 +14,10 @@ mod weights;
 
 pub use config::NetworkConfig;
 pub use layers::{LayerInputs, NetworkLayers, conv_options};
-pub use network::Simulator;
+pub use learned::{
+    ARCHITECTURE_FIELD, Architectures, CCONV, Network, ParticleSet, Simulate, load_network,
+};
+pub use network::{SceneBoundary, Simulator};
 pub use weights::{CONFIG_KEY, Weights, WeightsError};
 
 use std::fmt;

@@ -9,14 +9,34 @@ use lf_nn::{CConvGeometry, GeometryInputs};
 
 use crate::integrate::{Integrator, IntegratorBuffers};
 use crate::layers::{LayerInputs, NetworkLayers};
-use crate::{NetworkConfig, SimError, Weights};
+use crate::{NetworkConfig, ParticleSet, SimError, Simulate, Weights};
 
-/// Static boundary: points, their normals (the obstacle conv's features) and their grid.
-struct Boundary {
-    positions: GpuBuf<[f32; 4]>,
-    normals: GpuBuf<f32>,
-    grid: Grid,
-    n: usize,
+/// A scene's static boundary on the GPU: points, their normals (the obstacle conv's
+/// features) and their grid, built once for every step (and every training sample).
+pub struct SceneBoundary {
+    pub positions: GpuBuf<[f32; 4]>,
+    pub normals: GpuBuf<f32>,
+    pub grid: Grid,
+    pub n: usize,
+}
+
+impl SceneBoundary {
+    pub fn new(
+        gpu: &Gpu,
+        config: &NetworkConfig,
+        positions: &[[f32; 3]],
+        normals: &[[f32; 3]],
+    ) -> Result<Self, SimError> {
+        let flat: Vec<f32> = normals.iter().flatten().copied().collect();
+        let mut b = Self {
+            positions: gpu.upload("boundary positions", &vec4s(positions)),
+            normals: gpu.upload("boundary normals", &flat),
+            grid: Grid::new(gpu),
+            n: positions.len(),
+        };
+        b.grid.build(gpu, &b.positions, b.n, config.radius())?;
+        Ok(b)
+    }
 }
 
 /// Per-particle buffers sized for `n` fluid particles.
@@ -40,7 +60,7 @@ pub struct Simulator<'g> {
     gpu: &'g Gpu,
     pub config: NetworkConfig,
     layers: NetworkLayers,
-    boundary: Boundary,
+    boundary: SceneBoundary,
     fluid: Fluid,
     fluid_grid: Grid,
     ff: NeighborSearch,
@@ -58,27 +78,17 @@ fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
 }
 
+fn xyz(p: &[[f32; 4]]) -> Vec<[f32; 3]> {
+    p.iter().map(|p| [p[0], p[1], p[2]]).collect()
+}
+
 impl<'g> Simulator<'g> {
     /// Uploads the weights and the boundary (gridded once) and the initial fluid state.
-    pub fn new(
-        gpu: &'g Gpu,
-        weights: &Weights,
-        boundary_positions: &[[f32; 3]],
-        boundary_normals: &[[f32; 3]],
-        x: &[[f32; 3]],
-        v: &[[f32; 3]],
-    ) -> Result<Self, SimError> {
+    pub fn new(gpu: &'g Gpu, weights: &Weights, set: ParticleSet<'_>) -> Result<Self, SimError> {
         let config = weights.config.clone();
-        let normals: Vec<f32> = boundary_normals.iter().flatten().copied().collect();
-        let mut boundary = Boundary {
-            positions: gpu.upload("boundary positions", &vec4s(boundary_positions)),
-            normals: gpu.upload("boundary normals", &normals),
-            grid: Grid::new(gpu),
-            n: boundary_positions.len(),
-        };
-        boundary
-            .grid
-            .build(gpu, &boundary.positions, boundary.n, config.radius())?;
+        let boundary =
+            SceneBoundary::new(gpu, &config, set.boundary_positions, set.boundary_normals)?;
+        let (x, v) = (set.positions, set.velocities);
         let fluid = Self::fluid_buffers(gpu, &config, x, v);
         Ok(Self {
             gpu,
@@ -265,19 +275,16 @@ impl<'g> Simulator<'g> {
     }
 
     pub fn positions(&self) -> Vec<[f32; 3]> {
-        self.gpu
-            .read(&self.fluid.x)
-            .iter()
-            .map(|p| [p[0], p[1], p[2]])
-            .collect()
+        xyz(&self.gpu.read(&self.fluid.x))
     }
 
     pub fn velocities(&self) -> Vec<[f32; 3]> {
-        self.gpu
-            .read(&self.fluid.v)
-            .iter()
-            .map(|p| [p[0], p[1], p[2]])
-            .collect()
+        xyz(&self.gpu.read(&self.fluid.v))
+    }
+
+    /// The fluid positions on the GPU (`vec4<f32>` rows, w unused).
+    pub fn positions_buffer(&self) -> &GpuBuf<[f32; 4]> {
+        &self.fluid.x
     }
 
     /// Fluid neighbours of each particle at x* of the last step (self excluded): the `n`
@@ -291,5 +298,31 @@ impl<'g> Simulator<'g> {
 
     pub fn gpu(&self) -> &'g Gpu {
         self.gpu
+    }
+}
+
+impl Simulate for Simulator<'_> {
+    fn step(&mut self) -> Result<(), SimError> {
+        Simulator::step(self)
+    }
+
+    fn set_fluid(&mut self, positions: &[[f32; 3]], velocities: &[[f32; 3]]) {
+        Simulator::set_fluid(self, positions, velocities)
+    }
+
+    fn n_fluid(&self) -> usize {
+        Simulator::n_fluid(self)
+    }
+
+    fn positions_buffer(&self) -> &GpuBuf<[f32; 4]> {
+        Simulator::positions_buffer(self)
+    }
+
+    fn positions(&self) -> Vec<[f32; 3]> {
+        Simulator::positions(self)
+    }
+
+    fn velocities(&self) -> Vec<[f32; 3]> {
+        Simulator::velocities(self)
     }
 }

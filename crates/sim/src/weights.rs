@@ -169,10 +169,14 @@ impl Weights {
                 (name.clone(), view)
             })
             .collect();
-        let meta = std::collections::HashMap::from([(
-            CONFIG_KEY.to_string(),
-            self.config.to_json().to_string(),
-        )]);
-        safetensors::serialize(views, Some(meta)).expect("serialising weights")
+        safetensors::serialize(views, Some(self.metadata())).expect("serialising weights")
+    }
+
+    /// What a model file of these weights says of itself: its config with its
+    /// architecture, in one entry (see [`crate::learned::ARCHITECTURE_FIELD`]).
+    pub fn metadata(&self) -> std::collections::HashMap<String, String> {
+        let mut config = self.config.to_json();
+        config[crate::learned::ARCHITECTURE_FIELD] = crate::CCONV.into();
+        std::collections::HashMap::from([(CONFIG_KEY.to_string(), config.to_string())])
     }
 }

@@ -33,6 +33,7 @@ pub mod gpu;
 pub mod kernel;
 pub mod neighbors;
 pub mod par;
+pub mod pressure_solver;
 pub mod solver;
 
 pub use boundary::{StaticBoundary, boundary_volumes, box_lattice, sample_boundary};
@@ -40,4 +41,5 @@ pub use dfsph::*;
 pub use gpu::{GpuSolver, GpuSolverError};
 pub use kernel::CubicKernel;
 pub use neighbors::{Csr, Neighborhoods, UniformGrid, find_neighborhoods};
+pub use pressure_solver::{DfsphSolver, dfsph_solver};
 pub use solver::{DfsphConfig, Fields, Solver, StepStats};

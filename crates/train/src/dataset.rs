@@ -93,6 +93,16 @@ impl Scene {
         sum / a.len() as f64
     }
 
+    /// Frame `k` with the boundary, as a learned simulator takes it.
+    pub fn frame(&self, k: usize) -> lf_sim::ParticleSet<'_> {
+        lf_sim::ParticleSet {
+            boundary_positions: &self.box_positions,
+            boundary_normals: &self.box_normals,
+            positions: &self.positions[k],
+            velocities: &self.velocities[k],
+        }
+    }
+
     /// The training sample of an unroll of `steps` starting at frame `k`.
     pub fn sample(&self, k: usize, steps: usize) -> Sample {
         Sample {

@@ -49,32 +49,8 @@ fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
     p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
 }
 
-/// A scene's static boundary, gridded once for all its samples.
-pub struct SceneBoundary {
-    positions: GpuBuf<[f32; 4]>,
-    normals: GpuBuf<f32>,
-    grid: Grid,
-    n: usize,
-}
-
-impl SceneBoundary {
-    pub fn new(
-        gpu: &Gpu,
-        config: &NetworkConfig,
-        positions: &[[f32; 3]],
-        normals: &[[f32; 3]],
-    ) -> Result<Self, SimError> {
-        let flat: Vec<f32> = normals.iter().flatten().copied().collect();
-        let mut b = Self {
-            positions: gpu.upload("boundary positions", &vec4s(positions)),
-            normals: gpu.upload("boundary normals", &flat),
-            grid: Grid::new(gpu),
-            n: positions.len(),
-        };
-        b.grid.build(gpu, &b.positions, b.n, config.radius())?;
-        Ok(b)
-    }
-}
+/// A scene's static boundary, gridded once for all its samples (the simulator's own).
+pub use lf_sim::SceneBoundary;
 
 /// The backward of a conv and a dense layer fed the same input.
 struct Pair {

@@ -12,6 +12,7 @@ pub mod graph_cpu;
 mod init;
 pub mod metrics;
 mod noise;
+pub mod run;
 mod sample;
 mod schedule;
 mod trainer;

@@ -4,9 +4,8 @@
 //! the nearest predicted one.
 
 use lf_gpu::Gpu;
-use lf_sim::integrate::integrate_cpu;
 use lf_sim::reference::{ContainerBox, mean_nearest_distance};
-use lf_sim::{SimError, Simulator, Weights};
+use lf_sim::{Network, ParticleSet, SimError};
 
 use crate::dataset::Scene;
 
@@ -64,22 +63,24 @@ fn mean_error(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
 /// n+1 / n+2 errors and the one-step outside counts over every `stride`-th window of `scene`.
 pub fn window_errors(
     gpu: &Gpu,
-    w: &Weights,
+    net: &dyn Network,
     scene: &Scene,
     stride: usize,
 ) -> Result<WindowErrors, SimError> {
-    let cfg = &w.config;
     let container = ContainerBox::of(&scene.box_positions);
     let mut out = WindowErrors::default();
     for k in (0..scene.windows()).step_by(stride.max(1)) {
-        let (x0, v0) = (&scene.positions[k], &scene.velocities[k]);
-        let mut sim = Simulator::new(gpu, w, &scene.box_positions, &scene.box_normals, x0, v0)?;
+        let mut sim = net.simulator(gpu, scene.frame(k))?;
         sim.step()?;
         let x1 = sim.positions();
         sim.step()?;
         let x2 = sim.positions();
-        let (g1, gv1) = integrate_cpu(x0, v0, cfg.dt, cfg.gravity);
-        let (g2, _) = integrate_cpu(&g1, &gv1, cfg.dt, cfg.gravity);
+        let (g1, gv1) = net.integrate_cpu(scene.frame(k));
+        let (g2, _) = net.integrate_cpu(ParticleSet {
+            positions: &g1,
+            velocities: &gv1,
+            ..scene.frame(k)
+        });
         let one = WindowErrors {
             windows: 1,
             n1: mean_error(&x1, &scene.positions[k + 1]),
@@ -119,18 +120,11 @@ pub struct SequenceScore {
 /// step) and scores every frame against the ground truth.
 pub fn sequence_rollout(
     gpu: &Gpu,
-    w: &Weights,
+    net: &dyn Network,
     scene: &Scene,
     max_frames: usize,
 ) -> Result<SequenceScore, SimError> {
-    let mut sim = Simulator::new(
-        gpu,
-        w,
-        &scene.box_positions,
-        &scene.box_normals,
-        &scene.positions[0],
-        &scene.velocities[0],
-    )?;
+    let mut sim = net.simulator(gpu, scene.frame(0))?;
     let container = ContainerBox::of(&scene.box_positions);
     let frames = scene.positions.len().min(max_frames.max(2));
     let mut total = 0.0;

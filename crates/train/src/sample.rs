@@ -19,6 +19,16 @@ impl Sample {
         self.x0.len()
     }
 
+    /// The input state with the boundary, as a learned simulator takes it.
+    pub fn particle_set(&self) -> lf_sim::ParticleSet<'_> {
+        lf_sim::ParticleSet {
+            boundary_positions: &self.box_positions,
+            boundary_normals: &self.box_normals,
+            positions: &self.x0,
+            velocities: &self.v0,
+        }
+    }
+
     /// The unroll's steps.
     pub fn steps(&self) -> usize {
         self.targets.len()

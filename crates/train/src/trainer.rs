@@ -13,11 +13,9 @@
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use lf_gpu::{Gpu, GpuBuf};
-use lf_sim::CONFIG_KEY;
 use lf_sim::{NetworkConfig, SimError, Simulator, Weights};
 
 use crate::dataset::{Scene, rotate_y};
@@ -253,14 +251,7 @@ impl<'g> Trainer<'g> {
         let steps = (self.pushforward as usize).min(k);
         if steps > 0 {
             let start = rotate_y(&scene.sample(k - steps, 1), angle);
-            let mut sim = Simulator::new(
-                self.gpu,
-                &self.weights,
-                &sample.box_positions,
-                &sample.box_normals,
-                &start.x0,
-                &start.v0,
-            )?;
+            let mut sim = Simulator::new(self.gpu, &self.weights, start.particle_set())?;
             for _ in 0..steps {
                 sim.step()?;
             }
@@ -395,10 +386,7 @@ impl<'g> Trainer<'g> {
         )
         .expect("shape matches data");
         views.push((STATE.to_string(), sv));
-        let meta = HashMap::from([(
-            CONFIG_KEY.to_string(),
-            self.weights.config.to_json().to_string(),
-        )]);
+        let meta = self.weights.metadata();
         let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())?;
         lf_data::atomic::write(path, &bytes).map_err(|e| e.to_string())
     }

@@ -10,7 +10,7 @@ use lf_data::{DatasetSource, DatasetWriter};
 use lf_gpu::Gpu;
 use lf_scene::GeneratedScene;
 use lf_scene::rng::derive_seed;
-use lf_sph::{DfsphConfig, GpuSolver, Solver, StepStats};
+use lf_sph::{DfsphConfig, StepStats};
 use serde_json::{Value, json};
 
 use super::settings::scene_json;
@@ -19,75 +19,6 @@ use super::{Args, Failure, Job};
 /// Fluid farther than this many particle radii outside the container has escaped: the
 /// wall (boundary particles on the mesh, support 4r) no longer reaches it.
 const ESCAPE_RADII: f64 = 4.0;
-
-/// Fluid positions and velocities.
-type State = (Vec<[f32; 3]>, Vec<[f32; 3]>);
-
-/// A DFSPH that `generate` can drive: the CPU reference or the GPU solver, with
-/// the same step semantics (`lf_sph::Solver::step`).
-trait GroundTruth {
-    fn step(&mut self) -> Result<StepStats, String>;
-    /// Positions and velocities now (a readback on the GPU).
-    fn state(&mut self) -> Result<State, String>;
-    fn describe(&self) -> String;
-}
-
-struct CpuSolver(Solver);
-
-impl GroundTruth for CpuSolver {
-    fn step(&mut self) -> Result<StepStats, String> {
-        Ok(self.0.step())
-    }
-
-    fn state(&mut self) -> Result<State, String> {
-        let arr = |v: &[Vec3]| v.iter().map(|p| p.to_array()).collect();
-        Ok((arr(self.0.positions()), arr(self.0.velocities())))
-    }
-
-    fn describe(&self) -> String {
-        "cpu (lf_sph::Solver, reference)".into()
-    }
-}
-
-struct GpuGroundTruth<'g>(GpuSolver<'g>, &'g Gpu);
-
-impl GroundTruth for GpuGroundTruth<'_> {
-    fn step(&mut self) -> Result<StepStats, String> {
-        self.0.step().map_err(|e| e.to_string())
-    }
-
-    fn state(&mut self) -> Result<State, String> {
-        let arr = |v: Vec<Vec3>| v.iter().map(|p| p.to_array()).collect();
-        Ok((arr(self.0.positions()), arr(self.0.velocities())))
-    }
-
-    fn describe(&self) -> String {
-        format!("gpu (lf_sph::GpuSolver) on {}", self.1.describe())
-    }
-}
-
-/// The solver `--solver` names; `gpu` is the adapter opened for `--solver gpu`. The CPU
-/// solver gets `threads` (the same bits on any count).
-fn make_solver<'g>(
-    gpu: Option<&'g Gpu>,
-    cfg: DfsphConfig,
-    boundary: Vec<Vec3>,
-    x: Vec<Vec3>,
-    v: Vec<Vec3>,
-    threads: usize,
-) -> Result<Box<dyn GroundTruth + 'g>, String> {
-    Ok(match gpu {
-        None => {
-            let mut s = Solver::new(cfg, boundary, x, v);
-            s.set_threads(threads);
-            Box::new(CpuSolver(s))
-        }
-        Some(g) => Box::new(GpuGroundTruth(
-            GpuSolver::new(g, cfg, &boundary, &x, &v).map_err(|e| e.to_string())?,
-            g,
-        )),
-    })
-}
 
 /// How a scene's simulation ended.
 pub(super) enum Ended {
@@ -128,7 +59,8 @@ pub(super) fn simulate(
             .collect()
     };
     let solver_boundary_n = solver_boundary.len();
-    let mut solver = make_solver(
+    // The solver `--solver` names; `gpu` is the adapter opened for `--solver gpu`.
+    let mut solver = lf_sph::dfsph_solver(
         gpu,
         sph.clone(),
         solver_boundary,
@@ -136,7 +68,8 @@ pub(super) fn simulate(
         v3(&fluid.velocities),
         // --jobs scenes at once share the cores.
         (lf_sph::par::default_threads() / a.jobs).max(1),
-    )?;
+    )
+    .map_err(|e| e.to_string())?;
     let source = DatasetSource {
         format: "lfluids-generate".into(),
         files: vec![],
@@ -201,16 +134,9 @@ pub(super) fn simulate(
                 stats.unconverged_run = 0;
             }
         }
-        let (x, v) = match solver.state() {
-            Ok(state) => state,
-            Err(e) => {
-                failure = Some(Failure {
-                    frame: k,
-                    message: format!("reading the solver state failed: {e}"),
-                });
-                break;
-            }
-        };
+        let arrays = |v: Vec<Vec3>| -> Vec<[f32; 3]> { v.iter().map(|p| p.to_array()).collect() };
+        let (x, v) = solver.state();
+        let (x, v) = (arrays(x), arrays(v));
         if let Some(i) = x
             .iter()
             .chain(&v)

@@ -8,7 +8,7 @@ use lf_sph::DfsphConfig;
 use crate::{CliResult, open_gpu, workspace_path};
 
 use super::example::{example_particles, run_peer};
-use super::solvers::{Dfsph, Iterations};
+use super::solvers::{Iterations, dfsph};
 use super::{SolverKind, SphArgs};
 
 // bench-sph
@@ -62,7 +62,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
             SolverKind::Cpu => None,
             SolverKind::Gpu => gpu.as_ref(),
         };
-        let mut s = Dfsph::new(
+        let mut s = dfsph(
             g,
             cfg.clone(),
             a.sph.volume_factor,
@@ -73,7 +73,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
         let mut its = Iterations::default();
         let t0 = Instant::now();
         for _ in 0..steps {
-            its.add(&s.step()?);
+            its.add(&s.step().map_err(|e| e.to_string())?);
         }
         let _ = s.state();
         let secs = t0.elapsed().as_secs_f64() / a.seconds;

@@ -8,7 +8,7 @@ use lf_sph::{DfsphConfig, sample_boundary};
 
 use crate::CliResult;
 
-use super::solvers::{Dfsph, Iterations, PAPER_VOLUME_FACTOR, open_solver_gpu};
+use super::solvers::{Iterations, PAPER_VOLUME_FACTOR, dfsph, open_solver_gpu};
 use super::{SolverKind, ViscosityArgs, ViscosityMethod};
 
 const G: f64 = 9.81;
@@ -168,7 +168,7 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
         MARTIN_MOYCE.last().unwrap().0
     );
     let n = x.len();
-    let mut solver = Dfsph::new(
+    let mut solver = dfsph(
         gpu.as_ref(),
         cfg,
         PAPER_VOLUME_FACTOR,
@@ -189,7 +189,7 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
     let mut its = Iterations::default();
     let started = Instant::now();
     while t < t_end + a.time_step as f64 {
-        let s = solver.step()?;
+        let s = solver.step().map_err(|e| e.to_string())?;
         its.add(&s);
         t += s.time_step as f64;
         let (x, _) = solver.state();

@@ -14,7 +14,7 @@ use serde_json::{Value, json};
 
 use crate::{CliResult, fixture, workspace_path};
 
-use super::solvers::{Dfsph, Iterations, SPLISHSPLASH_219_VOLUME_FACTOR, open_solver_gpu};
+use super::solvers::{Iterations, SPLISHSPLASH_219_VOLUME_FACTOR, dfsph, open_solver_gpu};
 use super::{SolverKind, SphArgs};
 
 #[derive(clap::Args)]
@@ -133,25 +133,9 @@ pub(super) fn run_peer(
         script.display(),
         scene_json.display()
     );
-    let o = cmd
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    let seconds = crate::peer::figure(cmd, &script, "s_per_sim_second");
     let _ = std::fs::remove_dir_all(&dir);
-    let text = String::from_utf8_lossy(&o.stdout);
-    if !o.status.success() {
-        return Err(format!(
-            "{} failed ({}): {}{}",
-            script.display(),
-            o.status,
-            text,
-            String::from_utf8_lossy(&o.stderr)
-        ));
-    }
-    eprintln!("peer: {}", text.trim());
-    text.split_whitespace()
-        .find_map(|t| t.strip_prefix("s_per_sim_second="))
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("no s_per_sim_second in the peer's output: {text}"))
+    seconds
 }
 
 /// The peer's frames: positions and velocities per frame, and its wall seconds.
@@ -400,7 +384,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         SPLISHSPLASH_219_VOLUME_FACTOR as f64 * d3,
     );
     let steps_per_frame = (1.0 / (FPS * cfg.time_step as f64)).round() as usize;
-    let mut solver = Dfsph::new(gpu.as_ref(), cfg, a.sph.volume_factor, boundary, x, v)?;
+    let mut solver = dfsph(gpu.as_ref(), cfg, a.sph.volume_factor, boundary, x, v)?;
     let mut its = Iterations::default();
     println!(
         "frame     t   com_y ours  com_y peer  |Δcom| m   KE ours J  KE peer J  ΔKE/KE_max  \
@@ -429,7 +413,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         if k > 0 {
             let t0 = Instant::now();
             for _ in 0..steps_per_frame {
-                its.add(&solver.step()?);
+                its.add(&solver.step().map_err(|e| e.to_string())?);
             }
             wall += t0.elapsed().as_secs_f64();
         }

@@ -24,7 +24,7 @@ pub use bench::{BenchArgs, bench};
 use dam_break::{DamBreakArgs, dam_break};
 pub(crate) use example::scene_particles;
 use example::{ExampleArgs, example};
-pub(crate) use solvers::{Dfsph, PAPER_VOLUME_FACTOR};
+pub(crate) use solvers::{PAPER_VOLUME_FACTOR, dfsph};
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -2,60 +2,37 @@
 
 use glam::Vec3;
 use lf_gpu::Gpu;
-use lf_sph::{DfsphConfig, GpuSolver, Solver, StepStats};
+use lf_sph::{DfsphConfig, DfsphSolver, Solver, StepStats};
 
 use crate::open_gpu;
 
 use super::SolverKind;
 
-/// The CPU or GPU DFSPH behind one interface.
-pub(crate) enum Dfsph<'g> {
-    Cpu(Box<Solver>),
-    Gpu(Box<GpuSolver<'g>>),
-}
-
-impl<'g> Dfsph<'g> {
-    /// `volume_factor`: the fluid particle volume over (2r)³; anything but 0.8 (the
-    /// solver's, `DfsphConfig::volume`) runs on the CPU only.
-    pub(crate) fn new(
-        gpu: Option<&'g Gpu>,
-        cfg: DfsphConfig,
-        volume_factor: f32,
-        boundary: Vec<Vec3>,
-        x: Vec<Vec3>,
-        v: Vec<Vec3>,
-    ) -> Result<Self, String> {
-        if volume_factor != PAPER_VOLUME_FACTOR && gpu.is_some() {
-            return Err(format!(
-                "--volume-factor {volume_factor} runs on the CPU only (--solver cpu)"
-            ));
-        }
-        let d = 2.0 * cfg.particle_radius;
-        // factor·d·d·d is DfsphConfig::volume's product, to the bit, at the paper's factor.
-        let volume = volume_factor * d * d * d;
-        Ok(match gpu {
-            None => Dfsph::Cpu(Box::new(
-                Solver::new(cfg, boundary, x, v).with_fluid_volume(volume),
-            )),
-            Some(g) => Dfsph::Gpu(Box::new(
-                GpuSolver::new(g, cfg, &boundary, &x, &v).map_err(|e| e.to_string())?,
-            )),
-        })
+/// The GPU DFSPH on `gpu`, or the CPU one. `volume_factor`: the fluid particle volume
+/// over (2r)³; anything but 0.8 (the solver's, `DfsphConfig::volume`) runs on the CPU only.
+pub(crate) fn dfsph<'g>(
+    gpu: Option<&'g Gpu>,
+    cfg: DfsphConfig,
+    volume_factor: f32,
+    boundary: Vec<Vec3>,
+    x: Vec<Vec3>,
+    v: Vec<Vec3>,
+) -> Result<Box<dyn DfsphSolver + 'g>, String> {
+    if volume_factor == PAPER_VOLUME_FACTOR {
+        let threads = lf_sph::par::default_threads();
+        return lf_sph::dfsph_solver(gpu, cfg, boundary, x, v, threads).map_err(|e| e.to_string());
     }
-
-    pub(crate) fn step(&mut self) -> Result<StepStats, String> {
-        match self {
-            Dfsph::Cpu(s) => Ok(s.step()),
-            Dfsph::Gpu(s) => s.step().map_err(|e| e.to_string()),
-        }
+    if gpu.is_some() {
+        return Err(format!(
+            "--volume-factor {volume_factor} runs on the CPU only (--solver cpu)"
+        ));
     }
-
-    pub(crate) fn state(&self) -> (Vec<Vec3>, Vec<Vec3>) {
-        match self {
-            Dfsph::Cpu(s) => (s.positions().to_vec(), s.velocities().to_vec()),
-            Dfsph::Gpu(s) => (s.positions(), s.velocities()),
-        }
-    }
+    let d = 2.0 * cfg.particle_radius;
+    // factor·d·d·d is DfsphConfig::volume's product, to the bit, at the paper's factor.
+    let volume = volume_factor * d * d * d;
+    Ok(Box::new(
+        Solver::new(cfg, boundary, x, v).with_fluid_volume(volume),
+    ))
 }
 
 /// Fluid particle volume over (2r)³ in `lf_sph` (`DfsphConfig::volume`, SPlisHSPlasH
