@@ -16,9 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = std::env::args()
         .nth(1)
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            root.join("assets/models/cconv_small.safetensors")
-        });
+        .unwrap_or_else(|| root.join("assets/models/cconv_small.safetensors"));
 
     // The app's own device, as any wgpu app has one.
     let (device, queue, info) = pollster::block_on(async {

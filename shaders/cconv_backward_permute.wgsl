@@ -1,6 +1,7 @@
 // The forward pairs' geometry vec4(u, a) in the order of the inverted lists:
 // out[e] = geom[pair[e]], so the forward's column fill can walk the inverted lists for the
-// feature gradient (spec §7.2: the transposed conv samples the same filter location).
+// feature gradient (docs/design/cconv.md, "Backward": the transposed conv samples the same
+// filter location).
 //!include index
 
 struct Params {

@@ -1,7 +1,8 @@
-// CConv backward, step 1 (spec §7.2): G'_i = G_i/ψ_i when normalising (ψ ≠ 0), else G_i,
-// one invocation per output point. ψ is summed exactly as the column fill sums it:
-// window importances in CSR order from 0, else the neighbour count. No gradient flows
-// through ψ or the window (Open3D's backward treats them as constants).
+// CConv backward, step 1 (docs/design/cconv.md, "Backward"): G'_i = G_i/ψ_i when
+// normalising (ψ ≠ 0), else G_i, one invocation per output point. ψ is summed exactly as
+// the column fill sums it: window importances in CSR order from 0, else the neighbour
+// count. No gradient flows through ψ or the window (Open3D's backward treats them as
+// constants).
 //!include index
 
 struct Params {

@@ -1,10 +1,11 @@
-// CConv "columns" fill (spec §5.4 step 1), one output point × one group of GW input
-// channels per invocation. The invocation zeroes its slice of the column, then walks the
-// point's CSR neighbours in order and accumulates Col_i[s_k·C_in + c] += w_k·(f_j[c]·a_ij).
-// Every column entry has exactly one writer, summed in the reference order (neighbours,
-// then k), so there are no atomics and the result is deterministic.
-// The neighbour geometry (filter coordinates u and window a_ij per CSR entry) comes from
-// cconv_geometry.wgsl; interpolation mirrors crates/nn/src/cconv/mapping.rs.
+// CConv "columns" fill (docs/design/cconv.md, "Columns, then GEMM", step 1), one output
+// point × one group of GW input channels per invocation. The invocation zeroes its slice of
+// the column, then walks the point's CSR neighbours in order and accumulates
+// Col_i[s_k·C_in + c] += w_k·(f_j[c]·a_ij). Every column entry has exactly one writer,
+// summed in the reference order (neighbours, then k), so there are no atomics and the
+// result is deterministic. The neighbour geometry (filter coordinates u and window a_ij per
+// CSR entry) comes from cconv_geometry.wgsl; interpolation mirrors
+// crates/nn/src/cconv/mapping.rs.
 //!include index
 //!include cconv_interp
 

@@ -1,4 +1,5 @@
-// CConv by "transform, then gather" (the same sum as spec §2 in another order):
+// CConv by "transform, then gather" (the same sum as docs/design/cconv.md, "The layer's
+// sum", in another order):
 //   G_j[s, o] = Σ_c f_j[c]·W[s, c, o]            (a GEMM over the input points, done before)
 //   out_i[o]  = (Σ_{j∈N(i)} Σ_k w_k·(a_ij·G_j[s_k, o])) [/ψ_i] + bias[o]  [then += / residual]
 // One invocation per output point and GQ·4 output channels of the current output chunk

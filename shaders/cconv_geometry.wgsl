@@ -1,7 +1,8 @@
-// CConv neighbour geometry (spec §2–§3, §5.1), once per CSR entry: for output point i and
-// neighbour j, the continuous filter coordinates u of x_j − y_i (input minus output) and the
-// window importance a_ij, stored as vec4(u, a). Every layer that shares the positions, the
-// lists and the mapping reads it, so the mapping (sqrt, atan, divisions) runs once per step
+// CConv neighbour geometry (docs/design/cconv.md, "The layer's sum", "Coordinate mappings",
+// "Window and normalisation"), once per CSR entry: for output point i and neighbour j, the
+// continuous filter coordinates u of x_j − y_i (input minus output) and the window
+// importance a_ij, stored as vec4(u, a). Every layer that shares the positions, the lists
+// and the mapping reads it, so the mapping (sqrt, atan, divisions) runs once per step
 // rather than once per layer and channel group. Mirrors crates/nn/src/cconv/mapping.rs.
 //!include index
 

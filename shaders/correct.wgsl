@@ -1,4 +1,4 @@
-// Position correction after the network (spec cconv.md §9.2 step 5):
+// Position correction after the network (docs/design/cconv.md, "One network step", step 5):
 //   Δx = h/128 (exact),  x_new = x* + Δx,  v_new = (x_new − x) / dt.
 // `h` is the last layer's output, 3 channels per particle. Overwrites x and v.
 //!include index

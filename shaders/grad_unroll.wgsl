@@ -1,10 +1,11 @@
-// The explicit position arithmetic of the unroll, one step backwards (spec cconv.md §9.2).
-// Step k starts from the state (x_{k−1}, v_{k−1}): v*_k = v_{k−1} + dt·g,
-// x*_k = x_{k−1} + (dt·(v*_k + v_{k−1}))/2, F0_k = [1, v*_k], x_k = x*_k + h3_k/128 and
-// v_k = (x_k − x_{k−1})/dt. No gradient flows through the neighbour geometry or the
-// counts. With, for state k, dx_state = ∂L/∂x_k holding v_k (which sums the later steps'
-// loss gradients: Σ_{j≥k} g_j), dx_out = ∂L/∂x_k as step k's output (v_k's term added),
-// step k's first features' gradient dF0_k and state k−1's own loss gradient g = g_{k−1}:
+// The explicit position arithmetic of the unroll, one step backwards (docs/design/cconv.md,
+// "Gradient through the unroll"). Step k starts from the state (x_{k−1}, v_{k−1}):
+// v*_k = v_{k−1} + dt·g, x*_k = x_{k−1} + (dt·(v*_k + v_{k−1}))/2, F0_k = [1, v*_k],
+// x_k = x*_k + h3_k/128 and v_k = (x_k − x_{k−1})/dt. No gradient flows through the
+// neighbour geometry or the counts. With, for state k, dx_state = ∂L/∂x_k holding v_k
+// (which sums the later steps' loss gradients: Σ_{j≥k} g_j), dx_out = ∂L/∂x_k as step k's
+// output (v_k's term added), step k's first features' gradient dF0_k and state k−1's own
+// loss gradient g = g_{k−1}:
 //   s = dt·(dx_out/2)                        (∂L/∂(v*_k + v_{k−1}), torch's order)
 //   ∂L/∂v_{k−1} = (dF0_k[1..4] + s) + s      (through v*_k, then directly)
 //   dx_state ← g + dx_state                  (x*_k carries x_{k−1} whole)

@@ -1,10 +1,10 @@
-// Fixed-radius neighbour search over a built grid (spec cconv.md §6.1), in two passes:
-// `count` writes each query's neighbour count into row_splits (grid_scan turns them into
-// CSR row splits) and keeps the first `row_cap` neighbours of the row in `scratch`; `fill`
-// copies those rows into place and searches again only the rows that did not fit. Both
-// searches run the same loop, so the counts and the lists agree, whatever `row_cap` is.
-// Row order: cells by (z, y, x) ascending, then ascending point index within a cell (the
-// build sorted each bucket).
+// Fixed-radius neighbour search over a built grid (docs/design/cconv.md, "Neighbour
+// search"), in two passes: `count` writes each query's neighbour count into row_splits
+// (grid_scan turns them into CSR row splits) and keeps the first `row_cap` neighbours of
+// the row in `scratch`; `fill` copies those rows into place and searches again only the
+// rows that did not fit. Both searches run the same loop, so the counts and the lists
+// agree, whatever `row_cap` is. Row order: cells by (z, y, x) ascending, then ascending
+// point index within a cell (the build sorted each bucket).
 //!include grid_cell
 //!include index
 

@@ -1,5 +1,5 @@
-// Explicit integration before the network (spec cconv.md §9.2 step 1), and the network's
-// first input features F0 = [1, v*]:
+// Explicit integration before the network (docs/design/cconv.md, "One network step", step
+// 1), and the network's first input features F0 = [1, v*]:
 //   v* = v + dt·g,   x* = x + (dt·(v* + v)) / 2   (torch's evaluation order).
 //!include index
 

@@ -1,9 +1,9 @@
-// Per-particle parts of the CConv training loss (spec cconv.md §9.3), one invocation per
-// particle. With d = p_i − gt_i, d² = (dx² + dy²) + dz² (torch's order), r = d² + 1e−9,
-// s = sqrt(r), q = sqrt(s) and the importance w = exp(−n_i/40), n_i = row_splits[i+1] −
-// row_splits[i] (fluid neighbours at x*, self excluded), times 1 + wall_weight where the
-// particle has boundary neighbours at x* (times exactly 1 otherwise; CPU twin:
-// loss::loss_weights_cpu):
+// Per-particle parts of the CConv training loss (docs/design/cconv.md, "Training loss and
+// optimiser"), one invocation per particle. With d = p_i − gt_i, d² = (dx² + dy²) + dz²
+// (torch's order), r = d² + 1e−9, s = sqrt(r), q = sqrt(s) and the importance
+// w = exp(−n_i/40), n_i = row_splits[i+1] − row_splits[i] (fluid neighbours at x*, self
+// excluded), times 1 + wall_weight where the particle has boundary neighbours at x* (times
+// exactly 1 otherwise; CPU twin: loss::loss_weights_cpu):
 //   `terms`: term_i = w·q   (torch: sqrt, then pow 0.5)       CPU twin: loss::step_terms_cpu
 //   `grad`:  ∂(upstream·mean term)/∂p_a = ((upstream/N)·w)·0.5/(s·q)·d_a   (r^0.75 = s·q;
 //            no gradient through n), written or added (flags bit 0) as [N, 3] rows.

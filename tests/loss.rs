@@ -1,7 +1,7 @@
-//! The CConv paper's training loss (spec cconv.md §9.3): CPU twin and GPU against the
-//! torch fixture (fixtures/dlf/dlf_train_step.safetensors), GPU against twin, the twin's
-//! gradient against finite differences, the wall weight, the unroll's step weights, and
-//! determinism.
+//! The CConv paper's training loss (docs/design/cconv.md, "Training loss and optimiser"):
+//! CPU twin and GPU against the torch fixture (fixtures/dlf/dlf_train_step.safetensors),
+//! GPU against twin, the twin's gradient against finite differences, the wall weight, the
+//! unroll's step weights, and determinism.
 
 mod common;
 
@@ -11,12 +11,12 @@ use lfluids::gpu::{Gpu, GpuBuf};
 use lfluids::grid::neighbors_cpu;
 use lfluids::sim::NetworkConfig;
 use lfluids::sim::integrate::{correct_cpu, integrate_cpu};
-use lfluids::sim::loss::{
+use lfluids::sim::reference::rows;
+use lfluids::train::loss::{
     STEP_UPSTREAM, StepLoss, StepLossInputs, combine_sample_loss, counts_from_row_splits,
     loss_weights_cpu, sample_loss_cpu, step_loss_chunked_cpu, step_loss_cpu, step_loss_f64,
     step_loss_grad_cpu, step_terms_cpu, step_weights,
 };
-use lfluids::sim::reference::rows;
 
 /// One training sample with each step's neighbour counts at its x*.
 struct Case {
@@ -161,7 +161,7 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
     let (l1, _) = gpu_step(
         &gpu,
         &s1,
-        lfluids::sim::loss::LOSS_CHUNK,
+        lfluids::train::loss::LOSS_CHUNK,
         1.0,
         &zeros,
         false,
@@ -169,7 +169,7 @@ fn loss_matches_the_torch_fixture_on_cpu_and_gpu() {
     let (l2, _) = gpu_step(
         &gpu,
         &s2,
-        lfluids::sim::loss::LOSS_CHUNK,
+        lfluids::train::loss::LOSS_CHUNK,
         1.0,
         &zeros,
         false,

@@ -1,6 +1,6 @@
-// Interpolation of continuous filter coordinates u (spec §4), shared by the column fill
-// and the gather. `interp`: 0 linear, 1 linear_border, 2 nearest_neighbor; `kx` is
-// (K_w, K_h, K_d). Mirrors crates/nn/src/cconv/mapping.rs.
+// Interpolation of continuous filter coordinates u (docs/design/cconv.md, "Interpolation"),
+// shared by the column fill and the gather. `interp`: 0 linear, 1 linear_border, 2
+// nearest_neighbor; `kx` is (K_w, K_h, K_d). Mirrors crates/nn/src/cconv/mapping.rs.
 
 struct Trilinear {
     i0: vec3<i32>,

@@ -92,10 +92,12 @@ fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
     let script = fixture::shared("peers/dlf_reference.py");
     let out = std::env::temp_dir().join(format!("lf-bench-peer-{}.npz", std::process::id()));
     let mut cmd = Command::new(python);
-    cmd.arg(&script)
-        .arg(fixture::pretrained())
-        .arg(&out)
-        .args(["--steps", &(steps + 3).to_string(), "--threads", "2"]);
+    cmd.arg(&script).arg(fixture::pretrained()).arg(&out).args([
+        "--steps",
+        &(steps + 3).to_string(),
+        "--threads",
+        "2",
+    ]);
     let ms = crate::peer::figure(cmd, &script, "median_step_ms");
     let _ = std::fs::remove_file(&out);
     ms

@@ -1,4 +1,6 @@
-//! The CPU twins, written for clarity: brute-force search, scan and counting sort.
+//! The CPU twins, written for clarity: [`neighbors_cpu`] (brute force, the lists of
+//! `grid_build` + `grid_query`), [`counting_sort_cpu`] (`grid_build`), [`exclusive_scan_cpu`]
+//! (`grid_scan`) and [`transpose_csr_cpu`] (`grid_transpose`).
 
 use crate::cell::{cell_hash, cell_of, inv_cell_for, table_size_for};
 
@@ -96,5 +98,55 @@ pub fn counting_sort_cpu(points: &[[f32; 3]], radius: f32) -> SortedCells {
     SortedCells {
         cell_start,
         sorted_index,
+    }
+}
+
+/// Inverted lists: the entries of data point j are `row_splits[j]..row_splits[j + 1]`;
+/// entry e names query `query[e]` and forward pair `pair[e]` (`csr.index[pair[e]] == j`).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct TransposedCsr {
+    pub row_splits: Vec<u32>,
+    pub query: Vec<u32>,
+    pub pair: Vec<u32>,
+}
+
+impl TransposedCsr {
+    pub fn rows(&self) -> usize {
+        self.row_splits.len().saturating_sub(1)
+    }
+    /// `(query i, pair nb)` entries of data point j, ascending i.
+    pub fn entries(&self, j: usize) -> impl Iterator<Item = (u32, u32)> + '_ {
+        let r = self.row_splits[j] as usize..self.row_splits[j + 1] as usize;
+        self.query[r.clone()]
+            .iter()
+            .copied()
+            .zip(self.pair[r].iter().copied())
+    }
+}
+
+/// CPU twin of [`crate::CsrTranspose`]: inverts `csr` over `n_data` data points, ascending
+/// i in every list (visiting the pairs in forward order makes each list ascending).
+pub fn transpose_csr_cpu(csr: &Csr, n_data: usize) -> TransposedCsr {
+    let mut counts = vec![0u32; n_data];
+    for &j in &csr.index {
+        counts[j as usize] += 1;
+    }
+    let row_splits = exclusive_scan_cpu(&counts);
+    let mut cursor = row_splits.clone();
+    let mut query = vec![0u32; csr.index.len()];
+    let mut pair = vec![0u32; csr.index.len()];
+    for i in 0..csr.rows() {
+        for nb in csr.row_splits[i]..csr.row_splits[i + 1] {
+            let j = csr.index[nb as usize] as usize;
+            let e = cursor[j] as usize;
+            cursor[j] += 1;
+            query[e] = i as u32;
+            pair[e] = nb;
+        }
+    }
+    TransposedCsr {
+        row_splits,
+        query,
+        pair,
     }
 }

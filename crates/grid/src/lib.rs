@@ -1,5 +1,5 @@
-//! Fixed-radius neighbour search (spec `cconv.md` §6): for each query point, the data
-//! points within the radius, as CSR lists.
+//! Fixed-radius neighbour search (docs/design/cconv.md, "Neighbour search"): for each query
+//! point, the data points within the radius, as CSR lists.
 //!
 //! On the GPU: a [`Grid`] counting-sorts the data points into hashed cells of edge = radius
 //! (build once for static boundary points, every step for fluid points); a
@@ -18,21 +18,25 @@
 //! ```
 //!
 //! Every GPU stage has a CPU twin in [`cpu`]: [`neighbors_cpu`] (the whole search),
-//! [`counting_sort_cpu`] (the grid build) and [`exclusive_scan_cpu`] ([`Scan`]).
+//! [`counting_sort_cpu`] (the grid build), [`exclusive_scan_cpu`] ([`Scan`]) and
+//! [`transpose_csr_cpu`] ([`CsrTranspose`]).
 
 mod bind;
 pub mod cell;
-mod cpu;
+pub mod cpu;
 mod grid;
 pub mod scan;
 mod search;
 mod transpose;
 
-pub use cpu::{Csr, SortedCells, counting_sort_cpu, exclusive_scan_cpu, neighbors_cpu};
+pub use cpu::{
+    Csr, SortedCells, TransposedCsr, counting_sort_cpu, exclusive_scan_cpu, neighbors_cpu,
+    transpose_csr_cpu,
+};
 pub use grid::Grid;
 pub use scan::Scan;
 pub use search::{NeighborSearch, read_totals};
-pub use transpose::{CsrTranspose, TransposedCsr, transpose_csr_cpu};
+pub use transpose::CsrTranspose;
 
 use std::fmt;
 

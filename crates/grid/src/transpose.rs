@@ -2,7 +2,7 @@
 //! j ∈ N(i), in ascending i, and for each the position `nb` of the pair in the forward
 //! CSR index (so per-pair data computed along the forward lists, e.g. the CConv
 //! geometry, can be read back). The CConv backward gathers input-feature gradients over
-//! these lists (spec `cconv.md` §7.2, Open3D's `invert_neighbors_list`).
+//! these lists (docs/design/cconv.md, "Backward"; Open3D's `invert_neighbors_list`).
 //!
 //! GPU (`shaders/grid_transpose.wgsl`), four barrier-free stages:
 //! 1. `count`: per query i, an integer atomic increment of `row_splits[j]` for each pair;
@@ -14,65 +14,15 @@
 //!    ascending i, so ascending `nb` is ascending i: the final lists are a unique order,
 //!    the same bits every run whatever the atomics did.
 //!
-//! The CPU twin is [`transpose_csr_cpu`].
+//! The CPU twin is [`crate::transpose_csr_cpu`].
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
 
 use crate::bind::{BindCache, bind_at, ensure_len, write_uniform};
-use crate::{Csr, Scan};
+use crate::{Scan, TransposedCsr};
 
 const SHADER: Shader = lf_gpu::shader!("grid_transpose");
-
-/// Inverted lists: the entries of data point j are `row_splits[j]..row_splits[j + 1]`;
-/// entry e names query `query[e]` and forward pair `pair[e]` (`csr.index[pair[e]] == j`).
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct TransposedCsr {
-    pub row_splits: Vec<u32>,
-    pub query: Vec<u32>,
-    pub pair: Vec<u32>,
-}
-
-impl TransposedCsr {
-    pub fn rows(&self) -> usize {
-        self.row_splits.len().saturating_sub(1)
-    }
-    /// `(query i, pair nb)` entries of data point j, ascending i.
-    pub fn entries(&self, j: usize) -> impl Iterator<Item = (u32, u32)> + '_ {
-        let r = self.row_splits[j] as usize..self.row_splits[j + 1] as usize;
-        self.query[r.clone()]
-            .iter()
-            .copied()
-            .zip(self.pair[r].iter().copied())
-    }
-}
-
-/// CPU twin of [`CsrTranspose`]: inverts `csr` over `n_data` data points, ascending i in
-/// every list (visiting the pairs in forward order makes each list ascending).
-pub fn transpose_csr_cpu(csr: &Csr, n_data: usize) -> TransposedCsr {
-    let mut counts = vec![0u32; n_data];
-    for &j in &csr.index {
-        counts[j as usize] += 1;
-    }
-    let row_splits = crate::exclusive_scan_cpu(&counts);
-    let mut cursor = row_splits.clone();
-    let mut query = vec![0u32; csr.index.len()];
-    let mut pair = vec![0u32; csr.index.len()];
-    for i in 0..csr.rows() {
-        for nb in csr.row_splits[i]..csr.row_splits[i + 1] {
-            let j = csr.index[nb as usize] as usize;
-            let e = cursor[j] as usize;
-            cursor[j] += 1;
-            query[e] = i as u32;
-            pair[e] = nb;
-        }
-    }
-    TransposedCsr {
-        row_splits,
-        query,
-        pair,
-    }
-}
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]

@@ -4,7 +4,9 @@
 use lf_gpu::{Gpu, wgpu};
 
 use crate::MatView;
-use crate::gemm::{CpuView, Gemm, GemmEpilogue, gemm_cpu};
+use crate::gemm::{Gemm, GemmEpilogue};
+
+pub use crate::cpu::dense_cpu;
 
 pub struct Dense {
     pub in_features: usize,
@@ -13,7 +15,7 @@ pub struct Dense {
 }
 
 /// `Wᵀ`: `[out, in]` → `[in, out]`.
-fn transpose(weight: &[f32], out_f: usize, in_f: usize) -> Vec<f32> {
+pub(crate) fn transpose(weight: &[f32], out_f: usize, in_f: usize) -> Vec<f32> {
     assert_eq!(weight.len(), out_f * in_f, "weight must be [out, in]");
     let mut wt = vec![0.0f32; in_f * out_f];
     for o in 0..out_f {
@@ -59,27 +61,4 @@ impl Dense {
     ) {
         self.gemm.record(gpu, pass, x, rows, y, epi);
     }
-}
-
-/// CPU twin: `[rows, out]` = `relu?(x [rows, in])·Wᵀ + b`.
-pub fn dense_cpu(
-    x: &[f32],
-    rows: usize,
-    weight: &[f32],
-    bias: &[f32],
-    in_f: usize,
-    out_f: usize,
-    relu: bool,
-) -> Vec<f32> {
-    let wt = transpose(weight, out_f, in_f);
-    let mut y = vec![0.0f32; rows * out_f];
-    let xv = CpuView {
-        data: x,
-        stride: in_f,
-        offset: 0,
-    };
-    gemm_cpu(
-        xv, rows, &wt, bias, in_f, out_f, &mut y, out_f, 0, relu, false, None,
-    );
-    y
 }

@@ -9,6 +9,8 @@ use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, wgpu};
 
 use crate::MatView;
 
+pub use crate::cpu::{CpuView, gemm_cpu};
+
 const GEMM_TEMPLATE: Shader = lf_gpu::shader!("gemm");
 
 /// How the GEMM reads A (`gemm.wgsl`'s `A_VEC4` and `A_TEXELS`).
@@ -657,50 +659,5 @@ impl Gemm {
             ],
         );
         Self::dispatch(self.variant.tm, pass, &pipeline, bind, rows, col_tiles);
-    }
-}
-
-/// Host-side matrix view for the CPU twin: element `(r, c)` is `data[r*stride + offset + c]`.
-#[derive(Clone, Copy)]
-pub struct CpuView<'a> {
-    pub data: &'a [f32],
-    pub stride: usize,
-    pub offset: usize,
-}
-
-/// CPU twin of `shaders/gemm.wgsl` (same operation order, sequential ascending sum).
-#[allow(clippy::too_many_arguments)]
-pub fn gemm_cpu(
-    a: CpuView<'_>,
-    rows: usize,
-    b: &[f32],
-    bias: &[f32],
-    k: usize,
-    n: usize,
-    out: &mut [f32],
-    out_stride: usize,
-    out_offset: usize,
-    relu_a: bool,
-    accumulate: bool,
-    residual: Option<CpuView<'_>>,
-) {
-    for r in 0..rows {
-        let arow = &a.data[r * a.stride + a.offset..][..k];
-        for o in 0..n {
-            let mut acc = 0.0f32;
-            for t in 0..k {
-                let av = if relu_a { arow[t].max(0.0) } else { arow[t] };
-                acc += av * b[t * n + o];
-            }
-            let idx = r * out_stride + out_offset + o;
-            let mut v = acc + bias[o];
-            if accumulate {
-                v += out[idx];
-            }
-            if let Some(res) = residual {
-                v += res.data[r * res.stride + res.offset + o];
-            }
-            out[idx] = v;
-        }
     }
 }

@@ -1,8 +1,9 @@
 //! Network layers of the CConv paper (Ummenhofer et al. 2020): the continuous
 //! convolution exactly as Open3D computes it, dense layers and the GEMM both share.
-//! Every GPU stage has a CPU twin with the same semantics (spec `cconv.md`).
+//! Every GPU stage has a CPU twin with the same semantics (docs/design/cconv.md).
 
 pub mod cconv;
+pub mod cpu;
 pub mod dense;
 pub mod dense_backward;
 pub mod gemm;

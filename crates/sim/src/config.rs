@@ -1,5 +1,5 @@
-//! The network's hyper-parameters (spec `cconv.md` §9.1). The paper's values are the
-//! default; smaller presets change channels, kernel size or radius.
+//! The network's hyper-parameters (docs/design/cconv.md, "The paper's network"). The
+//! paper's values are the default; smaller presets change channels, kernel size or radius.
 
 /// Shape of a CConv network in the paper's family.
 #[derive(Clone, Debug, PartialEq)]

@@ -64,7 +64,8 @@ pub fn forward_step_cpu(
 
 /// The summation order of each conv: the named ones in the transform-then-gather order
 /// (as the GPU layer took it, [`crate::NetworkLayers::transform_convs`]), the rest in the
-/// columns order (the spec's and Open3D's). The default is columns everywhere.
+/// columns order (Open3D's, docs/design/cconv.md, "Columns, then GEMM"). The default is
+/// columns everywhere.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ConvOrder {
     pub transform: Vec<String>,

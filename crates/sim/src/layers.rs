@@ -1,7 +1,8 @@
-//! The paper's layers (spec `cconv.md` §9.2 steps 3–4), recorded one layer at a time:
-//! layer 0 writes `h0 = concat(conv0_obstacle(n_b), conv0_fluid(F0), dense0_fluid(F0))`,
-//! layer i ≥ 1 writes `h_i = conv_i(relu(h_{i-1})) + dense_i(relu(h_{i-1})) [+ h_{i-1}]`.
-//! Shared by the simulator's step and the training graph's forward.
+//! The paper's layers (docs/design/cconv.md, "One network step", steps 3–4), recorded one
+//! layer at a time: layer 0 writes
+//! `h0 = concat(conv0_obstacle(n_b), conv0_fluid(F0), dense0_fluid(F0))`, layer i ≥ 1
+//! writes `h_i = conv_i(relu(h_{i-1})) + dense_i(relu(h_{i-1})) [+ h_{i-1}]`. Shared by the
+//! simulator's step and the training graph's forward.
 
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_nn::{

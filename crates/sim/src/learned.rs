@@ -134,13 +134,18 @@ pub fn architecture_of(bytes: &[u8], path: &Path) -> Result<String, WeightsError
             path: path.to_owned(),
             message: e.to_string(),
         })?;
-    let Some(json) = meta.metadata().as_ref().and_then(|m| m.get(crate::CONFIG_KEY)) else {
+    let Some(json) = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get(crate::CONFIG_KEY))
+    else {
         return Ok(CCONV.to_string());
     };
-    let config: serde_json::Value = serde_json::from_str(json).map_err(|e| WeightsError::Metadata {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
+    let config: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| WeightsError::Metadata {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
     match config.get(ARCHITECTURE_FIELD) {
         None => Ok(CCONV.to_string()),
         Some(serde_json::Value::String(name)) => Ok(name.clone()),

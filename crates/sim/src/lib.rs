@@ -7,7 +7,6 @@ pub mod cpu;
 pub mod integrate;
 mod layers;
 pub mod learned;
-pub mod loss;
 mod network;
 pub mod reference;
 mod weights;

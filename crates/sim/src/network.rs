@@ -1,4 +1,4 @@
-//! The paper's network on the GPU (spec `cconv.md` §9.2), one step per call:
+//! The paper's network on the GPU (docs/design/cconv.md, "One network step"), one step per call:
 //! integrate → grid at x* → neighbour lists → layers → correction.
 
 use std::time::Instant;

@@ -1,6 +1,7 @@
 //! Network parameters in safetensors, names and layouts as the paper's state_dict
-//! (spec `cconv.md` §8.1): conv kernels `[kz, ky, kx, c_in, c_out]`, dense weights
-//! `[out, in]`. Every tensor is checked for presence, dtype, shape and finiteness.
+//! (docs/design/cconv.md, "Weights layout"): conv kernels `[kz, ky, kx, c_in, c_out]`,
+//! dense weights `[out, in]`. Every tensor is checked for presence, dtype, shape and
+//! finiteness.
 
 use std::collections::BTreeMap;
 use std::fmt;

@@ -1,7 +1,8 @@
-//! The DFSPH time step (spec `dfsph.md` B.1, SPlisHSPlasH `TimeStepDFSPH.cpp`), one plain
-//! function per GPU stage. All quantities are "ρ0-free" as in SPlisHSPlasH: `p̃ = p/ρ²`
-//! (the stored fields "p / rho^2" and "p_v / rho^2"), fluid volume `V` equal for all
-//! fluid particles, Akinci boundary particles with volume `V_b` and velocity 0.
+//! The DFSPH time step (docs/design/dfsph.md, "One time step"; SPlisHSPlasH
+//! `TimeStepDFSPH.cpp`), one plain function per GPU stage. All quantities are "ρ0-free" as
+//! in SPlisHSPlasH: `p̃ = p/ρ²` (the stored fields "p / rho^2" and "p_v / rho^2"), fluid
+//! volume `V` equal for all fluid particles, Akinci boundary particles with volume `V_b`
+//! and velocity 0.
 //!
 //! Every sum runs over a CSR row in row order (fluid neighbours first, then boundary),
 //! every reduction through [`reduce_sum`]'s fixed tree, so results are bitwise

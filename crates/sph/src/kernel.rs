@@ -1,5 +1,5 @@
 //! The cubic spline kernel of SPlisHSPlasH (`SPHKernels.h`, `CubicKernel`), analytic form
-//! (spec `dfsph.md` B.2). Support radius `h = 4r`.
+//! (docs/design/dfsph.md, "Kernel and particle volume"). Support radius `h = 4r`.
 //!
 //! SPlisHSPlasH's default is a 10000-entry precomputed table of this same function; the
 //! difference is ~1e-4 relative and deliberately not reproduced (the GPU evaluates the

@@ -1,5 +1,5 @@
-//! `lf-sph`: DFSPH (Bender & Koschier 2015/2017) as SPlisHSPlasH implements it (spec
-//! `dfsph.md`), the CPU reference ("twin") of the GPU solver.
+//! `lf-sph`: DFSPH (Bender & Koschier 2015/2017) as SPlisHSPlasH implements it
+//! (docs/design/dfsph.md), the CPU reference ("twin") of the GPU solver.
 //!
 //! Each GPU stage has a plain function over slices here, with the same name:
 //! [`boundary_volumes`], [`compute_densities`], [`compute_dfsph_factor`],

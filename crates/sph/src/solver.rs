@@ -1,6 +1,6 @@
 //! The DFSPH solver: configuration (the CConv paper's SPlisHSPlasH settings), fluid state,
-//! static Akinci boundary and the step (spec `dfsph.md` B.1) assembled from the stages in
-//! [`crate::dfsph`].
+//! static Akinci boundary and the step (docs/design/dfsph.md, "One time step") assembled
+//! from the stages in [`crate::dfsph`].
 
 use glam::Vec3;
 
@@ -9,7 +9,8 @@ use crate::dfsph::*;
 use crate::kernel::CubicKernel;
 use crate::neighbors::{Neighborhoods, find_neighborhoods};
 
-/// Solver settings. [`DfsphConfig::default`] is the paper's (`dfsph.md` B.5).
+/// Solver settings. [`DfsphConfig::default`] is the paper's (docs/design/dfsph.md, "The
+/// paper's settings").
 #[derive(Clone, Debug, PartialEq)]
 pub struct DfsphConfig {
     /// Particle radius r (support 4r, volume 0.8·(2r)³).

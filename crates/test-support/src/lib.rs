@@ -90,9 +90,9 @@ pub fn shared_required() -> bool {
     })
 }
 
-/// `<shared>/<rel>` when it exists; otherwise prints one line
-/// `skipped: <binary>::<test>: ../shared/<rel> is missing (...)` to stderr (past the
-/// harness's capture, so it shows in a passing run) and returns `None` for the test to
+/// `<shared>/<rel>` when it exists; otherwise prints one line to stderr,
+/// `skipped: <package>/<binary>::<test>: ../shared/<rel> is missing (...)` (past the
+/// harness's capture, so it shows in a passing run), and returns `None` for the test to
 /// return early, or panics with that message under [`shared_required`].
 #[track_caller]
 pub fn shared(rel: &str) -> Option<PathBuf> {
@@ -110,13 +110,16 @@ pub fn shared(rel: &str) -> Option<PathBuf> {
     if shared_required() {
         panic!("{msg}; CI or LF_REQUIRE_SHARED is set, so this is an error, not a skip");
     }
-    let _ = writeln!(std::io::stderr(), "skipped: {msg}");
+    // One write of the whole line, so that tests skipped at once do not interleave.
+    let _ = std::io::stderr().write_all(format!("skipped: {msg}\n").as_bytes());
     None
 }
 
-/// `<binary>::<test>`: the test binary (`loss` of `loss-1eaac386…`) and the harness's
-/// thread name, which is the test's; the caller's place where the thread has no name.
+/// `<package>/<binary>::<test>`: the package cargo runs the test for, the test binary
+/// (`loss` of `loss-1eaac386…`) and the harness's thread name, which is the test's; the
+/// caller's place where the thread has no name.
 fn test_name(at: &std::panic::Location<'_>) -> String {
+    let package = std::env::var("CARGO_PKG_NAME").map_or(String::new(), |p| p + "/");
     let exe = std::env::current_exe().ok();
     let stem = exe
         .as_deref()
@@ -129,8 +132,8 @@ fn test_name(at: &std::panic::Location<'_>) -> String {
     });
     let thread = std::thread::current();
     match (binary, thread.name().filter(|&n| n != "main")) {
-        (Some(b), Some(t)) => format!("{b}::{t}"),
-        (None, Some(t)) => t.to_string(),
+        (Some(b), Some(t)) => format!("{package}{b}::{t}"),
+        (None, Some(t)) => format!("{package}{t}"),
         (_, None) => format!("{}:{}", at.file(), at.line()),
     }
 }

@@ -1,7 +1,8 @@
 //! The small element-wise stages that join the layers' backward passes into the network's
-//! (spec `cconv.md` §7.2, §9.2): strided copy/scale/accumulate of gradient blocks, ReLU's
-//! mask with the residual, and the unroll's position arithmetic. GPU kernels
-//! (`shaders/grad_*.wgsl`) with their CPU twins, which compute the same f32 expressions.
+//! (docs/design/cconv.md, "Backward", "Gradient through the unroll"): strided
+//! copy/scale/accumulate of gradient blocks, ReLU's mask with the residual, and the
+//! unroll's position arithmetic. GPU kernels (`shaders/grad_*.wgsl`) with their CPU twins,
+//! which compute the same f32 expressions.
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};

@@ -1,4 +1,5 @@
-//! The training graph on the GPU (spec `cconv.md` §7.2, §9.2–9.3): the paper's network
+//! The training graph on the GPU (docs/design/cconv.md, "Backward", "One network step",
+//! "Gradient through the unroll", "Training loss and optimiser"): the paper's network
 //! unrolled over two steps (or N, beyond the paper) with every activation kept, the loss
 //! of every step, and the backward through the layers ([`CConvBackward`],
 //! [`DenseBackward`]) and the explicit position arithmetic ([`GradOps`]), summing each
@@ -9,6 +10,7 @@
 //! step's gradient, then each earlier step's down to step 1's, added to the running total
 //! sample after sample.
 
+use crate::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream, step_weights};
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_grid::{Grid, NeighborSearch, read_totals};
 use lf_nn::{
@@ -16,7 +18,6 @@ use lf_nn::{
     GeometryInputs, MatView,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
-use lf_sim::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream, step_weights};
 use lf_sim::{LayerInputs, NetworkConfig, NetworkLayers, SimError, Weights, conv_options};
 
 use crate::Sample;
@@ -230,9 +231,9 @@ pub struct TrainGraph<'g> {
     bufs: Option<GradBufs>,
     laps: Option<Laps>,
     profile: Vec<(String, f64)>,
-    /// The loss's wall weight A (`lf_sim::loss`; 0, the paper's loss, by default).
+    /// The loss's wall weight A (`crate::loss`; 0, the paper's loss, by default).
     pub wall_weight: f32,
-    /// The unroll's step decay γ (`lf_sim::loss::step_weights`; 1, every step 1/N, by
+    /// The unroll's step decay γ (`crate::loss::step_weights`; 1, every step 1/N, by
     /// default).
     pub step_decay: f32,
 }

@@ -5,13 +5,13 @@
 
 use std::collections::BTreeMap;
 
+use crate::loss::{
+    LossOptions, combine_steps_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
+    step_loss_grad_cpu, step_upstream, step_weights,
+};
 use lf_nn::{CpuView, cconv_backward_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
 pub use lf_sim::cpu::{
     ConvOrder, StepTrace, forward_step_cpu, forward_step_frozen_cpu, forward_step_ordered_cpu,
-};
-use lf_sim::loss::{
-    LossOptions, combine_steps_loss, counts_from_row_splits, loss_weights_cpu, step_loss_cpu,
-    step_loss_grad_cpu, step_upstream, step_weights,
 };
 use lf_sim::{NetworkConfig, Weights, conv_options};
 

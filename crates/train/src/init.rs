@@ -1,6 +1,6 @@
 //! Seeded initial parameters with the distributions DLF trains from.
 //!
-//! Sources: Open3D's `ContinuousConv` defaults (spec `cconv.md` §1.1) are kernel
+//! Sources: Open3D's `ContinuousConv` defaults (docs/design/cconv.md, "Layer options") are kernel
 //! U(−0.05, 0.05) and bias zeros. DLF's `models/default_torch.py` builds each dense
 //! layer as `torch.nn.Linear` and then overrides torch's default init explicitly with
 //! `torch.nn.init.xavier_uniform_(weight)` and `torch.nn.init.zeros_(bias)`, so dense

@@ -1,7 +1,7 @@
-//! Training of the paper's network (spec `cconv.md` §7.2, §9.3): the training graph (the
-//! paper's two-step unroll, or N steps) on the GPU with its CPU twin, the Adam optimiser
-//! (GPU kernel with CPU twin), the step-wise learning-rate schedule, and a seeded,
-//! deterministic parameter initialisation.
+//! Training of the paper's network (docs/design/cconv.md, "Backward", "Training loss and
+//! optimiser"): the training graph (the paper's two-step unroll, or N steps) on the GPU
+//! with its CPU twin, the Adam optimiser (GPU kernel with CPU twin), the step-wise
+//! learning-rate schedule, and a seeded, deterministic parameter initialisation.
 
 mod adam;
 mod average;
@@ -10,6 +10,7 @@ pub mod dataset;
 mod graph;
 pub mod graph_cpu;
 mod init;
+pub mod loss;
 pub mod metrics;
 mod noise;
 pub mod run;

@@ -1,6 +1,6 @@
-//! One training sample (spec `cconv.md` §9.3): a state, the ground-truth frames that
-//! follow it and the scene's static boundary, laid out like `dlf_train_step.safetensors`
-//! for the paper's two steps.
+//! One training sample (docs/design/cconv.md, "Training loss and optimiser"): a state, the
+//! ground-truth frames that follow it and the scene's static boundary, laid out like
+//! `dlf_train_step.safetensors` for the paper's two steps.
 
 /// Frames `(x0, v0) → x1_gt → … → xN_gt` and the boundary: an unroll of N steps (the
 /// paper's is 2).

@@ -1,6 +1,7 @@
-//! The training loop (spec `cconv.md` §9.3): batches of windows drawn with a seeded
-//! generator, randomly rotated about gravity, gradients summed over the batch on the GPU
-//! ([`TrainGraph`]), Adam with the paper's schedule, checkpoints that resume bit for bit.
+//! The training loop (docs/design/cconv.md, "Training loss and optimiser"): batches of
+//! windows drawn with a seeded generator, randomly rotated about gravity, gradients summed
+//! over the batch on the GPU ([`TrainGraph`]), Adam with the paper's schedule, checkpoints
+//! that resume bit for bit.
 //!
 //! A checkpoint is one safetensors file: every parameter by name, `adam.m`, `adam.v`
 //! (flat, `parameter_shapes` order), `checkpoint.state` (u64: iteration, Adam step,
@@ -96,14 +97,14 @@ pub struct Trainer<'g> {
     /// answer to the states rollouts drift into, not only to clean ground truth. 0 (the
     /// paper) by default. See [`Trainer::window_sample`].
     pub pushforward: u32,
-    /// The loss's wall weight A (`lf_sim::loss`): particles with boundary neighbours at
+    /// The loss's wall weight A (`crate::loss`): particles with boundary neighbours at
     /// x* weigh `1 + A` times the paper's importance. 0 (the paper's loss) by default.
     pub wall_weight: f32,
     /// Steps of the unroll that the loss scores (the paper's 2 by default): longer
     /// unrolls train through more of an impact, the gradient flowing back through every
     /// step's positions. Within [`UNROLL_STEPS`].
     pub unroll: u32,
-    /// The unroll's step decay γ ∈ (0, 1] (`lf_sim::loss::step_weights`): the first two
+    /// The unroll's step decay γ ∈ (0, 1] (`crate::loss::step_weights`): the first two
     /// steps weigh 1, each later one γ times the one before. 1 (every step 1/N) by
     /// default.
     pub step_decay: f32,

@@ -6,13 +6,13 @@
 mod common;
 
 use common::{gpu, rel_l2, sample, unroll_sample};
-use lf_sim::loss::LossOptions;
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::chain::{Block, GradOps, axpy_cpu, relu_mask_cpu, unroll_cpu};
 use lf_train::graph_cpu::{
     grads_from_traces_cpu, sample_grads_cpu, sample_traces_cpu, sample_traces_ordered_cpu,
     traces_loss_cpu,
 };
+use lf_train::loss::LossOptions;
 use lf_train::{SceneBoundary, SplitMix64, TrainGraph, init_weights};
 
 fn small_config() -> NetworkConfig {

@@ -1,7 +1,7 @@
-//! GPU CConv backward (spec §7.2) for the scalar loss `Σ out·G`: gradients w.r.t. the
-//! kernel, the bias and the input features; none w.r.t. positions, the window or ψ.
-//! Every kernel is barrier-free and atomic-free in floats, summing in a fixed order, so
-//! the same inputs give the same bits. Stages, all recorded into one encoder:
+//! GPU CConv backward (docs/design/cconv.md, "Backward") for the scalar loss `Σ out·G`:
+//! gradients w.r.t. the kernel, the bias and the input features; none w.r.t. positions, the
+//! window or ψ. Every kernel is barrier-free and atomic-free in floats, summing in a fixed
+//! order, so the same inputs give the same bits. Stages, all recorded into one encoder:
 //!
 //! 1. the inverted neighbour lists ([`lf_grid::CsrTranspose`], ascending i per input j);
 //! 2. the pair geometry `vec4(u, a)` along the forward lists ([`CConvGeometry`]), unless
@@ -19,15 +19,13 @@
 //!    (`cconv_backward_kernel.wgsl` with T as its columns, `cconv_backward_kernel_t.wgsl`
 //!    around it), so step 5's refill of the forward's columns is not needed.
 //!
-//! CPU twins: [`super::backward_cpu`].
+//! CPU twins: [`crate::cpu`].
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
 use lf_grid::CsrTranspose;
 
 use super::CConvOptions;
-use super::backward_cpu::transposed_kernel;
-use super::backward_cpu::{BIAS_CHUNK, CConvGrads};
 use super::geometry::{CConvGeometry, GeometryInputs};
 use super::gpu::{
     COLUMNS_CAP_BYTES, Columns, FillParams, FillVariant, fill_pipeline, geometry_binding,
@@ -35,6 +33,7 @@ use super::gpu::{
 };
 use super::grad_kernel::{KernelGrad, KernelGradChunk, KernelGradTile};
 use crate::MatView;
+use crate::cpu::{BIAS_CHUNK, CConvGrads, transposed_kernel};
 use crate::gemm::{Gemm, GemmEpilogue, Rows};
 
 const SCALE: Shader = lf_gpu::shader!("cconv_backward_scale");
@@ -52,6 +51,22 @@ struct KernelTParams {
     offset: u32,
     relu: u32,
     _pad: [u32; 2],
+}
+
+impl KernelTParams {
+    /// `n` threads over the forward's feature view of `inp`.
+    fn new(o: &CConvOptions, inp: &CConvBackwardInputs<'_>, n: usize) -> Self {
+        let fv = inp.inp_features;
+        KernelTParams {
+            n: n as u32,
+            cin: o.in_channels as u32,
+            cout: o.out_channels as u32,
+            stride: fv.stride,
+            offset: fv.offset,
+            relu: inp.relu as u32,
+            _pad: [0; 2],
+        }
+    }
 }
 
 #[repr(C)]
@@ -328,14 +343,55 @@ impl CConvBackward {
         self.gemm_t.set_weights(gpu, &wt, &vec![0.0; cin]);
     }
 
-    /// Records all three gradients into `encoder`. Uniforms are written at record time:
-    /// record once per submission.
+    /// Records all three gradients into `encoder`, stage by stage as the module comment
+    /// lists them. Uniforms are written at record time: record once per submission.
     pub fn record(
         &mut self,
         gpu: &Gpu,
         encoder: &mut wgpu::CommandEncoder,
         inp: &CConvBackwardInputs<'_>,
     ) {
+        self.prepare(gpu, inp);
+        self.transpose.record(
+            gpu,
+            encoder,
+            inp.row_splits,
+            inp.index,
+            inp.n_out,
+            inp.n_in,
+            inp.n_pairs,
+        );
+        // With the feature gradient, the kernel gradient comes from its transposed columns.
+        let from_t = inp.grad_features && inp.n_in > 0;
+        if !from_t && inp.n_out == 0 {
+            // No output points: the kernel gradient is an empty sum.
+            encoder.clear_buffer(&self.grad_kernel.buffer, 0, None);
+        }
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        if inp.geometry.is_none() {
+            let gi = GeometryInputs {
+                inp_positions: inp.inp_positions,
+                out_positions: inp.out_positions,
+                n_out: inp.n_out,
+                row_splits: inp.row_splits,
+                index: inp.index,
+            };
+            self.geometry.record(gpu, &mut pass, &self.opts, &gi);
+        }
+        let g_texels = self.scale(gpu, &mut pass, inp);
+        self.bias(gpu, &mut pass, inp);
+        if from_t {
+            self.permute(gpu, &mut pass, inp);
+            let f_texels = self.kernel_t_features(gpu, &mut pass, inp);
+            self.transposed_conv(gpu, &mut pass, inp, g_texels, f_texels);
+            self.kernel_t_layout(gpu, &mut pass, inp);
+        } else {
+            self.kernel_grad_refill(gpu, &mut pass, inp, g_texels);
+        }
+    }
+
+    /// Checks the inputs' lengths; sizes the feature gradient and the refill's columns.
+    fn prepare(&mut self, gpu: &Gpu, inp: &CConvBackwardInputs<'_>) {
         let o = &self.opts;
         let (cin, cout, l) = (o.in_channels, o.out_channels, o.column_len());
         let (n_in, n_out) = (inp.n_in, inp.n_out);
@@ -352,61 +408,26 @@ impl CConvBackward {
             n_in * cin,
             "cconv.bwd.grad_inp",
         );
-        grow(gpu, &mut self.g_scaled, n_out * cout, "cconv.bwd.g_scaled");
         let rows_cap = self.chunk_rows.min(n_out).max(1);
         // Chunks set past the device's texture size put their columns in buffers.
         if self.columns.is_texels() && !Columns::texels_fit(gpu, o, rows_cap * l) {
             self.columns = Columns::new(gpu, false);
         }
         self.columns.ensure(gpu, "cconv.bwd.columns", rows_cap * l);
-        let bias_chunks = n_out.div_ceil(BIAS_CHUNK).max(1);
-        grow(
-            gpu,
-            &mut self.bias_partials,
-            bias_chunks * cout,
-            "cconv.bwd.bias_partials",
-        );
+    }
 
-        self.transpose.record(
-            gpu,
-            encoder,
-            inp.row_splits,
-            inp.index,
-            n_out,
-            n_in,
-            inp.n_pairs,
-        );
-
-        // With the feature gradient, the kernel gradient comes from its transposed columns.
-        let from_t = inp.grad_features && n_in > 0;
-        let chunks: Vec<usize> = if from_t {
-            Vec::new()
-        } else {
-            (0..n_out).step_by(self.chunk_rows).collect()
-        };
-        if chunks.is_empty() && !from_t {
-            // No output points: the kernel gradient is an empty sum.
-            encoder.clear_buffer(&self.grad_kernel.buffer, 0, None);
-        }
-        let mut pass = encoder.begin_compute_pass(&Default::default());
-        let geometry = match inp.geometry {
-            Some(g) => g,
-            None => {
-                let gi = GeometryInputs {
-                    inp_positions: inp.inp_positions,
-                    out_positions: inp.out_positions,
-                    n_out,
-                    row_splits: inp.row_splits,
-                    index: inp.index,
-                };
-                self.geometry.record(gpu, &mut pass, o, &gi);
-                &self.geometry
-            }
-        };
-        let geom = &geometry.geom;
-        let [p_scale, p_partial, p_total, p_permute] = &self.pipes;
-
-        // ψ and G'.
+    /// Stage 3 (`cconv_backward_scale`): ψ and `G'`, then `G'` as texels, once, for the
+    /// kernel gradient and the transposed fill where they fit (returned: whether).
+    fn scale(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+    ) -> bool {
+        let o = &self.opts;
+        let (n_out, cout) = (inp.n_out, o.out_channels);
+        grow(gpu, &mut self.g_scaled, n_out * cout, "cconv.bwd.g_scaled");
+        let geom = &inp.geometry.unwrap_or(&self.geometry).geom;
         let window = o.window.is_some() as u32;
         self.scale_slot.set(
             gpu,
@@ -417,6 +438,7 @@ impl CConvBackward {
                 _pad: 0,
             },
         );
+        let p_scale = &self.pipes[0];
         let b = self.scale_slot.bind(
             gpu,
             p_scale,
@@ -427,23 +449,35 @@ impl CConvBackward {
                 self.g_scaled.binding(),
             ],
         );
-        dispatch(&mut pass, p_scale, b, n_out as u32);
-        // G' as texels, once, for the kernel gradient and the transposed fill.
+        dispatch(pass, p_scale, b, n_out as u32);
         let g_rows = n_out * cout / 4;
         let g_texels = cout.is_multiple_of(4) && TexelRows::fits(gpu, g_rows);
         if g_texels {
             self.g_texels.ensure(gpu, "cconv.bwd.g_texels", g_rows);
             self.g_texels
-                .record_pack(gpu, &mut pass, 0, &self.g_scaled, 0, g_rows);
+                .record_pack(gpu, pass, 0, &self.g_scaled, 0, g_rows);
         }
+        g_texels
+    }
 
-        // grad_bias: chunk sums, then their sum in order.
+    /// Stage 4 (`cconv_backward_bias`): `grad_bias` as chunk sums of G, then their sum
+    /// in order.
+    fn bias(&mut self, gpu: &Gpu, pass: &mut wgpu::ComputePass<'_>, inp: &CConvBackwardInputs<'_>) {
+        let (n_out, cout) = (inp.n_out, self.opts.out_channels);
+        let bias_chunks = n_out.div_ceil(BIAS_CHUNK).max(1);
+        grow(
+            gpu,
+            &mut self.bias_partials,
+            bias_chunks * cout,
+            "cconv.bwd.bias_partials",
+        );
         let bp = BiasParams {
             n_out: n_out as u32,
             cout: cout as u32,
             chunks: bias_chunks as u32,
             _pad: 0,
         };
+        let [_, p_partial, p_total, _] = &self.pipes;
         let stages = [
             (
                 p_partial,
@@ -456,18 +490,30 @@ impl CConvBackward {
         for (slot, (pipe, threads, src, dst)) in self.bias_slots.iter_mut().zip(stages) {
             slot.set(gpu, bp);
             let b = slot.bind(gpu, pipe, &[src.binding(), dst.binding()]);
-            dispatch(&mut pass, pipe, b, threads as u32);
+            dispatch(pass, pipe, b, threads as u32);
         }
+    }
 
-        // grad_kernel: column fill then the running sums, chunk by chunk.
+    /// Stage 5, without the feature gradient: per chunk of output points, the forward's
+    /// column fill, then `cconv_backward_kernel` continues the running sums over it.
+    fn kernel_grad_refill(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+        g_texels: bool,
+    ) {
+        let o = &self.opts;
+        let (fv, n_out) = (inp.inp_features, inp.n_out);
+        let geometry = inp.geometry.unwrap_or(&self.geometry);
         // Window, alignment and ReLU as the forward; no ψ write.
+        let window = o.window.is_some() as u32;
         let fill_flags = window | (o.align_corners as u32) << 1 | (inp.relu as u32) << 3;
-        let texels = !from_t && texel_features(gpu, o, &fv);
+        let texels = texel_features(gpu, o, &fv);
         if texels {
             let rows = fv.buf.len / 4;
             self.feat_texels.ensure(gpu, "cconv.bwd.feat_texels", rows);
-            self.feat_texels
-                .record_pack(gpu, &mut pass, 0, fv.buf, 0, rows);
+            self.feat_texels.record_pack(gpu, pass, 0, fv.buf, 0, rows);
         }
         let feat = if texels {
             wgpu::BindingResource::TextureView(self.feat_texels.view())
@@ -476,7 +522,7 @@ impl CConvBackward {
         };
         // The forward's own fill variant (private columns where C_in % 4 == 0: the same
         // sums, about 2× faster on lavapipe than the scalar one).
-        let (geom_in, geom_texels) = geometry_binding(o, geom, geometry.texels.as_ref());
+        let (geom_in, geom_texels) = geometry_binding(o, &geometry.geom, geometry.texels.as_ref());
         let p_fill = &fill_pipeline(
             gpu,
             o,
@@ -486,7 +532,7 @@ impl CConvBackward {
                 col_texels: self.columns.is_texels(),
             },
         );
-        for (c, &row0) in chunks.iter().enumerate() {
+        for (c, row0) in (0..n_out).step_by(self.chunk_rows).enumerate() {
             let rows = self.chunk_rows.min(n_out - row0);
             let fp = FillParams::for_chunk(o, &fv, row0, rows, fill_flags);
             while self.fill_slots.len() <= c {
@@ -507,7 +553,7 @@ impl CConvBackward {
                     self.psi_unused.binding(),
                 ],
             );
-            dispatch(&mut pass, p_fill, b, rows as u32 * fp.n_groups);
+            dispatch(pass, p_fill, b, rows as u32 * fp.n_groups);
             let chunk = KernelGradChunk {
                 columns: self.columns.as_ref(),
                 g_scaled: &self.g_scaled,
@@ -517,153 +563,190 @@ impl CConvBackward {
                 rows,
                 first: c == 0,
             };
-            self.kernel_grad.record(gpu, &mut pass, c, &chunk);
+            self.kernel_grad.record(gpu, pass, c, &chunk);
         }
+    }
 
-        // grad_inp_features: the transposed conv over the inverted lists.
-        if from_t {
-            if self.geom_t.len < inp.n_pairs {
-                self.geom_t =
-                    gpu.zeros("cconv.bwd.geom_t", inp.n_pairs.max(self.geom_t.len * 3 / 2));
-            }
-            self.permute_slot.set(
-                gpu,
-                PermuteParams {
-                    n_pairs: inp.n_pairs as u32,
-                    _pad: [0; 3],
-                },
-            );
-            let t = &self.transpose;
-            let b = self.permute_slot.bind(
-                gpu,
-                p_permute,
-                &[geom.binding(), t.pair.binding(), self.geom_t.binding()],
-            );
-            dispatch(&mut pass, p_permute, b, inp.n_pairs as u32);
-            if self.geom_t_texels_allowed && TexelRows::fits(gpu, inp.n_pairs) {
-                let t = self.geom_t_texels.get_or_insert_with(|| {
-                    TexelRows::new(gpu, "cconv.bwd.geom_t_texels", inp.n_pairs)
-                });
-                t.ensure(gpu, "cconv.bwd.geom_t_texels", inp.n_pairs);
-                t.record_pack(gpu, &mut pass, 0, &self.geom_t, 0, inp.n_pairs);
-            } else {
-                self.geom_t_texels = None;
-            }
-            let ot = transposed_opts(o);
-            let lt = ot.column_len();
-            let rows_cap = self.chunk_rows_t.min(n_in);
-            if self.columns_t.is_texels() && !Columns::texels_fit(gpu, &ot, rows_cap * lt) {
-                self.columns_t = Columns::new(gpu, false);
-            }
-            self.columns_t
-                .ensure(gpu, "cconv.bwd.columns_t", rows_cap * lt);
-            let gv = MatView::full(&self.g_scaled, cout);
-            let g_feat = g_texels && texel_features(gpu, &ot, &gv);
-            let g = if g_feat {
-                wgpu::BindingResource::TextureView(self.g_texels.view())
-            } else {
-                self.g_scaled.binding()
-            };
-            let (geom_t, geom_t_texels) =
-                geometry_binding(&ot, &self.geom_t, self.geom_t_texels.as_ref());
-            // The kernel gradient's G': the features as the forward read them.
-            grow(
-                gpu,
-                &mut self.feat_plain,
-                n_in * cin,
-                "cconv.bwd.feat_plain",
-            );
-            let [p_feat, p_layout] = &self.kernel_t_pipes;
-            let kp = KernelTParams {
-                n: n_in as u32,
-                cin: cin as u32,
-                cout: cout as u32,
-                stride: fv.stride,
-                offset: fv.offset,
-                relu: inp.relu as u32,
-                _pad: [0; 2],
-            };
-            self.kernel_t_slots[0].set(gpu, kp);
-            let b = self.kernel_t_slots[0].bind(
-                gpu,
-                p_feat,
-                &[fv.buf.binding(), self.feat_plain.binding()],
-            );
-            dispatch(&mut pass, p_feat, b, (n_in * cin) as u32);
-            let f_rows = n_in * cin / 4;
-            let f_texels = cin.is_multiple_of(4) && TexelRows::fits(gpu, f_rows);
-            if f_texels {
-                self.feat_plain_texels
-                    .ensure(gpu, "cconv.bwd.feat_plain_texels", f_rows);
-                self.feat_plain_texels
-                    .record_pack(gpu, &mut pass, 0, &self.feat_plain, 0, f_rows);
-            }
-            let p_fill_t = &fill_pipeline(
-                gpu,
-                &ot,
-                FillVariant {
-                    feat_texels: g_feat,
-                    geom_texels: geom_t_texels,
-                    col_texels: self.columns_t.is_texels(),
-                },
-            );
-            for (c, row0) in (0..n_in).step_by(self.chunk_rows_t).enumerate() {
-                let rows = self.chunk_rows_t.min(n_in - row0);
-                // No window/ψ or ReLU: a_ij is in the geometry, G' is already ψ-scaled.
-                let fp = FillParams::for_chunk(&ot, &gv, row0, rows, 0);
-                while self.fill_t_slots.len() <= c {
-                    self.fill_t_slots
-                        .push(ParamSlot::new(gpu, "cconv.bwd.fill_t", fp));
-                }
-                let s = &mut self.fill_t_slots[c];
-                s.set(gpu, fp);
-                let b = s.bind(
-                    gpu,
-                    p_fill_t,
-                    &[
-                        geom_t.clone(),
-                        g.clone(),
-                        t.row_splits.binding(),
-                        t.query.binding(),
-                        self.columns_t.binding(),
-                        self.psi_unused.binding(),
-                    ],
-                );
-                dispatch(&mut pass, p_fill_t, b, rows as u32 * fp.n_groups);
-                let r = Rows {
-                    a: self.columns_t.a_operand(lt),
-                    a_row0: 0,
-                    out: MatView::full(&self.grad_inp_features, cin),
-                    out_row0: row0,
-                    rows,
-                    psi: None,
-                };
-                self.gemm_t
-                    .record_rows(gpu, &mut pass, c, &r, &GemmEpilogue::default());
-                let chunk = KernelGradChunk {
-                    columns: self.columns_t.as_ref(),
-                    g_scaled: &self.feat_plain,
-                    g_texels: f_texels.then_some(&self.feat_plain_texels),
-                    grad_kernel: &self.grad_kernel_t,
-                    row0,
-                    rows,
-                    first: c == 0,
-                };
-                self.kernel_grad_t.record(gpu, &mut pass, c, &chunk);
-            }
-            // [cells·C_out, C_in] → the kernel's [cells, C_in, C_out].
-            let kp = KernelTParams {
-                n: l as u32 * cout as u32,
-                ..kp
-            };
-            self.kernel_t_slots[1].set(gpu, kp);
-            let b = self.kernel_t_slots[1].bind(
-                gpu,
-                p_layout,
-                &[self.grad_kernel_t.binding(), self.grad_kernel.binding()],
-            );
-            dispatch(&mut pass, p_layout, b, (l * cout) as u32);
+    /// Stage 6, first (`cconv_backward_permute`): the pairs' geometry in inverted-list
+    /// order, as texels too where they fit.
+    fn permute(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+    ) {
+        let n_pairs = inp.n_pairs;
+        let geom = &inp.geometry.unwrap_or(&self.geometry).geom;
+        if self.geom_t.len < n_pairs {
+            self.geom_t = gpu.zeros("cconv.bwd.geom_t", n_pairs.max(self.geom_t.len * 3 / 2));
         }
+        self.permute_slot.set(
+            gpu,
+            PermuteParams {
+                n_pairs: n_pairs as u32,
+                _pad: [0; 3],
+            },
+        );
+        let p_permute = &self.pipes[3];
+        let b = self.permute_slot.bind(
+            gpu,
+            p_permute,
+            &[
+                geom.binding(),
+                self.transpose.pair.binding(),
+                self.geom_t.binding(),
+            ],
+        );
+        dispatch(pass, p_permute, b, n_pairs as u32);
+        if self.geom_t_texels_allowed && TexelRows::fits(gpu, n_pairs) {
+            let t = self
+                .geom_t_texels
+                .get_or_insert_with(|| TexelRows::new(gpu, "cconv.bwd.geom_t_texels", n_pairs));
+            t.ensure(gpu, "cconv.bwd.geom_t_texels", n_pairs);
+            t.record_pack(gpu, pass, 0, &self.geom_t, 0, n_pairs);
+        } else {
+            self.geom_t_texels = None;
+        }
+    }
+
+    /// Stage 6 (`cconv_backward_kernel_t` `features`): the transposed kernel gradient's
+    /// G', the features as the forward read them, contiguous; as texels too where
+    /// C_in % 4 == 0 and they fit (returned: whether).
+    fn kernel_t_features(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+    ) -> bool {
+        let (n_in, cin) = (inp.n_in, self.opts.in_channels);
+        grow(
+            gpu,
+            &mut self.feat_plain,
+            n_in * cin,
+            "cconv.bwd.feat_plain",
+        );
+        let p_feat = &self.kernel_t_pipes[0];
+        self.kernel_t_slots[0].set(gpu, KernelTParams::new(&self.opts, inp, n_in));
+        let b = self.kernel_t_slots[0].bind(
+            gpu,
+            p_feat,
+            &[inp.inp_features.buf.binding(), self.feat_plain.binding()],
+        );
+        dispatch(pass, p_feat, b, (n_in * cin) as u32);
+        let f_rows = n_in * cin / 4;
+        let f_texels = cin.is_multiple_of(4) && TexelRows::fits(gpu, f_rows);
+        if f_texels {
+            self.feat_plain_texels
+                .ensure(gpu, "cconv.bwd.feat_plain_texels", f_rows);
+            self.feat_plain_texels
+                .record_pack(gpu, pass, 0, &self.feat_plain, 0, f_rows);
+        }
+        f_texels
+    }
+
+    /// Stage 6: `grad_inp_features` as the transposed conv over the inverted lists. Per
+    /// chunk of input points: the forward's column fill with `G'` as features, the GEMM
+    /// with `Wᵀ`, and the kernel gradient's running sums over the same columns.
+    fn transposed_conv(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+        g_texels: bool,
+        f_texels: bool,
+    ) {
+        let o = &self.opts;
+        let (cin, cout, n_in) = (o.in_channels, o.out_channels, inp.n_in);
+        let ot = transposed_opts(o);
+        let lt = ot.column_len();
+        let rows_cap = self.chunk_rows_t.min(n_in);
+        if self.columns_t.is_texels() && !Columns::texels_fit(gpu, &ot, rows_cap * lt) {
+            self.columns_t = Columns::new(gpu, false);
+        }
+        self.columns_t
+            .ensure(gpu, "cconv.bwd.columns_t", rows_cap * lt);
+        let gv = MatView::full(&self.g_scaled, cout);
+        let g_feat = g_texels && texel_features(gpu, &ot, &gv);
+        let g = if g_feat {
+            wgpu::BindingResource::TextureView(self.g_texels.view())
+        } else {
+            self.g_scaled.binding()
+        };
+        let (geom_t, geom_t_texels) =
+            geometry_binding(&ot, &self.geom_t, self.geom_t_texels.as_ref());
+        let p_fill_t = &fill_pipeline(
+            gpu,
+            &ot,
+            FillVariant {
+                feat_texels: g_feat,
+                geom_texels: geom_t_texels,
+                col_texels: self.columns_t.is_texels(),
+            },
+        );
+        let t = &self.transpose;
+        for (c, row0) in (0..n_in).step_by(self.chunk_rows_t).enumerate() {
+            let rows = self.chunk_rows_t.min(n_in - row0);
+            // No window/ψ or ReLU: a_ij is in the geometry, G' is already ψ-scaled.
+            let fp = FillParams::for_chunk(&ot, &gv, row0, rows, 0);
+            while self.fill_t_slots.len() <= c {
+                self.fill_t_slots
+                    .push(ParamSlot::new(gpu, "cconv.bwd.fill_t", fp));
+            }
+            let s = &mut self.fill_t_slots[c];
+            s.set(gpu, fp);
+            let b = s.bind(
+                gpu,
+                p_fill_t,
+                &[
+                    geom_t.clone(),
+                    g.clone(),
+                    t.row_splits.binding(),
+                    t.query.binding(),
+                    self.columns_t.binding(),
+                    self.psi_unused.binding(),
+                ],
+            );
+            dispatch(pass, p_fill_t, b, rows as u32 * fp.n_groups);
+            let r = Rows {
+                a: self.columns_t.a_operand(lt),
+                a_row0: 0,
+                out: MatView::full(&self.grad_inp_features, cin),
+                out_row0: row0,
+                rows,
+                psi: None,
+            };
+            self.gemm_t
+                .record_rows(gpu, pass, c, &r, &GemmEpilogue::default());
+            let chunk = KernelGradChunk {
+                columns: self.columns_t.as_ref(),
+                g_scaled: &self.feat_plain,
+                g_texels: f_texels.then_some(&self.feat_plain_texels),
+                grad_kernel: &self.grad_kernel_t,
+                row0,
+                rows,
+                first: c == 0,
+            };
+            self.kernel_grad_t.record(gpu, pass, c, &chunk);
+        }
+    }
+
+    /// Stage 6, last (`cconv_backward_kernel_t` `to_kernel`): the transposed columns'
+    /// kernel gradient `[cells·C_out, C_in]` laid out as the kernel's `[cells, C_in, C_out]`.
+    fn kernel_t_layout(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        inp: &CConvBackwardInputs<'_>,
+    ) {
+        let n = self.opts.column_len() * self.opts.out_channels;
+        let p_layout = &self.kernel_t_pipes[1];
+        self.kernel_t_slots[1].set(gpu, KernelTParams::new(&self.opts, inp, n));
+        let b = self.kernel_t_slots[1].bind(
+            gpu,
+            p_layout,
+            &[self.grad_kernel_t.binding(), self.grad_kernel.binding()],
+        );
+        dispatch(pass, p_layout, b, n as u32);
     }
 
     /// Reads the gradients of the last call back (blocking).

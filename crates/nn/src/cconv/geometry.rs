@@ -1,5 +1,6 @@
 //! Host side of `shaders/cconv_geometry.wgsl`: per CSR entry, the filter coordinates u
-//! and the window importance a_ij (spec §2–3, §5.1), stored as `vec4(u, a)`.
+//! and the window importance a_ij (docs/design/cconv.md, "The layer's sum", "Coordinate
+//! mappings", "Window and normalisation"), stored as `vec4(u, a)`.
 //!
 //! The geometry depends only on the positions, the neighbour lists and the options'
 //! mapping, window, kernel size, extent and alignment, so the convolutions of one step

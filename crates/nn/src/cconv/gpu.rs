@@ -382,7 +382,7 @@ fn transform_pays(gpu: &Gpu, o: &CConvOptions, n_in: usize, n_out: usize, texels
 pub enum ConvPath {
     /// Transform-then-gather where it moves less data ([`transform_pays`]), else columns.
     Auto,
-    /// Columns then GEMM, the reference's order (spec §5.4).
+    /// Columns then GEMM, the reference's order (docs/design/cconv.md, "Columns, then GEMM").
     Columns,
     /// Transform then gather (`cconv_gather.wgsl`).
     TransformGather,

@@ -1,7 +1,8 @@
-//! One neighbour's geometry (spec §3–§5.1): relative position → unit cube (ball_to_cube
-//! maps) → continuous filter coordinates → interpolation pairs `(s_k, w_k)`; and the
-//! poly6 window. Float operation order follows Open3D's CPU op literally; the WGSL in
-//! `shaders/cconv_columns.wgsl` mirrors every function here.
+//! One neighbour's geometry (docs/design/cconv.md, "Coordinate mappings" to "Window and
+//! normalisation"): relative position → unit cube (ball_to_cube maps) → continuous filter
+//! coordinates → interpolation pairs `(s_k, w_k)`; and the poly6 window. Float operation
+//! order follows Open3D's CPU op literally; the WGSL in `shaders/cconv_columns.wgsl`
+//! mirrors every function here.
 
 use super::{CConvOptions, CoordinateMapping, Interpolation};
 

@@ -1,28 +1,27 @@
 //! Continuous convolution (Ummenhofer et al. 2020) with Open3D's exact forward
-//! semantics (spec `cconv.md` §2–5, §12): fill a "columns" matrix per output point from
-//! its neighbours, then one GEMM with the flattened kernel.
+//! semantics (docs/design/cconv.md, "The layer's sum" to "Columns, then GEMM"): fill a
+//! "columns" matrix per output point from its neighbours, then one GEMM with the flattened
+//! kernel.
 
 mod backward;
-mod backward_cpu;
-mod cpu;
 mod geometry;
 mod gpu;
 mod grad_kernel;
 pub mod mapping;
 mod transform;
 
-pub use backward::{CConvBackward, CConvBackwardInputs};
-pub use backward_cpu::{
-    BIAS_CHUNK, CConvGrads, cconv_backward_cpu, cconv_grad_bias_cpu, cconv_grad_inp_features_cpu,
-    cconv_grad_kernel_cpu, cconv_grad_kernel_transposed_cpu, cconv_scaled_upstream_cpu,
-    cconv_transposed_columns_cpu,
+pub use crate::cpu::{
+    BIAS_CHUNK, CConvGrads, cconv_backward_cpu, cconv_forward_cpu, cconv_forward_transform_cpu,
+    cconv_grad_bias_cpu, cconv_grad_inp_features_cpu, cconv_grad_kernel_cpu,
+    cconv_grad_kernel_transposed_cpu, cconv_scaled_upstream_cpu, cconv_transposed_columns_cpu,
 };
-pub use cpu::{cconv_forward_cpu, cconv_forward_transform_cpu};
+pub use backward::{CConvBackward, CConvBackwardInputs};
 pub use geometry::{CConvGeometry, GeometryInputs};
 pub use gpu::{CConvInputs, CConvLayer, ConvPath};
 pub use grad_kernel::{ColumnsRef, KernelGrad, KernelGradChunk, KernelGradTile};
 
-/// How a relative position in the filter ball is mapped into the filter's cube (§3).
+/// How a relative position in the filter ball is mapped into the filter's cube
+/// (docs/design/cconv.md, "Coordinate mappings").
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CoordinateMapping {
     BallToCubeVolumePreserving,
@@ -30,7 +29,7 @@ pub enum CoordinateMapping {
     Identity,
 }
 
-/// How continuous filter coordinates become kernel cells (§4).
+/// How continuous filter coordinates become kernel cells (docs/design/cconv.md, "Interpolation").
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Interpolation {
     Linear,
@@ -49,7 +48,8 @@ impl Interpolation {
     }
 }
 
-/// Window (neighbour importance) from the normalised squared distance (§5.1).
+/// Window (neighbour importance) from the normalised squared distance
+/// (docs/design/cconv.md, "Window and normalisation").
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Window {
     /// `clamp((1 − δ/r²)³, 0, 1)`, DLF's choice.
@@ -78,7 +78,8 @@ pub struct CConvOptions {
 }
 
 impl CConvOptions {
-    /// The paper's layer (§9.1): volume-preserving map, linear, poly6, no normalisation.
+    /// The paper's layer (docs/design/cconv.md, "The paper's network"): volume-preserving
+    /// map, linear, poly6, no normalisation.
     pub fn dlf(in_channels: usize, out_channels: usize) -> Self {
         Self {
             coordinate_mapping: CoordinateMapping::BallToCubeVolumePreserving,

@@ -5,6 +5,9 @@
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Shader, Variant};
 
+use crate::kernel::CubicKernel;
+use crate::solver::DfsphConfig;
+
 /// A solver stage; `neighbors`: it sums over neighbours, so it may read the positions (and
 /// its neighbour field at binding 8) as texels (`TEXELS`).
 #[derive(Clone, Copy)]
@@ -98,6 +101,33 @@ pub(crate) struct Params {
 }
 
 impl Params {
+    /// Every stage's parameters for `n` fluid and `nb` boundary particles (mode 0).
+    pub(crate) fn new(config: &DfsphConfig, kernel: &CubicKernel, n: usize, nb: usize) -> Self {
+        let cfl = config.cfl.unwrap_or_default();
+        Params {
+            n: n as u32,
+            n_boundary: nb as u32,
+            volume: config.volume(),
+            density0: config.density0,
+            radius: kernel.radius,
+            kernel_k: kernel.k(),
+            kernel_l: kernel.l(),
+            w_zero: kernel.w_zero(),
+            xsph_fluid: config.xsph_fluid,
+            xsph_boundary: config.xsph_boundary,
+            gravity: config.gravity.to_array(),
+            particle_radius: config.particle_radius,
+            cfl_factor: cfl.factor,
+            cfl_min: cfl.min_time_step,
+            cfl_max: cfl.max_time_step,
+            viscosity: config.viscosity,
+            viscosity_boundary: config.viscosity_boundary,
+            surface_tension: config.surface_tension,
+            surface_tension_boundary: config.surface_tension_boundary,
+            ..Params::zeroed()
+        }
+    }
+
     pub(crate) fn with_mode(self, mode: u32) -> Self {
         Params { mode, ..self }
     }
@@ -107,6 +137,21 @@ impl Params {
 pub(crate) const NON_PRESSURE_XSPH: u32 = 1;
 pub(crate) const NON_PRESSURE_VISCOSITY: u32 = 2;
 pub(crate) const NON_PRESSURE_SURFACE_TENSION: u32 = 4;
+
+/// The non-pressure forces `config` turns on.
+pub(crate) fn non_pressure_mode(config: &DfsphConfig) -> u32 {
+    let mut mode = 0;
+    if config.xsph_fluid != 0.0 || config.xsph_boundary != 0.0 {
+        mode |= NON_PRESSURE_XSPH;
+    }
+    if config.viscosity != 0.0 || config.viscosity_boundary != 0.0 {
+        mode |= NON_PRESSURE_VISCOSITY;
+    }
+    if config.surface_tension != 0.0 || config.surface_tension_boundary != 0.0 {
+        mode |= NON_PRESSURE_SURFACE_TENSION;
+    }
+    mode
+}
 
 /// Slots of the `state` record (`sph_common.wgsl`).
 pub(crate) const STATE_H: usize = 0;

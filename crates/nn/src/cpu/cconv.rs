@@ -1,9 +1,12 @@
-//! CPU twin of the CConv forward, written to follow spec §5.4 / §12 literally.
+//! CPU twin of the CConv forward, written to follow (docs/design/cconv.md, "Columns, then
+//! GEMM") literally.
 
 use lf_grid::Csr;
 
-use super::CConvOptions;
-use super::mapping::{ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6};
+use crate::cconv::CConvOptions;
+use crate::cconv::mapping::{
+    ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6,
+};
 
 /// Window importance `a_ij` and interpolation pairs of neighbour `x` of output point `y`.
 pub(crate) fn neighbor_geometry(
@@ -12,7 +15,7 @@ pub(crate) fn neighbor_geometry(
     x: [f32; 3],
     y: [f32; 3],
 ) -> (f32, Pairs) {
-    // Input minus output (§2).
+    // Input minus output (docs/design/cconv.md, "The layer's sum").
     let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
     let a = match opts.window {
         // δ exactly as the search computes it: (dx² + dy²) + dz².
@@ -23,8 +26,9 @@ pub(crate) fn neighbor_geometry(
     (a, interpolate(u, opts))
 }
 
-/// §5.3 then the bias: divide by ψ (window importances if a window is set, else the
-/// neighbour count) when normalizing and ψ ≠ 0, then add the bias.
+/// Normalisation (docs/design/cconv.md, "Window and normalisation") then the bias: divide
+/// by ψ (window importances if a window is set, else the neighbour count) when normalizing
+/// and ψ ≠ 0, then add the bias.
 pub(crate) fn finish_row(
     opts: &CConvOptions,
     row: &mut [f32],

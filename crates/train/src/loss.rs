@@ -1,4 +1,5 @@
-//! The CConv paper's training loss (spec cconv.md §9.3) on the GPU, with CPU twins.
+//! The CConv paper's training loss (docs/design/cconv.md, "Training loss and optimiser") on
+//! the GPU, with CPU twins.
 //!
 //! Per step, `ℓ = mean_i[w_i · sqrt(‖p_i − gt_i‖² + 1e−9)^0.5]` with the importance
 //! `w_i = exp(−n_i/40)`, n_i the fluid neighbours of particle i at that step's x* (self

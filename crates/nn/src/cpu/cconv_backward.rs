@@ -1,15 +1,16 @@
-//! CPU twins of the CConv backward (spec §7.2) for the scalar loss `Σ out·G`, with
-//! `G [N_out, C_out]` the upstream gradient. Gradients flow to the kernel, the bias and
-//! the input features only: not through positions, the window or ψ (as in Open3D).
+//! CPU twins of the CConv backward (docs/design/cconv.md, "Backward") for the scalar loss
+//! `Σ out·G`, with `G [N_out, C_out]` the upstream gradient. Gradients flow to the kernel,
+//! the bias and the input features only: not through positions, the window or ψ (as in
+//! Open3D).
 //!
 //! Summation orders are the GPU kernels' (`shaders/cconv_backward_*.wgsl`), so twin and
 //! kernel differ only where the geometry's sqrt/atan/division do.
 
 use lf_grid::{Csr, TransposedCsr};
 
-use super::CConvOptions;
-use super::cpu::neighbor_geometry;
-use super::mapping::ExtentScalars;
+use super::cconv::neighbor_geometry;
+use crate::cconv::CConvOptions;
+use crate::cconv::mapping::ExtentScalars;
 
 /// Output points per partial sum of the bias gradient; `cconv_backward_bias.wgsl` uses the same.
 pub const BIAS_CHUNK: usize = 256;
@@ -115,9 +116,10 @@ pub fn cconv_grad_kernel_cpu(
     grad
 }
 
-/// The transposed columns of the feature gradient (spec §7.2), like Open3D's transposed
-/// conv: per input point j, `T_j[s·C_out + o] = Σ_i Σ_k w_k·(G'_i[o]·a_ij)` over j's
-/// inverted list (ascending i, then k). `[N_in, cells·C_out]`.
+/// The transposed columns of the feature gradient (docs/design/cconv.md, "Backward"), like
+/// Open3D's transposed conv: per input point j,
+/// `T_j[s·C_out + o] = Σ_i Σ_k w_k·(G'_i[o]·a_ij)` over j's inverted list (ascending i,
+/// then k). `[N_in, cells·C_out]`.
 pub fn cconv_transposed_columns_cpu(
     opts: &CConvOptions,
     inp_pos: &[[f32; 3]],
@@ -145,7 +147,7 @@ pub fn cconv_transposed_columns_cpu(
     cols
 }
 
-/// The adjoint of the forward w.r.t. the input features (spec §7.2):
+/// The adjoint of the forward w.r.t. the input features (docs/design/cconv.md, "Backward"):
 /// `∂L/∂f_j[c] = Σ_{i: j∈N(i)} Σ_k w_k · a_ij · Σ_o W[s_k,c,o]·G'_i[o]`, computed as the
 /// GPU does: `∂L/∂f_j[c] = Σ_t T_j[t]·Wᵀ[t, c]` in ascending t (the GEMM's order) over
 /// the transposed columns `t_cols` of [`cconv_transposed_columns_cpu`].
@@ -200,7 +202,7 @@ pub fn cconv_grad_kernel_transposed_cpu(
 }
 
 /// `Wᵀ [cells·C_out, C_in]` of a kernel `[cells·C_in, C_out]`: per cell, the transposed
-/// `[C_in, C_out]` block (the transposed conv's filters, spec §7.2).
+/// `[C_in, C_out]` block (the transposed conv's filters, docs/design/cconv.md, "Backward").
 pub fn transposed_kernel(kernel: &[f32], cells: usize, cin: usize, cout: usize) -> Vec<f32> {
     let mut wt = vec![0.0f32; cells * cout * cin];
     for s in 0..cells {

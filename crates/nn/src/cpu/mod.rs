@@ -1,0 +1,32 @@
+//! The CPU twins of this crate's WGSL stages, one file per family of `shaders/*.wgsl`
+//! (as `vello_shaders` keeps `src/cpu/<stage>.rs`). Each twin sums in its stage's order, so
+//! tests compare GPU and CPU term for term:
+//!
+//! | stage | twin |
+//! |---|---|
+//! | `cconv_geometry` + `cconv_columns` + `gemm` | [`cconv_forward_cpu`] |
+//! | `cconv_geometry` + `cconv_gather` + `gemm` | [`cconv_forward_transform_cpu`] |
+//! | `cconv_backward_scale` | [`cconv_scaled_upstream_cpu`] |
+//! | `cconv_backward_bias` | [`cconv_grad_bias_cpu`] |
+//! | `cconv_columns` + `cconv_backward_kernel` | [`cconv_grad_kernel_cpu`] |
+//! | `cconv_backward_permute` + `cconv_columns` (transposed) | [`cconv_transposed_columns_cpu`] |
+//! | `gemm` with `Wᵀ` | [`cconv_grad_inp_features_cpu`] |
+//! | `cconv_backward_kernel_t` + `cconv_backward_kernel` | [`cconv_grad_kernel_transposed_cpu`] |
+//! | `gemm`, `gemm_tiled` | [`gemm_cpu`] |
+//! | `gemm` + `dense_backward_relu` | [`dense_grad_input_cpu`] |
+//! | `dense_backward_params` | [`dense_grad_params_cpu`] |
+
+mod cconv;
+mod cconv_backward;
+mod dense;
+mod gemm;
+
+pub use cconv::{cconv_forward_cpu, cconv_forward_transform_cpu};
+pub(crate) use cconv_backward::transposed_kernel;
+pub use cconv_backward::{
+    BIAS_CHUNK, CConvGrads, cconv_backward_cpu, cconv_grad_bias_cpu, cconv_grad_inp_features_cpu,
+    cconv_grad_kernel_cpu, cconv_grad_kernel_transposed_cpu, cconv_scaled_upstream_cpu,
+    cconv_transposed_columns_cpu,
+};
+pub use dense::{dense_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
+pub use gemm::{CpuView, gemm_cpu};
