@@ -22,17 +22,18 @@ pub fn run(a: Args) -> CliResult {
     let models = a
         .inputs
         .iter()
-        .map(|p| {
-            let net = lf_sim::load_network(p).map_err(|e| e.to_string())?;
+        .map(|p| -> CliResult<_> {
+            let net = lf_sim::load_network(p)?;
             net.cconv().cloned().ok_or_else(|| {
                 format!(
                     "{}: architecture `{}`: averaging reads the CConv network's tensors",
                     p.display(),
                     net.architecture()
                 )
+                .into()
             })
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<CliResult<Vec<_>>>()?;
     for (p, m) in a.inputs.iter().zip(&models).skip(1) {
         if m.config != models[0].config {
             return Err(format!(
@@ -41,7 +42,8 @@ pub fn run(a: Args) -> CliResult {
                 m.config.to_json(),
                 a.inputs[0].display(),
                 models[0].config.to_json()
-            ));
+            )
+            .into());
         }
     }
     let mean = average_weights(&models).expect("one network, at least two models");

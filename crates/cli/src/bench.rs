@@ -57,18 +57,18 @@ fn time_steps(
     x: &[[f32; 3]],
     v: &[[f32; 3]],
     steps: usize,
-) -> Result<f64, String> {
+) -> CliResult<f64> {
     let set = ParticleSet {
         boundary_positions: bp,
         boundary_normals: bn,
         positions: x,
         velocities: v,
     };
-    let mut sim = net.simulator(gpu, set).map_err(|e| e.to_string())?;
+    let mut sim = net.simulator(gpu, set)?;
     let mut times = Vec::new();
     for i in 0..steps + 2 {
         let t = Instant::now();
-        sim.step().map_err(|e| e.to_string())?;
+        sim.step()?;
         gpu.wait();
         if i >= 2 {
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -88,7 +88,7 @@ fn container(hx: f64, h: f64, hz: f64) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     (b.positions, b.normals)
 }
 
-fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
+fn peer(python: &PathBuf, steps: usize) -> CliResult<f64> {
     let script = fixture::shared("peers/dlf_reference.py");
     let out = std::env::temp_dir().join(format!("lf-bench-peer-{}.npz", std::process::id()));
     let mut cmd = Command::new(python);
@@ -104,7 +104,7 @@ fn peer(python: &PathBuf, steps: usize) -> Result<f64, String> {
 }
 
 /// The peer's median ms per training sample (`dlf_reference.py --train-step`).
-fn peer_train(python: &PathBuf, sample: &Path, steps: usize) -> Result<f64, String> {
+fn peer_train(python: &PathBuf, sample: &Path, steps: usize) -> CliResult<f64> {
     let script = fixture::shared("peers/dlf_reference.py");
     let mut cmd = Command::new(python);
     cmd.arg(&script)
@@ -122,7 +122,7 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
     let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
         .map_err(|e| format!("{}: {e}", path.display()))?;
-    let get = |name: &str| rows::<f32, 3>(&st, &path, name).map_err(|e| e.to_string());
+    let get = |name: &str| rows::<f32, 3>(&st, &path, name);
     let s = Sample {
         x0: get("x0")?,
         v0: get("v0")?,
@@ -130,15 +130,12 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
         box_positions: get("box_positions")?,
         box_normals: get("box_normals")?,
     };
-    let boundary = SceneBoundary::new(gpu, &w.config, &s.box_positions, &s.box_normals)
-        .map_err(|e| e.to_string())?;
+    let boundary = SceneBoundary::new(gpu, &w.config, &s.box_positions, &s.box_normals)?;
     let mut graph = TrainGraph::new(gpu, w);
     let mut times = Vec::new();
     for i in 0..a.steps.max(1) + 1 {
         let t = Instant::now();
-        graph
-            .accumulate(&boundary, &s, 1.0 / BATCH as f32, i == 0)
-            .map_err(|e| e.to_string())?;
+        graph.accumulate(&boundary, &s, 1.0 / BATCH as f32, i == 0)?;
         gpu.wait();
         if i > 0 {
             times.push(t.elapsed().as_secs_f64() * 1e3);
@@ -170,9 +167,7 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
     );
     if a.profile {
         graph.set_profiling(true);
-        graph
-            .accumulate(&boundary, &s, 1.0 / BATCH as f32, false)
-            .map_err(|e| e.to_string())?;
+        graph.accumulate(&boundary, &s, 1.0 / BATCH as f32, false)?;
         println!("profile of one training sample (ms):");
         for (name, ms) in graph.profile() {
             println!("  {name:<40} {ms:>8.1}");
@@ -191,9 +186,8 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
-    let fx = RolloutFixture::load(&fixture::rollout_full()).map_err(|e| e.to_string())?;
-    let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default())
-        .map_err(|e| e.to_string())?;
+    let fx = RolloutFixture::load(&fixture::rollout_full())?;
+    let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default())?;
     let gpu = open_gpu(adapter)?;
     if a.train {
         return run_train(&gpu, &w, &a);
@@ -214,10 +208,10 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             velocities: v,
         };
         // The stage profile is the CConv network's own (its stages are Open3D's ops).
-        let mut sim = Simulator::new(&gpu, &w, set).map_err(|e| e.to_string())?;
+        let mut sim = Simulator::new(&gpu, &w, set)?;
         sim.set_profiling(true);
         for _ in 0..3 {
-            sim.step().map_err(|e| e.to_string())?;
+            sim.step()?;
         }
         println!("profile of one step (ms):");
         for (name, ms) in sim.profile() {

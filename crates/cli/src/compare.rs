@@ -22,8 +22,8 @@ pub struct Args {
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
-    let fx = RolloutFixture::load(&a.fixture).map_err(|e| e.to_string())?;
-    let net = load_network(&a.model).map_err(|e| e.to_string())?;
+    let fx = RolloutFixture::load(&a.fixture)?;
+    let net = load_network(&a.model)?;
     let gpu = open_gpu(adapter)?;
     let last = a.steps.unwrap_or(*fx.trajectory_steps.last().unwrap_or(&0));
     let container = ContainerBox::of(&fx.box_positions);
@@ -33,11 +33,11 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         positions: &fx.fluid_positions0,
         velocities: &fx.fluid_velocities0,
     };
-    let mut sim = net.simulator(&gpu, set).map_err(|e| e.to_string())?;
+    let mut sim = net.simulator(&gpu, set)?;
     println!("step  max_error_m  mean_nearest_m  outside_container");
     let mut failed = None;
     for step in 1..=last {
-        sim.step().map_err(|e| e.to_string())?;
+        sim.step()?;
         let Some(k) = fx.trajectory_steps.iter().position(|&s| s == step) else {
             continue;
         };
@@ -58,5 +58,5 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             mean_nearest_distance(reference, &x)
         );
     }
-    failed.map_or(Ok(()), Err)
+    failed.map_or(Ok(()), |e| Err(e.into()))
 }

@@ -73,7 +73,7 @@ pub struct Args {
 
 /// The prefixes of the numbered series in `dir` (file name minus extension and trailing
 /// frame number), with their file counts.
-fn series_prefixes(dir: &Path, format: Format) -> Result<BTreeMap<String, usize>, String> {
+fn series_prefixes(dir: &Path, format: Format) -> CliResult<BTreeMap<String, usize>> {
     let entries = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let mut out = BTreeMap::new();
     for e in entries.flatten() {
@@ -93,7 +93,7 @@ fn series_prefixes(dir: &Path, format: Format) -> Result<BTreeMap<String, usize>
     Ok(out)
 }
 
-fn choose_prefix(a: &Args) -> Result<String, String> {
+fn choose_prefix(a: &Args) -> CliResult<String> {
     if let Some(p) = &a.prefix {
         return Ok(p.clone());
     }
@@ -104,7 +104,8 @@ fn choose_prefix(a: &Args) -> Result<String, String> {
             "{}: no `<name><k>{ext}` frame files for --format {:?}",
             a.from.display(),
             a.format
-        )),
+        )
+        .into()),
         1 => Ok(found.into_keys().next().expect("one entry")),
         _ => Err(format!(
             "{}: several series ({}); choose one with --prefix",
@@ -114,7 +115,8 @@ fn choose_prefix(a: &Args) -> Result<String, String> {
                 .map(|(p, n)| format!("`{p}` {n} files"))
                 .collect::<Vec<_>>()
                 .join(", ")
-        )),
+        )
+        .into()),
     }
 }
 
@@ -122,13 +124,10 @@ pub fn run(a: Args) -> CliResult {
     eprintln!("adapter: none (import runs on the CPU)");
     lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     if !(a.fps.is_finite() && a.fps > 0.0) {
-        return Err(format!("--fps: expected a positive rate, got {}", a.fps));
+        return Err(format!("--fps: expected a positive rate, got {}", a.fps).into());
     }
     if !a.from.exists() {
-        return Err(format!(
-            "--from {}: no such file or directory",
-            a.from.display()
-        ));
+        return Err(format!("--from {}: no such file or directory", a.from.display()).into());
     }
     let (frames, files) = match a.format {
         Format::Vtk | Format::Bgeo => {
@@ -137,16 +136,17 @@ pub fn run(a: Args) -> CliResult {
                     "--from {}: expected a directory of {:?} frame files",
                     a.from.display(),
                     a.format
-                ));
+                )
+                .into());
             }
             let prefix = choose_prefix(&a)?;
             let (files, frames) = if a.format == Format::Vtk {
-                let files = find_vtk_series(&a.from, &prefix).map_err(|e| e.to_string())?;
-                let frames = read_vtk_series(&files).map_err(|e| e.to_string())?;
+                let files = find_vtk_series(&a.from, &prefix)?;
+                let frames = read_vtk_series(&files)?;
                 (files, frames)
             } else {
-                let files = find_bgeo_series(&a.from, &prefix).map_err(|e| e.to_string())?;
-                let frames = read_bgeo_series(&files).map_err(|e| e.to_string())?;
+                let files = find_bgeo_series(&a.from, &prefix)?;
+                let frames = read_bgeo_series(&files)?;
                 (files, frames)
             };
             (frames, files)
@@ -156,9 +156,10 @@ pub fn run(a: Args) -> CliResult {
                 return Err(format!(
                     "--from {}: expected one .msgpack.zst record file, not a directory",
                     a.from.display()
-                ));
+                )
+                .into());
             }
-            let frames = read_dlf_record(&a.from).map_err(|e| e.to_string())?;
+            let frames = read_dlf_record(&a.from)?;
             (frames, vec![a.from.clone()])
         }
     };
@@ -170,7 +171,7 @@ pub fn run(a: Args) -> CliResult {
         files: files.clone(),
         fps: a.fps,
     };
-    write_dataset(&a.out, &frames, &source).map_err(|e| e.to_string())?;
+    write_dataset(&a.out, &frames, &source)?;
     eprintln!(
         "wrote {}: {} frames of {} particles{} from {} file(s) ({})",
         a.out.display(),

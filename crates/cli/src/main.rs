@@ -98,11 +98,15 @@ enum Command {
     Adapters,
 }
 
-pub type CliResult = Result<(), String>;
+/// A command's error: any crate's typed error (through `?`) or a message in words;
+/// `main` prints it as `error: {e}`.
+pub type CliError = Box<dyn std::error::Error + Send + Sync>;
+
+pub type CliResult<T = ()> = Result<T, CliError>;
 
 /// Writes an output file through the engine's one atomic writer (lf_data::atomic).
 pub fn atomic_write(path: &std::path::Path, bytes: &[u8]) -> CliResult {
-    lf_data::atomic::write(path, bytes).map_err(|e| e.to_string())
+    Ok(lf_data::atomic::write(path, bytes)?)
 }
 
 /// Refuses a flag's default file that is not there with how to point at one: an
@@ -115,12 +119,13 @@ pub fn check_default(path: &std::path::Path, default: &std::path::Path, flag: &s
         "{}: no such file; {flag}'s default is the project's file, found from a checkout of \
          lfluids (run inside it) or from ${HOME_ENV} (set it to the checkout); or pass {flag}",
         path.display()
-    ))
+    )
+    .into())
 }
 
 /// Loads a scene for a command: refused above `particles_max` (estimated before
 /// sampling), a progress bar while a large one samples, a warning when it has no walls.
-pub fn load_scene(path: &std::path::Path, particles_max: usize) -> Result<lf_scene::Scene, String> {
+pub fn load_scene(path: &std::path::Path, particles_max: usize) -> CliResult<lf_scene::Scene> {
     if particles_max == 0 {
         return Err("--particles-max: expected at least 1".into());
     }
@@ -142,7 +147,7 @@ pub fn load_scene(path: &std::path::Path, particles_max: usize) -> Result<lf_sce
         particles_max,
         progress: Some(&mut progress),
     };
-    let scene = lf_scene::Scene::load_with(path, opts).map_err(|e| e.to_string())?;
+    let scene = lf_scene::Scene::load_with(path, opts)?;
     bar.finish_and_clear();
     if scene.walls.is_empty() {
         eprintln!(
@@ -168,14 +173,15 @@ pub fn scene_fits_model(
              scene's particle_radius to {m} or use a model trained at {s} m",
             scene.file.display(),
             model.display()
-        ));
+        )
+        .into());
     }
     Ok(())
 }
 
 /// Opens the adapter the user asked for and says which one it is.
-pub fn open_gpu(adapter: Option<&str>) -> Result<Gpu, String> {
-    let gpu = Gpu::new(&AdapterChoice::resolve(adapter)).map_err(|e| e.to_string())?;
+pub fn open_gpu(adapter: Option<&str>) -> CliResult<Gpu> {
+    let gpu = Gpu::new(&AdapterChoice::resolve(adapter))?;
     eprintln!("adapter: {}", gpu.describe());
     Ok(gpu)
 }

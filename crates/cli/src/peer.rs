@@ -6,7 +6,7 @@ use std::process::Command;
 
 /// Runs `cmd` (a peer `script` and its arguments) and returns the number it printed as
 /// `key=value`; a failure names the script with what it printed.
-pub fn figure(mut cmd: Command, script: &Path, key: &str) -> Result<f64, String> {
+pub fn figure(mut cmd: Command, script: &Path, key: &str) -> crate::CliResult<f64> {
     let program = cmd.get_program().to_owned();
     let o = cmd
         .output()
@@ -19,12 +19,13 @@ pub fn figure(mut cmd: Command, script: &Path, key: &str) -> Result<f64, String>
             o.status,
             text,
             String::from_utf8_lossy(&o.stderr)
-        ));
+        )
+        .into());
     }
     eprintln!("peer: {}", text.trim());
     let prefix = format!("{key}=");
     text.split_whitespace()
         .find_map(|t| t.strip_prefix(prefix.as_str()))
         .and_then(|v| v.parse().ok())
-        .ok_or_else(|| format!("no {key} in the peer's output: {text}"))
+        .ok_or_else(|| format!("no {key} in the peer's output: {text}").into())
 }

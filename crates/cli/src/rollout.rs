@@ -55,7 +55,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     crate::check_default(&a.model, &default_model(), "--model")?;
     crate::check_default(&a.scene, &workspace_path(DEFAULT_SCENE), "--scene")?;
-    let net = load_network(&a.model).map_err(|e| e.to_string())?;
+    let net = load_network(&a.model)?;
     let scene = load_scene(&a.scene, a.particles_max)?;
     scene_fits_model(&scene, net.as_ref(), &a.model)?;
     let emitted: usize = (scene.fluids.iter())
@@ -75,7 +75,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             a.frames,
             scene.boundary().len(),
             a.particles_max
-        ));
+        )
+        .into());
     }
     let gpu = open_gpu(adapter)?;
     // The decimal the f32 dt stands for (0.02, not 0.019999999552965164): frame k is at
@@ -118,7 +119,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
-    let mut out = RolloutWriter::create(&a.out, settings).map_err(|e| e.to_string())?;
+    let mut out = RolloutWriter::create(&a.out, settings)?;
     out.write_frame(
         BOUNDARY_TOPIC,
         0.0,
@@ -137,15 +138,14 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 &boundary.normals.iter().map(|n| n[2]).collect::<Vec<_>>(),
             ),
         ],
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let set = ParticleSet {
         boundary_positions: &boundary.positions,
         boundary_normals: &boundary.normals,
         positions: &fluid.positions,
         velocities: &fluid.velocities,
     };
-    let mut sim = net.simulator(&gpu, set).map_err(|e| e.to_string())?;
+    let mut sim = net.simulator(&gpu, set)?;
     eprintln!(
         "scene {}: {} fluid, {} boundary particles; {} frames",
         a.scene.display(),
@@ -164,8 +164,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         0.0,
         &fluid.positions,
         &[("speed", &speeds(&fluid.velocities))],
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     // Stability: particles outside the boundary's bounding box (the container), per frame;
     // a scene without walls has no container to leave.
     let container = (!boundary.is_empty()).then(|| ContainerBox::of(&boundary.positions));
@@ -193,7 +192,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         if changed {
             sim.set_fluid(&fluid.positions, &fluid.velocities);
         }
-        sim.step().map_err(|e| e.to_string())?;
+        sim.step()?;
         fluid.positions = sim.positions();
         // The velocities the step began with, for the first leaver's speed.
         let before = std::mem::replace(&mut fluid.velocities, sim.velocities());
@@ -208,7 +207,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             return Err(format!(
                 "rollout diverged at frame {frame}: particle {} is not finite",
                 i / 3
-            ));
+            )
+            .into());
         }
         let outside = container.map_or(0, |c| c.count_outside(&fluid.positions));
         if let (Some(container), true) = (container, outside > worst_outside.0) {
@@ -232,13 +232,12 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             frame as f64 * dt,
             &fluid.positions,
             &[("speed", &speed)],
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         bar.set_message(format!("{} particles", fluid.len()));
         bar.inc(1);
     }
     bar.finish();
-    out.finish().map_err(|e| e.to_string())?;
+    out.finish()?;
     match worst_outside {
         _ if container.is_none() => {
             eprintln!("no walls: every frame finite, no container to stay inside")

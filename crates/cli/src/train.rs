@@ -119,15 +119,13 @@ pub fn network_config(
     channels: Option<Vec<usize>>,
     kernel: Option<usize>,
     radius_scale: Option<f32>,
-) -> Result<NetworkConfig, String> {
+) -> CliResult<NetworkConfig> {
     let layer_channels = match preset {
         "paper" => vec![32, 64, 64, 3],
         "small" => vec![16, 32, 32, 3],
         "tiny" => vec![8, 16, 16, 3],
         other => {
-            return Err(format!(
-                "--preset: unknown preset `{other}` (paper, small, tiny)"
-            ));
+            return Err(format!("--preset: unknown preset `{other}` (paper, small, tiny)").into());
         }
     };
     let mut c = NetworkConfig {
@@ -145,13 +143,13 @@ pub fn network_config(
     }
     if let Some(k) = kernel {
         if !(1..=16).contains(&k) {
-            return Err(format!("--kernel-size: {k} is outside 1..=16"));
+            return Err(format!("--kernel-size: {k} is outside 1..=16").into());
         }
         c.kernel_size = [k; 3];
     }
     if let Some(r) = radius_scale {
         if !(r.is_finite() && r > 0.0 && r <= 4.0) {
-            return Err(format!("--radius-scale: {r} is outside (0, 4]"));
+            return Err(format!("--radius-scale: {r} is outside (0, 4]").into());
         }
         c.radius_scale = r;
     }
@@ -159,7 +157,7 @@ pub fn network_config(
 }
 
 /// The weights the trainer's backward runs on: only architectures that have one.
-fn trainable<'n>(net: &'n dyn lf_sim::Network, path: &Path) -> Result<&'n Weights, String> {
+fn trainable<'n>(net: &'n dyn lf_sim::Network, path: &Path) -> CliResult<&'n Weights> {
     net.cconv().ok_or_else(|| {
         format!(
             "{}: architecture `{}` has no backward yet; lf train trains `{}`",
@@ -167,11 +165,12 @@ fn trainable<'n>(net: &'n dyn lf_sim::Network, path: &Path) -> Result<&'n Weight
             net.architecture(),
             lf_sim::CCONV
         )
+        .into()
     })
 }
 
 /// The weights of `path` (model or checkpoint), which must be of network `config`.
-fn init_from(path: &Path, config: &NetworkConfig) -> Result<Weights, String> {
+fn init_from(path: &Path, config: &NetworkConfig) -> CliResult<Weights> {
     let net = lf_sim::load_network(path).map_err(|e| format!("--init: {e}"))?;
     let w = trainable(net.as_ref(), path)?.clone();
     if w.config != *config {
@@ -180,12 +179,13 @@ fn init_from(path: &Path, config: &NetworkConfig) -> Result<Weights, String> {
             path.display(),
             w.config.to_json(),
             config.to_json()
-        ));
+        )
+        .into());
     }
     Ok(w)
 }
 
-fn splits(data: &Path) -> Result<(Vec<Scene>, Vec<Scene>), String> {
+fn splits(data: &Path) -> CliResult<(Vec<Scene>, Vec<Scene>)> {
     let train_dir = data.join("train");
     if train_dir.is_dir() {
         let valid_dir = data.join("valid");
@@ -212,27 +212,23 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         if let Some(s) = s
             && !(s.is_finite() && s >= 0.0)
         {
-            return Err(format!(
-                "{flag}: {s} is not a finite, non-negative deviation"
-            ));
+            return Err(format!("{flag}: {s} is not a finite, non-negative deviation").into());
         }
     }
     if let Some(s) = a.impact_share
         && !(0.0..=1.0).contains(&s)
     {
-        return Err(format!("--impact-share: {s} is not in [0, 1]"));
+        return Err(format!("--impact-share: {s} is not in [0, 1]").into());
     }
     if let Some(k) = a.pushforward
         && k > MAX_PUSHFORWARD
     {
-        return Err(format!(
-            "--pushforward: {k} steps; at most {MAX_PUSHFORWARD}"
-        ));
+        return Err(format!("--pushforward: {k} steps; at most {MAX_PUSHFORWARD}").into());
     }
     if let Some(w) = a.wall_weight
         && !(w.is_finite() && w >= 0.0)
     {
-        return Err(format!("--wall-weight: {w} is not a finite A ≥ 0"));
+        return Err(format!("--wall-weight: {w} is not a finite A ≥ 0").into());
     }
     if let Some(k) = a.unroll
         && !UNROLL_STEPS.contains(&k)
@@ -241,12 +237,13 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             "--unroll: {k} steps; from {} to {}",
             UNROLL_STEPS.start(),
             UNROLL_STEPS.end()
-        ));
+        )
+        .into());
     }
     if let Some(g) = a.step_decay
         && !(g > 0.0 && g <= 1.0)
     {
-        return Err(format!("--step-decay: {g} is not in (0, 1]"));
+        return Err(format!("--step-decay: {g} is not in (0, 1]").into());
     }
     let ckpt = lf_train::run::checkpoint_path(&a.out);
     // Everything that can refuse the run does so before the run directory exists.
@@ -331,7 +328,8 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             "--data: no training scene has the {} frames an unroll of {} steps needs",
             trainer.unroll + 1,
             trainer.unroll
-        ));
+        )
+        .into());
     }
     eprintln!(
         "training {} → {} iterations, batch {}, {} scenes / {windows} windows ({} validation scenes), network {}",
@@ -399,7 +397,7 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     if let Some(out) = &a.out {
         lf_data::atomic::check_target(out).map_err(|e| format!("--out: {e}"))?;
     }
-    let net = lf_sim::load_network(&a.model).map_err(|e| e.to_string())?;
+    let net = lf_sim::load_network(&a.model)?;
     let mut scenes = Vec::new();
     for data in &a.data {
         let valid = data.join("valid");
@@ -409,9 +407,8 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     let mut per = Vec::new();
     let mut rows = Vec::new();
     for sc in &scenes {
-        let e = window_errors(&gpu, net.as_ref(), sc, a.stride).map_err(|e| e.to_string())?;
-        let d =
-            sequence_rollout(&gpu, net.as_ref(), sc, a.max_frames).map_err(|e| e.to_string())?;
+        let e = window_errors(&gpu, net.as_ref(), sc, a.stride)?;
+        let d = sequence_rollout(&gpu, net.as_ref(), sc, a.max_frames)?;
         let mut j = validation_json(&e);
         j["scene"] = sc.path.display().to_string().into();
         j["sequence_frames"] = d.frames.into();

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use lf_data::read_dataset;
 
-use crate::Sample;
+use crate::{Sample, TrainError};
 
 /// One scene: frames of positions and velocities and the boundary with its normals.
 pub struct Scene {
@@ -21,9 +21,9 @@ pub struct Scene {
 impl Scene {
     /// Reads and checks one dataset file: a boundary, at least three frames, and the same
     /// particle count in every frame (the windows need it).
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let (f, _) = read_dataset(path).map_err(|e| e.to_string())?;
-        let at = |what: &str| format!("{}: {what}", path.display());
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let (f, _) = read_dataset(path)?;
+        let at = |what: &str| TrainError::invalid(path, what);
         let (Some(box_positions), Some(box_normals)) = (f.box_positions, f.box_normals) else {
             return Err(at("no /boundary points (the network needs the container)"));
         };
@@ -116,21 +116,21 @@ impl Scene {
 }
 
 /// The `.mcap` files of a split directory, sorted by name.
-pub fn scene_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
-    let rd = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+pub fn scene_files(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {
+    let rd = std::fs::read_dir(dir).map_err(TrainError::io(dir))?;
     let mut files: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(format!("{}: no .mcap scene files", dir.display()));
+        return Err(TrainError::invalid(dir, "no .mcap scene files"));
     }
     Ok(files)
 }
 
 /// Every scene of a split directory.
-pub fn load_split(dir: &Path) -> Result<Vec<Scene>, String> {
+pub fn load_split(dir: &Path) -> Result<Vec<Scene>, TrainError> {
     scene_files(dir)?.iter().map(|p| Scene::load(p)).collect()
 }
 

@@ -19,12 +19,10 @@ impl TrainingNoise {
     }
 
     /// A clear error for a negative or non-finite deviation.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::TrainError> {
         for (name, s) in [("position", self.position), ("velocity", self.velocity)] {
             if !(s.is_finite() && s >= 0.0) {
-                return Err(format!(
-                    "training noise {name}: {s} is not a finite, non-negative standard deviation"
-                ));
+                return Err(crate::TrainError::Noise { name, sigma: s });
             }
         }
         Ok(())
@@ -112,7 +110,8 @@ mod tests {
                 velocity: 0.0,
             }
             .validate()
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
             assert!(e.contains("position"), "{e}");
         }
     }

@@ -20,7 +20,7 @@ use lf_sim::{NetworkConfig, Weights};
 
 use crate::dataset::Scene;
 use crate::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
-use crate::{IterationStats, Trainer};
+use crate::{IterationStats, TrainError, Trainer};
 
 /// A run directory, locked for this process.
 pub struct RunDir {
@@ -32,12 +32,12 @@ impl RunDir {
     /// Creates (if needed) and locks `path`: a second run into it is refused with the
     /// holder's PID, since two would interleave the log and overwrite each other's
     /// checkpoints.
-    pub fn open(path: &Path) -> Result<Self, String> {
+    pub fn open(path: &Path) -> Result<Self, TrainError> {
         if path.exists() && !path.is_dir() {
-            return Err(format!("{}: exists and is not a directory", path.display()));
+            return Err(TrainError::invalid(path, "exists and is not a directory"));
         }
-        std::fs::create_dir_all(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let lock = DirLock::acquire(path, "lf train").map_err(|e| e.to_string())?;
+        std::fs::create_dir_all(path).map_err(TrainError::io(path))?;
+        let lock = DirLock::acquire(path, "lf train")?;
         Ok(Self {
             path: path.to_owned(),
             _lock: lock,
@@ -61,7 +61,7 @@ impl RunDir {
         init: impl FnOnce() -> Weights,
         batch: usize,
         seed: u64,
-    ) -> Result<(Trainer<'g>, bool), String> {
+    ) -> Result<(Trainer<'g>, bool), TrainError> {
         let ckpt = self.checkpoint();
         if ckpt.exists() {
             let t = Trainer::load(gpu, &ckpt, Some(config))?;
@@ -128,16 +128,16 @@ pub fn run(
     dir: &RunDir,
     cadence: Cadence,
     on: &mut dyn FnMut(Event<'_>),
-) -> Result<PathBuf, String> {
+) -> Result<PathBuf, TrainError> {
     let (ckpt, log_path) = (dir.checkpoint(), dir.log());
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&log_path)
-        .map_err(|e| format!("{}: {e}", log_path.display()))?;
+        .map_err(TrainError::io(&log_path))?;
     let t0 = Instant::now();
     while trainer.iteration < cadence.iterations {
-        let s = trainer.step(train).map_err(|e| e.to_string())?;
+        let s = trainer.step(train)?;
         on(Event::Iteration(&s));
         let mut line = serde_json::json!({
             "iteration": s.iteration, "loss": s.loss, "lr": s.lr,
@@ -152,16 +152,16 @@ pub fn run(
             )));
             line["validation"] = j;
         }
-        writeln!(log, "{line}").map_err(|e| format!("{}: {e}", log_path.display()))?;
+        writeln!(log, "{line}").map_err(TrainError::io(&log_path))?;
         if s.iteration % cadence.checkpoint_every == 0 || last {
-            log.flush().map_err(|e| e.to_string())?;
+            log.flush().map_err(TrainError::io(&log_path))?;
             trainer.save(&ckpt)?;
             write_metrics_mcap(&log_path, &dir.path.join("metrics.mcap"))?;
         }
     }
     trainer.save(&ckpt)?;
     let model = dir.path.join("model.safetensors");
-    lf_data::atomic::write(&model, &trainer.weights.to_bytes()).map_err(|e| e.to_string())?;
+    lf_data::atomic::write(&model, &trainer.weights.to_bytes())?;
     Ok(model)
 }
 
@@ -171,12 +171,11 @@ fn validate(
     weights: &Weights,
     valid: &[Scene],
     cadence: Cadence,
-) -> Result<(serde_json::Value, String), String> {
+) -> Result<(serde_json::Value, String), TrainError> {
     let per: Vec<WindowErrors> = valid
         .iter()
         .map(|sc| window_errors(gpu, weights, sc, cadence.valid_stride))
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
+        .collect::<Result<_, _>>()?;
     let v = pool(&per);
     let mut j = validation_json(&v);
     let mut seq = String::new();
@@ -184,8 +183,7 @@ fn validate(
         let d: Vec<SequenceScore> = valid
             .iter()
             .map(|sc| sequence_rollout(gpu, weights, sc, cadence.valid_frames))
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
+            .collect::<Result<_, _>>()?;
         let (mean, outside) = sequence_summary(&d);
         j["sequence_mean_nearest_distance"] = mean.into();
         j["sequence_most_outside"] = outside.into();
@@ -202,7 +200,7 @@ fn validate(
 /// Keeps the log lines of iterations a checkpoint covers (a resumed run redoes the rest).
 /// A last line without its newline is a write that a kill cut short and goes; any other
 /// line that is not a log record is refused, never silently dropped.
-fn trim_log(path: &Path, upto: u64) -> Result<(), String> {
+fn trim_log(path: &Path, upto: u64) -> Result<(), TrainError> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(());
     };
@@ -218,11 +216,13 @@ fn trim_log(path: &Path, upto: u64) -> Result<(), String> {
             .ok()
             .and_then(|v| v.get("iteration").and_then(|i| i.as_u64()))
             .ok_or_else(|| {
-                format!(
-                    "{}: line {} is not a log record with an `iteration`; \
-                     repair or remove the file to resume",
-                    path.display(),
-                    i + 1
+                TrainError::invalid(
+                    path,
+                    format!(
+                        "line {} is not a log record with an `iteration`; \
+                         repair or remove the file to resume",
+                        i + 1
+                    ),
                 )
             })?;
         if it <= upto {
@@ -230,14 +230,14 @@ fn trim_log(path: &Path, upto: u64) -> Result<(), String> {
             kept.push('\n');
         }
     }
-    lf_data::atomic::write(path, kept.as_bytes()).map_err(|e| e.to_string())
+    Ok(lf_data::atomic::write(path, kept.as_bytes())?)
 }
 
 /// The JSON-lines log as an MCAP channel `/train/metrics`, one message per line stamped
 /// at `iteration` seconds (wall time restarts on resume; iterations do not), rewritten
 /// whole (atomically) at each checkpoint.
-fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), String> {
-    let text = std::fs::read_to_string(log).map_err(|e| format!("{}: {e}", log.display()))?;
+fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), TrainError> {
+    let text = std::fs::read_to_string(log).map_err(TrainError::io(log))?;
     let records: Vec<(u64, String)> = text
         .lines()
         .map(|l| {
@@ -248,5 +248,5 @@ fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), String> {
             (it * 1_000_000_000, l.to_string())
         })
         .collect();
-    lf_data::write_json_log(out, "/train/metrics", &records).map_err(|e| e.to_string())
+    Ok(lf_data::write_json_log(out, "/train/metrics", &records)?)
 }

@@ -14,7 +14,7 @@
 //! depend on a hash map's order). It is written to a temporary name and renamed, so a
 //! kill leaves the previous one intact.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use lf_gpu::{Gpu, GpuBuf};
 use lf_sim::{NetworkConfig, SimError, Simulator, Weights};
@@ -39,38 +39,106 @@ pub const MAX_PUSHFORWARD: u32 = 16;
 /// and neighbour lists on the device).
 pub const UNROLL_STEPS: std::ops::RangeInclusive<u32> = 2..=8;
 
-/// Why an iteration could not be taken.
-#[derive(Debug)]
+/// Why training could not go on: an iteration that could not be taken, or a scene,
+/// split directory, checkpoint or run directory that is not what was expected. Each
+/// file's variant carries its path; the Display texts are the CLI's error lines.
+#[derive(Debug, thiserror::Error)]
 pub enum TrainError {
     /// A non-finite loss or gradient: the iteration, the scene file and window frame.
+    #[error(
+        "iteration {iteration}: non-finite loss or gradient ({loss}) on {scene} frame {frame}; \
+         stopped before the update, the last checkpoint is intact"
+    )]
     NonFinite {
         iteration: u64,
         scene: String,
         frame: usize,
         loss: f32,
     },
-    Other(String),
+    /// A file or directory that is not what was expected: `expected` says what it
+    /// lacks or holds instead (a scene without a boundary, a split without scenes, a
+    /// log line that is not a record, a checkpoint of another network).
+    #[error("{}: {expected}", path.display())]
+    Invalid { path: PathBuf, expected: String },
+    /// A checkpoint without the tensor `name` (not a checkpoint?).
+    #[error("{}: tensor `{name}` missing (not a checkpoint?)", path.display())]
+    MissingTensor { path: PathBuf, name: String },
+    /// A checkpoint tensor `name` that is not what was expected (its dtype and shape,
+    /// or a setting out of range).
+    #[error("{}: tensor `{name}`: {expected}", path.display())]
+    Tensor {
+        path: PathBuf,
+        name: String,
+        expected: String,
+    },
+    /// A training noise deviation (`name`: position or velocity) that is negative or
+    /// not finite.
+    #[error("training noise {name}: {sigma} is not a finite, non-negative standard deviation")]
+    Noise { name: &'static str, sigma: f32 },
+    /// A setting out of range (the step decay, the unroll) or a split without windows.
+    #[error("{0}")]
+    Setting(String),
+    /// Reading or writing `path` failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A checkpoint at `path` that safetensors cannot parse.
+    #[error("{}: {source}", path.display())]
+    Safetensors {
+        path: PathBuf,
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
+    /// A checkpoint safetensors cannot serialise.
+    #[error(transparent)]
+    Serialize(safetensors::SafeTensorError),
+    /// A pushforward rollout of `scene` from window `frame` failed.
+    #[error("{} frame {frame}: pushforward rollout: {source}", scene.display())]
+    Pushforward {
+        scene: PathBuf,
+        frame: usize,
+        #[source]
+        source: SimError,
+    },
+    /// The dataset layer (reading a scene, the lock, an atomic write, the MCAP log).
+    #[error(transparent)]
+    Data(#[from] lf_data::Error),
+    /// A model file's weights or description.
+    #[error(transparent)]
+    Weights(#[from] lf_sim::WeightsError),
+    /// The simulator (a boundary, a forward or backward pass, a validation rollout).
+    #[error(transparent)]
+    Sim(#[from] SimError),
 }
 
-impl std::fmt::Display for TrainError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            TrainError::NonFinite {
-                iteration,
-                scene,
-                frame,
-                loss,
-            } => write!(
-                f,
-                "iteration {iteration}: non-finite loss or gradient ({loss}) on {scene} frame {frame}; \
-                 stopped before the update, the last checkpoint is intact"
-            ),
-            TrainError::Other(m) => f.write_str(m),
+impl TrainError {
+    /// `path` is not what was expected: `expected` in words.
+    pub fn invalid(path: &Path, expected: impl Into<String>) -> Self {
+        TrainError::Invalid {
+            path: path.to_owned(),
+            expected: expected.into(),
+        }
+    }
+
+    /// Reading or writing `path` failed with `source`.
+    pub fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
+        move |source| TrainError::Io {
+            path: path.to_owned(),
+            source,
+        }
+    }
+
+    fn tensor(path: &Path, name: &str, expected: impl Into<String>) -> Self {
+        TrainError::Tensor {
+            path: path.to_owned(),
+            name: name.to_owned(),
+            expected: expected.into(),
         }
     }
 }
-
-impl std::error::Error for TrainError {}
 
 /// Everything a run carries from one iteration to the next.
 pub struct Trainer<'g> {
@@ -268,13 +336,13 @@ impl<'g> Trainer<'g> {
     /// Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
         if !(self.step_decay > 0.0 && self.step_decay <= 1.0) {
-            return Err(TrainError::Other(format!(
+            return Err(TrainError::Setting(format!(
                 "a step decay of {}, not in (0, 1]",
                 self.step_decay
             )));
         }
         if !UNROLL_STEPS.contains(&self.unroll) {
-            return Err(TrainError::Other(format!(
+            return Err(TrainError::Setting(format!(
                 "an unroll of {} steps (from {} to {})",
                 self.unroll,
                 UNROLL_STEPS.start(),
@@ -284,7 +352,7 @@ impl<'g> Trainer<'g> {
         let steps = self.unroll as usize;
         let total: usize = scenes.iter().map(|s| s.unroll_windows(steps)).sum();
         if total == 0 {
-            return Err(TrainError::Other(format!(
+            return Err(TrainError::Setting(format!(
                 "the training split has no windows of {} frames",
                 steps + 1
             )));
@@ -304,11 +372,12 @@ impl<'g> Trainer<'g> {
             });
             let scene = scene.expect("pick < total");
             let angle = (self.rng.next_f64() * std::f64::consts::TAU) as f32;
-            let mut sample = self.window_sample(scene, pick, angle).map_err(|e| {
-                TrainError::Other(format!(
-                    "{} frame {pick}: pushforward rollout: {e}",
-                    scene.path.display()
-                ))
+            let mut sample = self.window_sample(scene, pick, angle).map_err(|source| {
+                TrainError::Pushforward {
+                    scene: scene.path.clone(),
+                    frame: pick,
+                    source,
+                }
             })?;
             self.noise.apply(&mut sample, &mut self.rng);
             let boundary = SceneBoundary::new(
@@ -316,12 +385,8 @@ impl<'g> Trainer<'g> {
                 &self.weights.config,
                 &sample.box_positions,
                 &sample.box_normals,
-            )
-            .map_err(|e| TrainError::Other(e.to_string()))?;
-            let l = self
-                .graph
-                .accumulate(&boundary, &sample, weight, b == 0)
-                .map_err(|e| TrainError::Other(e.to_string()))?;
+            )?;
+            let l = self.graph.accumulate(&boundary, &sample, weight, b == 0)?;
             if !l.loss.is_finite() {
                 return Err(TrainError::NonFinite {
                     iteration: self.iteration,
@@ -354,7 +419,7 @@ impl<'g> Trainer<'g> {
     }
 
     /// Writes the checkpoint atomically (temporary file, then rename).
-    pub fn save(&self, path: &Path) -> Result<(), String> {
+    pub fn save(&self, path: &Path) -> Result<(), TrainError> {
         let adam = self.adam.state(self.gpu);
         let state: [u64; 13] = [
             self.iteration,
@@ -388,48 +453,59 @@ impl<'g> Trainer<'g> {
         .expect("shape matches data");
         views.push((STATE.to_string(), sv));
         let meta = self.weights.metadata();
-        let bytes = safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())?;
-        lf_data::atomic::write(path, &bytes).map_err(|e| e.to_string())
+        let bytes = safetensors::serialize(views, Some(meta)).map_err(TrainError::Serialize)?;
+        Ok(lf_data::atomic::write(path, &bytes)?)
     }
 
     /// Resumes from a checkpoint; its network must be `expect` (when given).
-    pub fn load(gpu: &'g Gpu, path: &Path, expect: Option<&NetworkConfig>) -> Result<Self, String> {
-        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let config = Weights::described_config(&bytes, path).map_err(|e| e.to_string())?;
+    pub fn load(
+        gpu: &'g Gpu,
+        path: &Path,
+        expect: Option<&NetworkConfig>,
+    ) -> Result<Self, TrainError> {
+        let bytes = std::fs::read(path).map_err(TrainError::io(path))?;
+        let config = Weights::described_config(&bytes, path)?;
         if let Some(want) = expect
             && *want != config
         {
-            return Err(format!(
-                "{}: checkpoint of another network ({}), this run asks for {}",
-                path.display(),
-                config.to_json(),
-                want.to_json()
+            return Err(TrainError::invalid(
+                path,
+                format!(
+                    "checkpoint of another network ({}), this run asks for {}",
+                    config.to_json(),
+                    want.to_json()
+                ),
             ));
         }
-        let weights = Weights::from_bytes(&bytes, path, &config).map_err(|e| e.to_string())?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let weights = Weights::from_bytes(&bytes, path, &config)?;
+        let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|source| {
+            TrainError::Safetensors {
+                path: path.to_owned(),
+                source,
+            }
+        })?;
         // `lens`: the accepted lengths (older checkpoints' states have 5, 6, 8, 9, 10, 11
         // or 12 entries).
-        let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], String> {
-            let t = st.tensor(name).map_err(|_| {
-                format!(
-                    "{}: tensor `{name}` missing (not a checkpoint?)",
-                    path.display()
-                )
+        let tensor = |name: &str, dtype, lens: &[usize]| -> Result<&[u8], TrainError> {
+            let t = st.tensor(name).map_err(|_| TrainError::MissingTensor {
+                path: path.to_owned(),
+                name: name.to_owned(),
             })?;
             if t.dtype() != dtype || !lens.iter().any(|&l| t.shape() == [l]) {
-                return Err(format!(
-                    "{}: tensor `{name}`: expected {dtype:?} {lens:?}, found {:?} {:?}",
-                    path.display(),
-                    t.dtype(),
-                    t.shape()
+                return Err(TrainError::tensor(
+                    path,
+                    name,
+                    format!(
+                        "expected {dtype:?} {lens:?}, found {:?} {:?}",
+                        t.dtype(),
+                        t.shape()
+                    ),
                 ));
             }
             Ok(t.data())
         };
         let n = flatten(&weights).len();
-        let f32s_of = |name| -> Result<Vec<f32>, String> {
+        let f32s_of = |name| -> Result<Vec<f32>, TrainError> {
             Ok(bytemuck::pod_collect_to_vec(tensor(
                 name,
                 safetensors::Dtype::F32,
@@ -460,30 +536,31 @@ impl<'g> Trainer<'g> {
         };
         t.noise
             .validate()
-            .map_err(|e| format!("{}: tensor `{STATE}`: {e}", path.display()))?;
+            .map_err(|e| TrainError::tensor(path, STATE, e.to_string()))?;
         t.impact_share = sigma(8);
         if !(0.0..=1.0).contains(&t.impact_share) {
-            return Err(format!(
-                "{}: tensor `{STATE}`: impact share {} is not in [0, 1]",
-                path.display(),
-                t.impact_share
+            return Err(TrainError::tensor(
+                path,
+                STATE,
+                format!("impact share {} is not in [0, 1]", t.impact_share),
             ));
         }
         t.pushforward = match s.get(9).copied().unwrap_or(0) {
             k if k <= MAX_PUSHFORWARD as u64 => k as u32,
             k => {
-                return Err(format!(
-                    "{}: tensor `{STATE}`: {k} pushforward steps (at most {MAX_PUSHFORWARD})",
-                    path.display()
+                return Err(TrainError::tensor(
+                    path,
+                    STATE,
+                    format!("{k} pushforward steps (at most {MAX_PUSHFORWARD})",),
                 ));
             }
         };
         t.wall_weight = sigma(10);
         if !(t.wall_weight.is_finite() && t.wall_weight >= 0.0) {
-            return Err(format!(
-                "{}: tensor `{STATE}`: wall weight {} is not a finite A ≥ 0",
-                path.display(),
-                t.wall_weight
+            return Err(TrainError::tensor(
+                path,
+                STATE,
+                format!("wall weight {} is not a finite A ≥ 0", t.wall_weight),
             ));
         }
         t.unroll = match s.get(11).copied().unwrap_or(2) {
@@ -491,20 +568,23 @@ impl<'g> Trainer<'g> {
                 k as u32
             }
             k => {
-                return Err(format!(
-                    "{}: tensor `{STATE}`: an unroll of {k} steps (from {} to {})",
-                    path.display(),
-                    UNROLL_STEPS.start(),
-                    UNROLL_STEPS.end()
+                return Err(TrainError::tensor(
+                    path,
+                    STATE,
+                    format!(
+                        "an unroll of {k} steps (from {} to {})",
+                        UNROLL_STEPS.start(),
+                        UNROLL_STEPS.end()
+                    ),
                 ));
             }
         };
         t.step_decay = s.get(12).map_or(1.0, |&b| f64::from_bits(b) as f32);
         if !(t.step_decay > 0.0 && t.step_decay <= 1.0) {
-            return Err(format!(
-                "{}: tensor `{STATE}`: step decay {} is not in (0, 1]",
-                path.display(),
-                t.step_decay
+            return Err(TrainError::tensor(
+                path,
+                STATE,
+                format!("step decay {} is not in (0, 1]", t.step_decay),
             ));
         }
         Ok(t)

@@ -127,7 +127,7 @@ fn decimal(v: f32) -> f64 {
 }
 
 /// `DT:MAXERR,...` with positive finite numbers.
-fn parse_dfsph(text: &str) -> Result<Vec<DfsphSetting>, String> {
+fn parse_dfsph(text: &str) -> CliResult<Vec<DfsphSetting>> {
     let bad = |pair: &str, why: &str| {
         format!(
             "--dfsph: {why} in {pair:?}; expected DT:MAXERR pairs (seconds:percent), e.g. 0.001:0.01,0.004:1"
@@ -158,7 +158,7 @@ fn parse_dfsph(text: &str) -> Result<Vec<DfsphSetting>, String> {
 /// A simulator advanced one 50 fps frame at a time.
 trait Candidate {
     /// Steps up to frame `k`; an error is a failure of the method.
-    fn advance(&mut self, k: usize) -> Result<(), String>;
+    fn advance(&mut self, k: usize) -> CliResult;
     /// Waits for queued GPU work, so the clock sees all of it.
     fn sync(&self);
     /// Simulated seconds stepped so far.
@@ -179,7 +179,7 @@ impl<'g> DfsphRun<'g> {
         gpu: Option<&'g Gpu>,
         cfg: DfsphConfig,
         (boundary, x, v): &(Vec<Vec3>, Vec<Vec3>, Vec<Vec3>),
-    ) -> Result<Self, String> {
+    ) -> CliResult<Self> {
         let dt = cfg.time_step as f64;
         let solver = dfsph(
             gpu,
@@ -200,11 +200,11 @@ impl<'g> DfsphRun<'g> {
 }
 
 impl Candidate for DfsphRun<'_> {
-    fn advance(&mut self, k: usize) -> Result<(), String> {
+    fn advance(&mut self, k: usize) -> CliResult {
         // As `lf generate` (and SPlisHSPlasH's export): the first state at t ≥ k/fps; half
         // a step absorbs the rounding of summed f32 steps.
         while self.t + 0.5 * self.dt < k as f64 / FPS {
-            let s = self.solver.step().map_err(|e| e.to_string())?;
+            let s = self.solver.step()?;
             self.t += s.time_step as f64;
             self.unconverged_run = if s.converged() {
                 0
@@ -214,7 +214,8 @@ impl Candidate for DfsphRun<'_> {
             if self.unconverged_run >= MAX_UNCONVERGED_STEPS {
                 return Err(format!(
                     "DFSPH did not converge for {MAX_UNCONVERGED_STEPS} steps in a row"
-                ));
+                )
+                .into());
             }
         }
         Ok(())
@@ -244,7 +245,7 @@ struct NetworkRun<'g> {
 }
 
 impl Candidate for NetworkRun<'_> {
-    fn advance(&mut self, _k: usize) -> Result<(), String> {
+    fn advance(&mut self, _k: usize) -> CliResult {
         for _ in 0..self.steps_per_frame {
             self.sim
                 .step()
@@ -268,13 +269,14 @@ impl Candidate for NetworkRun<'_> {
 }
 
 /// Network steps per 50 fps frame: the model's dt must divide the frame.
-fn steps_per_frame(model: &Path, dt: f32) -> Result<u32, String> {
+fn steps_per_frame(model: &Path, dt: f32) -> CliResult<u32> {
     let n = (1.0 / (FPS * dt as f64)).round();
     if n < 1.0 || (n * dt as f64 * FPS - 1.0).abs() > 1e-4 {
         return Err(format!(
             "{}: the model's dt {dt} s does not divide a 1/{FPS} s frame",
             model.display()
-        ));
+        )
+        .into());
     }
     Ok(n as u32)
 }
@@ -333,7 +335,11 @@ fn simulate(
         c.sync();
         wall += t0.elapsed().as_secs_f64();
         let x = c.positions();
-        if let Some(why) = stepped.err().or_else(|| container.unstable(&x)) {
+        if let Some(why) = stepped
+            .err()
+            .map(|e| e.to_string())
+            .or_else(|| container.unstable(&x))
+        {
             failure = Some(Failure { frame: k, why });
             break;
         }
@@ -407,22 +413,16 @@ struct Inputs {
     frames: usize,
 }
 
-fn read_inputs(a: &Args) -> Result<Inputs, String> {
+fn read_inputs(a: &Args) -> CliResult<Inputs> {
     if a.out.exists() && !a.out.is_dir() {
-        return Err(format!(
-            "--out {}: exists and is not a directory",
-            a.out.display()
-        ));
+        return Err(format!("--out {}: exists and is not a directory", a.out.display()).into());
     }
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!("--seconds must be positive, got {}", a.seconds));
+        return Err(format!("--seconds must be positive, got {}", a.seconds).into());
     }
     let frames = (a.seconds * FPS + 1e-9).floor() as usize;
     if frames == 0 {
-        return Err(format!(
-            "--seconds {} is less than one frame (1/{FPS} s)",
-            a.seconds
-        ));
+        return Err(format!("--seconds {} is less than one frame (1/{FPS} s)", a.seconds).into());
     }
     let dfsph = parse_dfsph(&a.dfsph)?;
     let scene =
@@ -437,7 +437,7 @@ fn read_inputs(a: &Args) -> Result<Inputs, String> {
             let n = steps_per_frame(m, w.dt())?;
             Ok((m.clone(), w, n))
         })
-        .collect::<Result<_, String>>()?;
+        .collect::<CliResult<_>>()?;
     Ok(Inputs {
         scene,
         particles,
@@ -475,7 +475,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             "the reference DFSPH (dt {} s, maxError {} %, maxErrorV {} %) failed at frame {} \
              ({}); no chart without it",
             REFERENCE.dt, REFERENCE.max_error, REFERENCE.max_error_v, f.frame, f.why
-        ));
+        )
+        .into());
     }
     eprintln!(
         "reference: {:.3} s per simulated s",
@@ -568,7 +569,7 @@ mod tests {
         assert_eq!(s[0], PAPER);
         assert_eq!((s[1].dt, s[1].max_error), (0.004, 1.0));
         for bad in ["0.001", "0.001:x", "0:1", "0.001:-1", ""] {
-            let e = parse_dfsph(bad).unwrap_err();
+            let e = parse_dfsph(bad).unwrap_err().to_string();
             assert!(e.starts_with("--dfsph"), "{e}");
         }
     }

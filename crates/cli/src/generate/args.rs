@@ -181,7 +181,7 @@ pub struct Args {
     pub(super) max_attempts: usize,
 }
 
-fn parse_range(s: &str) -> Result<Range, String> {
+fn parse_range(s: &str) -> CliResult<Range> {
     let (lo, hi) = s
         .split_once(',')
         .ok_or_else(|| format!("expected LO,HI (e.g. 1.5,2.5), got {s:?}"))?;
@@ -193,7 +193,7 @@ fn parse_range(s: &str) -> Result<Range, String> {
     Ok((num(lo)?, num(hi)?))
 }
 
-fn parse_count_range(s: &str) -> Result<(usize, usize), String> {
+fn parse_count_range(s: &str) -> CliResult<(usize, usize)> {
     let (lo, hi) = s
         .split_once(',')
         .ok_or_else(|| format!("expected LO,HI (e.g. 1,3), got {s:?}"))?;
@@ -289,41 +289,42 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
         return Err("--scenes: expected at least 1 scene".into());
     }
     if !(a.fps.is_finite() && a.fps > 0.0) {
-        return Err(format!("--fps: expected a positive rate, got {}", a.fps));
+        return Err(format!("--fps: expected a positive rate, got {}", a.fps).into());
     }
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!(
-            "--seconds: expected a positive duration, got {}",
-            a.seconds
-        ));
+        return Err(format!("--seconds: expected a positive duration, got {}", a.seconds).into());
     }
     if a.frame_periods() == 0 {
         return Err(format!(
             "--seconds: {} s is shorter than one frame (1/{} s)",
             a.seconds, a.fps
-        ));
+        )
+        .into());
     }
     if a.frame_periods() > u32::MAX as u64 {
-        return Err(format!("--seconds: {} s is too many frames", a.seconds));
+        return Err(format!("--seconds: {} s is too many frames", a.seconds).into());
     }
     if !(0.0..=1.0).contains(&a.validation_fraction) {
         return Err(format!(
             "--validation-fraction: expected a share in [0, 1], got {}",
             a.validation_fraction
-        ));
+        )
+        .into());
     }
     if a.validation_count() > a.scenes {
         return Err(format!(
             "--validation: {} validation scenes but only {} scenes",
             a.validation_count(),
             a.scenes
-        ));
+        )
+        .into());
     }
     if a.seed.checked_add(a.scenes - 1).is_none() {
         return Err(format!(
             "--seed: {} + {} scenes overflows a 64-bit seed",
             a.seed, a.scenes
-        ));
+        )
+        .into());
     }
     if a.particles_max == 0 {
         return Err("--particles-max: expected at least 1".into());
@@ -337,7 +338,7 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
     // The generator's own message would print f64::MIN_POSITIVE in full.
     let (lo, hi) = gen_cfg.scale;
     if !(lo.is_finite() && hi.is_finite() && 0.0 < lo && lo <= hi) {
-        return Err(format!("--scale: expected 0 < lo <= hi, got ({lo}, {hi})"));
+        return Err(format!("--scale: expected 0 < lo <= hi, got ({lo}, {hi})").into());
     }
     gen_cfg.validate().map_err(|e| match e {
         GenerateError::Config { field, expected } => {
@@ -349,16 +350,17 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
         return Err(format!(
             "--time-step: expected a positive step in s, got {}",
             a.time_step
-        ));
+        )
+        .into());
     }
     for (flag, e) in [
         ("--max-error", a.max_error),
         ("--max-error-v", a.max_error_v),
     ] {
         if !(e.is_finite() && e >= 0.0) {
-            return Err(format!(
-                "{flag}: expected a non-negative error in percent, got {e}"
-            ));
+            return Err(
+                format!("{flag}: expected a non-negative error in percent, got {e}").into(),
+            );
         }
     }
     let periods = 1.0 / (a.fps * a.time_step as f64);
@@ -370,7 +372,8 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
             a.time_step,
             a.fps,
             1.0 / (a.fps * n)
-        ));
+        )
+        .into());
     }
 
     // Particle counts: the most the config can make, so an absurd request fails in
@@ -415,7 +418,8 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
             total_max.round(),
             fluid_max.round(),
             a.particles_max
-        ));
+        )
+        .into());
     }
 
     // CFL stability: h ≤ 0.4·(2r)/v_max (SPlisHSPlasH's CFL with factor 1), v_max the
@@ -436,7 +440,7 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
         if a.cfl {
             eprintln!("warning: {msg}; --cfl shrinks the steps after the first, which runs at it");
         } else {
-            return Err(format!("{msg}; use a smaller --time-step or --cfl"));
+            return Err(format!("{msg}; use a smaller --time-step or --cfl").into());
         }
     }
     Ok(())

@@ -84,14 +84,11 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
 
     let dir = &a.out;
     if dir.exists() && !dir.is_dir() {
-        return Err(format!(
-            "{}: --out exists and is not a directory",
-            dir.display()
-        ));
+        return Err(format!("{}: --out exists and is not a directory", dir.display()).into());
     }
     std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     // One run per dataset: a second would redo every scene beside the first.
-    let _lock = lf_data::DirLock::acquire(dir, "lf generate").map_err(|e| e.to_string())?;
+    let _lock = lf_data::DirLock::acquire(dir, "lf generate")?;
     let manifest_path = dir.join("dataset.json");
     if manifest_path.exists() {
         let old: Value = std::fs::read_to_string(&manifest_path)
@@ -105,7 +102,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 "{}: field `{field}` is {was}, this run asks for {now}; resume with the \
                  same settings or use another --out",
                 manifest_path.display()
-            ));
+            )
+            .into());
         }
     }
     for sub in ["train", "valid", "failed", "scenes"] {
@@ -163,8 +161,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     );
     let stop = AtomicBool::new(false);
     let failed_now = Mutex::new(Vec::new());
-    let first_error: Mutex<Option<String>> = Mutex::new(None);
-    let run_one = |j: &Job| -> Result<(), String> {
+    let first_error: Mutex<Option<crate::CliError>> = Mutex::new(None);
+    let run_one = |j: &Job| -> CliResult {
         bar.set_message(format!("{} (seed {})", j.name(), j.seed));
         let start = Instant::now();
         let scene = match generate_scene(&gen_cfg, j.seed) {
@@ -176,16 +174,14 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                 bar.inc(frames);
                 return Ok(());
             }
-            Err(e) => return Err(format!("{} (seed {}): {e}", j.name(), j.seed)),
+            Err(e) => return Err(format!("{} (seed {}): {e}", j.name(), j.seed).into()),
         };
         check_scene(&scene, a.particles_max)
             .map_err(|e| format!("{} (seed {}): {e}", j.name(), j.seed))?;
         let atomic = |path: &Path, bytes: &[u8]| {
             lf_data::atomic::write(path, bytes).map_err(std::io::Error::other)
         };
-        scene
-            .write_with(dir.join("scenes").join(j.name()), atomic)
-            .map_err(|e| e.to_string())?;
+        scene.write_with(dir.join("scenes").join(j.name()), atomic)?;
         let fluid_n = scene.fluid().len();
         let paths = (scene_file(j), failed_file(j));
         let (ended, stats) = simulate(
@@ -230,7 +226,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
                     return Err(format!(
                         "{what}; stopped (a rerun skips this scene and goes on with the \
                          others; --keep-going does not stop)"
-                    ));
+                    )
+                    .into());
                 }
                 bar.suspend(|| eprintln!("failed: {what}"));
                 // The frames it did not get still count as done for the bar.
@@ -280,7 +277,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             "{} scenes failed in this run ({}); see the `failed:` lines above",
             failed_now.len(),
             failed_now.join(", ")
-        ));
+        )
+        .into());
     }
     Ok(())
 }

@@ -5,13 +5,14 @@ use lf_scene::{GeneratedScene, PointGrid};
 
 /// Checks a generated scene against the issue's bad-input rules: a closed container,
 /// every body inside it and clear of the walls, and the particle limit.
-pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<(), String> {
+pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> crate::CliResult {
     let closed = s.container.closedness();
     if !closed.is_closed() {
         return Err(format!(
             "the container is not closed ({} open, {} non-manifold, {} misoriented edges)",
             closed.boundary_edges, closed.nonmanifold_edges, closed.misoriented_edges
-        ));
+        )
+        .into());
     }
     let r = s.particle_radius;
     let dvec = |p: &[f32; 3]| DVec3::from_array(p.map(f64::from));
@@ -22,7 +23,8 @@ pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<()
             if s.container.winding_number(q) < 0.5 {
                 return Err(format!(
                     "fluid body {b}: particle {i} at {p:?} lies outside the container"
-                ));
+                )
+                .into());
             }
             let mut d = f64::INFINITY;
             walls.visit_near(q, |_, w| d = d.min(w.distance(q)));
@@ -33,7 +35,8 @@ pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<()
                     "fluid body {b}: particle {i} at {p:?} overlaps the container wall \
                      ({d:.4} m from a wall particle, less than 2r = {} m)",
                     2.0 * r
-                ));
+                )
+                .into());
             }
         }
     }
@@ -43,7 +46,8 @@ pub(super) fn check_scene(s: &GeneratedScene, particles_max: usize) -> Result<()
         return Err(format!(
             "{total} particles ({fluid} fluid, {} boundary) exceed --particles-max {particles_max}",
             s.boundary.len()
-        ));
+        )
+        .into());
     }
     Ok(())
 }
@@ -84,7 +88,9 @@ mod tests {
             .map(|p| p[1])
             .fold(f32::INFINITY, f32::min);
         shift(&mut s, [0.0, r - min_y, 0.0]);
-        let e = check_scene(&s, DEFAULT_PARTICLES_MAX).unwrap_err();
+        let e = check_scene(&s, DEFAULT_PARTICLES_MAX)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("fluid body 0") && e.contains("overlaps the container wall"),
             "{e}"
@@ -95,7 +101,9 @@ mod tests {
     fn fluid_outside_the_container_is_refused() {
         let mut s = small();
         shift(&mut s, [5.0, 0.0, 0.0]);
-        let e = check_scene(&s, DEFAULT_PARTICLES_MAX).unwrap_err();
+        let e = check_scene(&s, DEFAULT_PARTICLES_MAX)
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("fluid body 0") && e.contains("outside the container"),
             "{e}"
@@ -106,7 +114,9 @@ mod tests {
     fn an_open_container_is_refused() {
         let mut s = small();
         s.container.triangles.pop();
-        let e = check_scene(&s, DEFAULT_PARTICLES_MAX).unwrap_err();
+        let e = check_scene(&s, DEFAULT_PARTICLES_MAX)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("container is not closed"), "{e}");
     }
 
@@ -115,7 +125,7 @@ mod tests {
         let s = small();
         let n = s.fluid().len() + s.boundary.len();
         check_scene(&s, n).unwrap();
-        let e = check_scene(&s, n - 1).unwrap_err();
+        let e = check_scene(&s, n - 1).unwrap_err().to_string();
         assert!(
             e.contains(&format!("exceed --particles-max {}", n - 1)),
             "{e}"

@@ -43,7 +43,7 @@ pub(super) fn simulate(
     gpu: Option<&Gpu>,
     bar: &ProgressBar,
     stop: &AtomicBool,
-) -> Result<(Ended, RunStats), String> {
+) -> crate::CliResult<(Ended, RunStats)> {
     let fluid = scene.fluid();
     let v3 = |v: &[[f32; 3]]| v.iter().map(|&p| Vec3::from_array(p)).collect::<Vec<_>>();
     // The solver samples its own wall particles (as SPlisHSPlasH does); at
@@ -68,8 +68,7 @@ pub(super) fn simulate(
         v3(&fluid.velocities),
         // --jobs scenes at once share the cores.
         (lf_sph::par::default_threads() / a.jobs).max(1),
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let source = DatasetSource {
         format: "lfluids-generate".into(),
         files: vec![],
@@ -81,10 +80,8 @@ pub(super) fn simulate(
         path,
         source,
         Some((&scene.boundary.positions, &scene.boundary.normals)),
-    )
-    .map_err(|e| e.to_string())?;
-    out.write_frame(0, &fluid.positions, &fluid.velocities)
-        .map_err(|e| e.to_string())?;
+    )?;
+    out.write_frame(0, &fluid.positions, &fluid.velocities)?;
     bar.inc(1);
 
     let (cmin, cmax) = scene.container.bounds();
@@ -167,8 +164,7 @@ pub(super) fn simulate(
             });
             break;
         }
-        out.write_frame(k as i64, &x, &v)
-            .map_err(|e| e.to_string())?;
+        out.write_frame(k as i64, &x, &v)?;
         bar.inc(1);
     }
 
@@ -194,15 +190,14 @@ pub(super) fn simulate(
     match failure {
         None => {
             meta.insert("status".into(), "complete".into());
-            out.finish(meta).map_err(|e| e.to_string())?;
+            out.finish(meta)?;
             Ok((Ended::Complete, stats))
         }
         Some(f) => {
             meta.insert("status".into(), "failed".into());
             meta.insert("failed_at_frame".into(), f.frame.to_string());
             meta.insert("error".into(), f.message.clone());
-            out.finish_at(failed_path, meta)
-                .map_err(|e| e.to_string())?;
+            out.finish_at(failed_path, meta)?;
             Ok((Ended::Failed(f), stats))
         }
     }

@@ -33,7 +33,7 @@ pub struct BenchArgs {
 
 pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!("--seconds must be positive, got {}", a.seconds));
+        return Err(format!("--seconds must be positive, got {}", a.seconds).into());
     }
     a.sph.check()?;
     let (boundary, x, v) = example_particles(&a.scene)?;
@@ -73,7 +73,7 @@ pub fn bench(adapter: Option<&str>, a: BenchArgs) -> CliResult {
         let mut its = Iterations::default();
         let t0 = Instant::now();
         for _ in 0..steps {
-            its.add(&s.step().map_err(|e| e.to_string())?);
+            its.add(&s.step()?);
         }
         let _ = s.state();
         let secs = t0.elapsed().as_secs_f64() / a.seconds;

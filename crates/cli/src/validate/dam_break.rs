@@ -105,7 +105,7 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
         ("--length", a.length),
     ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(format!("{flag} must be a positive number, got {v}"));
+            return Err(format!("{flag} must be a positive number, got {v}").into());
         }
     }
     let (nx, nz) = ((a.a / d).round() as usize, (a.depth / d).round() as usize);
@@ -114,7 +114,8 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
         return Err(format!(
             "--a {} and --depth {} give fewer than 2×1 particles at spacing 2r = {d}",
             a.a, a.depth
-        ));
+        )
+        .into());
     }
     // The column fills [0, a] × [0, 2a] × [0, depth] (particle centres at (k + ½)·2r);
     // the walls lie r outside it, as the fluid's lattice would continue.
@@ -189,12 +190,12 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
     let mut its = Iterations::default();
     let started = Instant::now();
     while t < t_end + a.time_step as f64 {
-        let s = solver.step().map_err(|e| e.to_string())?;
+        let s = solver.step()?;
         its.add(&s);
         t += s.time_step as f64;
         let (x, _) = solver.state();
         if x.iter().any(|p| !p.is_finite()) {
-            return Err(format!("non-finite particle at t = {t:.4} s"));
+            return Err(format!("non-finite particle at t = {t:.4} s").into());
         }
         let f = front(&x);
         zmax.push((t * t_scale, f.0));
@@ -234,7 +235,8 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
             "mean front error {:.1}% exceeds --max-mean-error {:.1}%",
             100.0 * mean_max,
             100.0 * bound
-        )),
+        )
+        .into()),
         _ => Ok(()),
     }
 }

@@ -48,9 +48,9 @@ pub struct ExampleArgs {
 const FPS: f64 = 50.0;
 
 /// The peer's scene JSON (`sph_reference.py`'s format) for a CConv scene file.
-fn peer_scene(scene: &Path, viscosity: f64) -> Result<Value, String> {
+fn peer_scene(scene: &Path, viscosity: f64) -> CliResult<Value> {
     let text = std::fs::read_to_string(scene).map_err(|e| format!("{}: {e}", scene.display()))?;
-    let js = lf_scene::parse_scene_json(&text, scene).map_err(|e| e.to_string())?;
+    let js = lf_scene::parse_scene_json(&text, scene)?;
     let base = scene.parent().unwrap_or(Path::new("."));
     let abs = |p: &str| {
         let p = base.join(p);
@@ -61,13 +61,15 @@ fn peer_scene(scene: &Path, viscosity: f64) -> Result<Value, String> {
             "{}: walls: the SPlisHSPlasH peer takes exactly one wall, got {}",
             scene.display(),
             js.walls.len()
-        ));
+        )
+        .into());
     };
     if wall.translation != [0.0; 3] {
         return Err(format!(
             "{}: walls[0].translation: the peer's box is not translated, expected [0, 0, 0]",
             scene.display()
-        ));
+        )
+        .into());
     }
     let mut fluids = Vec::new();
     for (i, f) in js.fluids.iter().enumerate() {
@@ -75,7 +77,8 @@ fn peer_scene(scene: &Path, viscosity: f64) -> Result<Value, String> {
             return Err(format!(
                 "{}: fluids[{i}]: emitters are not supported, expected start 0, stop 1",
                 scene.display()
-            ));
+            )
+            .into());
         }
         fluids.push(json!({
             "obj": abs(&f.path)?,
@@ -108,7 +111,7 @@ pub(super) fn run_peer(
     viscosity: f64,
     seconds: f64,
     out: &Path,
-) -> Result<f64, String> {
+) -> CliResult<f64> {
     let dir = std::env::temp_dir().join(format!("lf-validate-peer-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let scene_json = dir.join("scene.json");
@@ -146,7 +149,7 @@ struct PeerRun {
 }
 
 /// Reads `sph_reference.py`'s `.npz` through the peer's numpy (raw little-endian f32).
-fn read_peer(python: &Path, npz: &Path) -> Result<PeerRun, String> {
+fn read_peer(python: &Path, npz: &Path) -> CliResult<PeerRun> {
     let dir = std::env::temp_dir().join(format!("lf-validate-npz-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let code = "import sys, numpy as np\n\
@@ -160,7 +163,7 @@ fn read_peer(python: &Path, npz: &Path) -> Result<PeerRun, String> {
         .arg(&dir)
         .output()
         .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
-    let read = |name: &str| -> Result<Vec<f32>, String> {
+    let read = |name: &str| -> CliResult<Vec<f32>> {
         let p = dir.join(name);
         let b = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
         Ok(b.chunks_exact(4)
@@ -173,15 +176,13 @@ fn read_peer(python: &Path, npz: &Path) -> Result<PeerRun, String> {
                 "cannot read {}: {}",
                 npz.display(),
                 String::from_utf8_lossy(&o.stderr)
-            ));
+            )
+            .into());
         }
         let text = String::from_utf8_lossy(&o.stdout);
         let w: Vec<&str> = text.split_whitespace().collect();
         let [frames, n, wall] = w.as_slice() else {
-            return Err(format!(
-                "unexpected reply reading {}: {text}",
-                npz.display()
-            ));
+            return Err(format!("unexpected reply reading {}: {text}", npz.display()).into());
         };
         let (frames, n): (usize, usize) = (frames.parse().unwrap(), n.parse().unwrap());
         let split = |f: Vec<f32>| -> Vec<Vec<Vec3>> {
@@ -191,7 +192,7 @@ fn read_peer(python: &Path, npz: &Path) -> Result<PeerRun, String> {
         };
         let (pos, vel) = (split(read("pos")?), split(read("vel")?));
         if pos.len() != frames || vel.len() != frames {
-            return Err(format!("{}: truncated arrays", npz.display()));
+            return Err(format!("{}: truncated arrays", npz.display()).into());
         }
         Ok(PeerRun {
             positions: pos,
@@ -273,24 +274,22 @@ fn to_arrays(x: &[Vec3]) -> Vec<[f32; 3]> {
 /// Boundary positions, fluid positions, fluid velocities.
 type SceneParticles = (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>);
 
-pub(crate) fn example_particles(scene: &Path) -> Result<SceneParticles, String> {
+pub(crate) fn example_particles(scene: &Path) -> CliResult<SceneParticles> {
     scene_particles(&crate::load_scene(scene, lf_scene::DEFAULT_PARTICLES_MAX)?)
 }
 
 /// The solver's particles of a loaded scene: its boundary and its fluid at frame 0.
-pub(crate) fn scene_particles(s: &Scene) -> Result<SceneParticles, String> {
+pub(crate) fn scene_particles(s: &Scene) -> CliResult<SceneParticles> {
     let scene = &s.file;
     if s.has_emitters() {
-        return Err(format!(
-            "{}: emitters are not supported here",
-            scene.display()
-        ));
+        return Err(format!("{}: emitters are not supported here", scene.display()).into());
     }
     if s.initial_fluid().is_empty() {
         return Err(format!(
             "{}: no fluid at frame 0; this command compares or times fluid motion",
             scene.display()
-        ));
+        )
+        .into());
     }
     let v3 = |v: &[[f32; 3]]| v.iter().map(|&p| Vec3::from_array(p)).collect::<Vec<_>>();
     let fluid = s.initial_fluid();
@@ -315,7 +314,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         "--peer-python (or LF_PEERS_PYTHON) is needed: the peer's python with pysplishsplash",
     )?;
     if !(a.seconds.is_finite() && a.seconds > 0.0) {
-        return Err(format!("--seconds must be positive, got {}", a.seconds));
+        return Err(format!("--seconds must be positive, got {}", a.seconds).into());
     }
     a.sph.check()?;
     let every = a.every.max(1);
@@ -347,7 +346,8 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
             peer.positions.len(),
             frames + 1,
             a.seconds
-        ));
+        )
+        .into());
     }
     if peer.positions[0].len() != x.len() {
         eprintln!(
@@ -413,7 +413,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
         if k > 0 {
             let t0 = Instant::now();
             for _ in 0..steps_per_frame {
-                its.add(&solver.step().map_err(|e| e.to_string())?);
+                its.add(&solver.step()?);
             }
             wall += t0.elapsed().as_secs_f64();
         }

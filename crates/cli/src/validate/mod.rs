@@ -87,12 +87,10 @@ pub struct SphArgs {
 
 impl SphArgs {
     /// Refuses what no solver can run, before any work (the peer's run included).
-    fn check(&self) -> Result<(), String> {
+    fn check(&self) -> CliResult {
         let f = self.volume_factor;
         if !(f.is_finite() && f > 0.0) {
-            return Err(format!(
-                "--volume-factor must be a positive number, got {f}"
-            ));
+            return Err(format!("--volume-factor must be a positive number, got {f}").into());
         }
         Ok(())
     }

@@ -17,15 +17,15 @@ pub(crate) fn dfsph<'g>(
     boundary: Vec<Vec3>,
     x: Vec<Vec3>,
     v: Vec<Vec3>,
-) -> Result<Box<dyn DfsphSolver + 'g>, String> {
+) -> crate::CliResult<Box<dyn DfsphSolver + 'g>> {
     if volume_factor == PAPER_VOLUME_FACTOR {
         let threads = lf_sph::par::default_threads();
-        return lf_sph::dfsph_solver(gpu, cfg, boundary, x, v, threads).map_err(|e| e.to_string());
+        return Ok(lf_sph::dfsph_solver(gpu, cfg, boundary, x, v, threads)?);
     }
     if gpu.is_some() {
-        return Err(format!(
-            "--volume-factor {volume_factor} runs on the CPU only (--solver cpu)"
-        ));
+        return Err(
+            format!("--volume-factor {volume_factor} runs on the CPU only (--solver cpu)").into(),
+        );
     }
     let d = 2.0 * cfg.particle_radius;
     // factor·d·d·d is DfsphConfig::volume's product, to the bit, at the paper's factor.
@@ -47,7 +47,7 @@ pub(super) const SPLISHSPLASH_219_VOLUME_FACTOR: f32 = 1.0;
 pub(super) fn open_solver_gpu(
     adapter: Option<&str>,
     kind: SolverKind,
-) -> Result<Option<Gpu>, String> {
+) -> crate::CliResult<Option<Gpu>> {
     match kind {
         SolverKind::Gpu => open_gpu(adapter).map(Some),
         SolverKind::Cpu => {
