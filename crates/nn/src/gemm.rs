@@ -4,6 +4,8 @@
 //! A, out and residual are [`MatView`]s (row stride + column offset), so layers read
 //! and write channel slices of concatenated feature buffers.
 
+use std::sync::OnceLock;
+
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, wgpu};
 
@@ -307,9 +309,9 @@ pub struct Gemm {
     b: BOperand,
     bias: GpuBuf<f32>,
     dummy: GpuBuf<f32>,
-    /// Scalar-A and vec4-A pipelines; the latter when A's rows are 4-aligned.
-    pipeline: wgpu::ComputePipeline,
-    pipeline_a4: wgpu::ComputePipeline,
+    /// This variant's pipelines by A's load and whether the output is texels, each made
+    /// once (composing a register tile costs ~20 µs; a step records dozens of GEMMs).
+    pipelines: [[OnceLock<wgpu::ComputePipeline>; 2]; 3],
     /// One per chunk: a slot holds one set of parameters per submission.
     slots: Vec<ParamSlot<Params>>,
 }
@@ -376,8 +378,6 @@ impl Gemm {
         }
         let mut biasp = vec![0.0f32; np];
         biasp[..n].copy_from_slice(bias);
-        let pipeline = gpu.pipeline(&variant.shader(ALoad::Scalar), "main");
-        let pipeline_a4 = gpu.pipeline(&variant.shader(ALoad::Vec4), "main");
         let b = BOperand::new(gpu, variant, &bp);
         Self {
             k,
@@ -387,8 +387,7 @@ impl Gemm {
             b,
             bias: gpu.upload("gemm.bias", &biasp),
             dummy: gpu.zeros("gemm.dummy", 4),
-            pipeline,
-            pipeline_a4,
+            pipelines: Default::default(),
             slots: Vec::new(),
         }
     }
@@ -568,11 +567,9 @@ impl Gemm {
                 )
             }
         };
-        let pipeline = match (load, out_texels) {
-            (ALoad::Scalar, false) => self.pipeline.clone(),
-            (ALoad::Vec4, false) => self.pipeline_a4.clone(),
-            _ => gpu.pipeline(&self.variant.shader_out(load, out_texels), "main"),
-        };
+        let pipeline = self.pipelines[load as usize][out_texels as usize]
+            .get_or_init(|| gpu.pipeline(&self.variant.shader_out(load, out_texels), "main"))
+            .clone();
         (pipeline, binding)
     }
 
