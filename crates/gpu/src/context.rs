@@ -106,6 +106,19 @@ impl fmt::Display for GpuError {
 
 impl std::error::Error for GpuError {}
 
+/// Why a buffer could not be read back to the host.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadbackError {
+    #[error("the device was lost while waiting for a readback: {0}")]
+    Poll(#[from] wgpu::PollError),
+    #[error("{pending} buffer maps did not complete within 60 s")]
+    Timeout { pending: usize },
+    #[error("mapping a buffer for reading failed: {0}")]
+    Map(#[from] wgpu::BufferAsyncError),
+    #[error("viewing a mapped buffer failed: {0}")]
+    View(#[from] wgpu::MapRangeError),
+}
+
 /// A device and queue plus the engine's pipeline cache.
 pub struct Gpu {
     pub device: wgpu::Device,
@@ -386,7 +399,7 @@ impl Gpu {
     /// Maps `buffers` for reading (blocking) after the work submitted so far. Polls until
     /// every map callback has run: a single wait can return before a callback fires when
     /// the queue was already idle at map time (seen on lavapipe).
-    pub fn map_read(&self, buffers: &[&wgpu::Buffer]) -> Result<(), String> {
+    pub fn map_read(&self, buffers: &[&wgpu::Buffer]) -> Result<(), ReadbackError> {
         use std::sync::{Arc, Mutex};
         type MapResult = Arc<Mutex<Option<Result<(), wgpu::BufferAsyncError>>>>;
         let results: Vec<MapResult> = buffers
@@ -403,8 +416,7 @@ impl Gpu {
         let start = std::time::Instant::now();
         loop {
             self.device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| e.to_string())?;
+                .poll(wgpu::PollType::wait_indefinitely())?;
             let pending = results
                 .iter()
                 .filter(|r| r.lock().expect("map lock").is_none())
@@ -413,9 +425,7 @@ impl Gpu {
                 break;
             }
             if start.elapsed() > std::time::Duration::from_secs(60) {
-                return Err(format!(
-                    "{pending} buffer maps did not complete within 60 s"
-                ));
+                return Err(ReadbackError::Timeout { pending });
             }
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
@@ -423,8 +433,7 @@ impl Gpu {
             r.lock()
                 .expect("map lock")
                 .take()
-                .expect("checked above")
-                .map_err(|e| e.to_string())?;
+                .expect("checked above")?;
         }
         Ok(())
     }

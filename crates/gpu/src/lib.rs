@@ -10,8 +10,12 @@ mod slot;
 mod texels;
 
 pub use buffer::GpuBuf;
-pub use context::{ADAPTER_ENV, AdapterChoice, Gpu, GpuError, dispatch, list_adapters};
-pub use shader::{ComposeError, Shader, Variant, check_variants, validate};
+pub use context::{
+    ADAPTER_ENV, AdapterChoice, Gpu, GpuError, ReadbackError, dispatch, list_adapters,
+};
+pub use shader::{
+    ComposeError, InvalidShader, Shader, Variant, VariantFailures, check_variants, validate,
+};
 pub use slot::ParamSlot;
 pub use texels::{TEXEL_ROW, TexelRows};
 pub use wgpu;

@@ -11,10 +11,29 @@ use std::collections::{BTreeMap, HashSet};
 use std::fmt;
 
 /// A WGSL source embedded at compile time.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug)]
 pub struct Shader {
     pub name: &'static str,
     pub source: &'static str,
+}
+
+// A pipeline lookup hashes its key at every dispatch: hashing the name and length, not
+// kilobytes of source, keeps that under a microsecond. Equal sources are usually the
+// same static string, which the pointer test settles without reading it.
+impl PartialEq for Shader {
+    fn eq(&self, other: &Self) -> bool {
+        self.name == other.name
+            && (std::ptr::eq(self.source, other.source) || self.source == other.source)
+    }
+}
+
+impl Eq for Shader {}
+
+impl std::hash::Hash for Shader {
+    fn hash<H: std::hash::Hasher>(&self, state: &mut H) {
+        self.name.hash(state);
+        self.source.len().hash(state);
+    }
 }
 
 /// Embeds `shaders/<name>.wgsl` (path relative to the workspace root).
@@ -227,37 +246,48 @@ fn include<'s>(
     Ok(())
 }
 
+/// Composed WGSL that naga refuses: its rendered diagnostic, with the source's line.
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidShader(pub String);
+
 /// Checks composed WGSL as wgpu would (naga's parser and validator), subgroup operations
 /// allowed: the variant tests run it over every variant without a device.
-pub fn validate(wgsl: &str) -> Result<(), String> {
+pub fn validate(wgsl: &str) -> Result<(), InvalidShader> {
     use naga::valid::{Capabilities, ShaderStages, SubgroupOperationSet, ValidationFlags};
-    let module = naga::front::wgsl::parse_str(wgsl).map_err(|e| e.emit_to_string(wgsl))?;
+    let module = naga::front::wgsl::parse_str(wgsl)
+        .map_err(|e| InvalidShader(e.emit_to_string(wgsl)))?;
     naga::valid::Validator::new(ValidationFlags::all(), Capabilities::SUBGROUP)
         .subgroup_stages(ShaderStages::COMPUTE)
         .subgroup_operations(SubgroupOperationSet::all())
         .validate(&module)
         .map(drop)
-        .map_err(|e| e.emit_to_string(wgsl))
+        .map_err(|e| InvalidShader(e.emit_to_string(wgsl)))
 }
+
+/// Every variant that failed [`check_variants`], by label, sorted.
+#[derive(Debug, thiserror::Error)]
+#[error("{}", .0.iter().map(|(label, e)| format!("{label}: {e}")).collect::<Vec<_>>().join("\n"))]
+pub struct VariantFailures(pub Vec<(String, String)>);
 
 /// Composes and validates every distinct variant (tiles can compose alike, e.g. with a
 /// subgroup wider than their block) and returns how many, or every failure: the body of
 /// each crate's `shader_variants_validate` test.
-pub fn check_variants(variants: &[Variant]) -> Result<usize, String> {
+pub fn check_variants(variants: &[Variant]) -> Result<usize, VariantFailures> {
     let distinct: HashSet<&Variant> = variants.iter().collect();
-    let mut failures: Vec<String> = distinct
+    let mut failures: Vec<(String, String)> = distinct
         .iter()
         .filter_map(|v| {
             let wgsl = v.compose().map_err(|e| e.to_string());
-            wgsl.and_then(|w| validate(&w))
+            wgsl.and_then(|w| validate(&w).map_err(|e| e.0))
                 .err()
-                .map(|e| format!("{}: {e}", v.label()))
+                .map(|e| (v.label(), e))
         })
         .collect();
     failures.sort();
     match failures.is_empty() {
         true => Ok(distinct.len()),
-        false => Err(failures.join("\n")),
+        false => Err(VariantFailures(failures)),
     }
 }
 
@@ -312,7 +342,7 @@ mod tests {
                 }
                 .variant();
                 let wgsl = v.compose_source(&source).map_err(|e| e.to_string());
-                let checked = wgsl.and_then(|w| validate(&w));
+                let checked = wgsl.and_then(|w| validate(&w).map_err(|e| e.0));
                 checked.unwrap_or_else(|e| panic!("{}: {e}", path.display()));
                 plain += 1;
             }

@@ -71,7 +71,7 @@ impl fmt::Display for GridError {
 impl std::error::Error for GridError {}
 
 /// A neighbour search used out of order or with inputs it cannot support.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug)]
 pub enum SearchError {
     TooFewQueries {
         n: usize,
@@ -85,7 +85,7 @@ pub enum SearchError {
     /// `record_fill` with another query buffer than `record_count`.
     QueriesChanged,
     /// Mapping the staging buffer with the total failed.
-    Readback(String),
+    Readback(lf_gpu::ReadbackError),
 }
 
 impl fmt::Display for SearchError {

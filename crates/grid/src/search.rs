@@ -371,7 +371,7 @@ pub fn read_totals(gpu: &Gpu, searches: &mut [&mut NeighborSearch]) -> Result<()
                 .staging
                 .slice(..)
                 .get_mapped_range()
-                .map_err(|e| SearchError::Readback(e.to_string()))?;
+                .map_err(|e| SearchError::Readback(e.into()))?;
             u32::from_le_bytes([view[0], view[1], view[2], view[3]])
         };
         s.staging.unmap();

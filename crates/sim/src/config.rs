@@ -86,39 +86,49 @@ impl NetworkConfig {
     }
 
     /// Parses [`NetworkConfig::to_json`]'s output; the error names the field.
-    pub fn from_json(v: &serde_json::Value) -> Result<Self, String> {
-        let field = |k: &str| v.get(k).ok_or_else(|| format!("`{k}` missing"));
-        let floats = |k: &str| -> Result<Vec<f64>, String> {
+    pub fn from_json(v: &serde_json::Value) -> Result<Self, ConfigError> {
+        let err = |field: &str, problem: String| ConfigError {
+            field: field.to_string(),
+            problem,
+        };
+        let field = |k: &str| v.get(k).ok_or_else(|| err(k, "missing".into()));
+        let floats = |k: &str| -> Result<Vec<f64>, ConfigError> {
             field(k)?
                 .as_array()
                 .and_then(|a| a.iter().map(|x| x.as_f64()).collect())
-                .ok_or_else(|| format!("`{k}` is not a list of numbers"))
+                .ok_or_else(|| err(k, "is not a list of numbers".into()))
         };
         // Every value is used as an f32: one beyond its range is refused here, by name,
         // rather than turning into infinity in the first step.
-        let to_f32 = |k: String, x: f64| -> Result<f32, String> {
+        let to_f32 = |k: &str, x: f64| -> Result<f32, ConfigError> {
             let y = x as f32;
             if y.is_finite() {
                 Ok(y)
             } else {
-                Err(format!("`{k}` is {x:e}, beyond the f32 range"))
+                Err(err(k, format!("is {x:e}, beyond the f32 range")))
             }
         };
-        let float = |k: &str| -> Result<f32, String> {
+        let positive = |k: &str| -> Result<f32, ConfigError> {
             let x = field(k)?
                 .as_f64()
-                .ok_or_else(|| format!("`{k}` is not a number"))?;
-            to_f32(k.to_string(), x)
+                .ok_or_else(|| err(k, "is not a number".into()))?;
+            let y = to_f32(k, x)?;
+            if y > 0.0 {
+                Ok(y)
+            } else {
+                Err(err(k, format!("is {x:e}, must be positive")))
+            }
         };
         // Integer fields: whole numbers in 1..=max (a width or size, not a float).
-        let whole = |k: &str, xs: &[f64], max: f64| -> Result<Vec<usize>, String> {
+        let whole = |k: &str, xs: &[f64], max: f64| -> Result<Vec<usize>, ConfigError> {
             xs.iter()
                 .map(|&x| {
                     if x.fract() == 0.0 && (1.0..=max).contains(&x) {
                         Ok(x as usize)
                     } else {
-                        Err(format!(
-                            "`{k}` holds {x:e}, expected whole numbers in 1..={max}"
+                        Err(err(
+                            k,
+                            format!("holds {x:e}, expected whole numbers in 1..={max}"),
                         ))
                     }
                 })
@@ -126,31 +136,41 @@ impl NetworkConfig {
         };
         let channels = whole("layer_channels", &floats("layer_channels")?, 65536.0)?;
         if channels.len() < 2 || *channels.last().unwrap() != 3 {
-            return Err("`layer_channels` must be ≥ 2 positive widths ending in 3".into());
+            return Err(err(
+                "layer_channels",
+                "must be ≥ 2 positive widths ending in 3".into(),
+            ));
         }
         let ks = floats("kernel_size")?;
-        let gravity = floats("gravity")?;
-        if ks.len() != 3 || gravity.len() != 3 {
-            return Err("`kernel_size` and `gravity` must have 3 entries (sizes ≥ 1)".into());
+        if ks.len() != 3 {
+            return Err(err("kernel_size", "must have 3 entries".into()));
         }
         let ks = whole("kernel_size", &ks, 64.0)?;
+        let gravity = floats("gravity")?;
+        if gravity.len() != 3 {
+            return Err(err("gravity", "must have 3 entries".into()));
+        }
         let mut g = [0f32; 3];
         for i in 0..3 {
-            g[i] = to_f32(format!("gravity[{i}]"), gravity[i])?;
+            g[i] = to_f32(&format!("gravity[{i}]"), gravity[i])?;
         }
-        let c = Self {
+        Ok(Self {
             layer_channels: channels,
             kernel_size: [ks[0], ks[1], ks[2]],
-            particle_radius: float("particle_radius")?,
-            radius_scale: float("radius_scale")?,
-            dt: float("dt")?,
+            particle_radius: positive("particle_radius")?,
+            radius_scale: positive("radius_scale")?,
+            dt: positive("dt")?,
             gravity: g,
-        };
-        if !(c.particle_radius > 0.0 && c.radius_scale > 0.0 && c.dt > 0.0) {
-            return Err("`particle_radius`, `radius_scale` and `dt` must be positive".into());
-        }
-        Ok(c)
+        })
     }
+}
+
+/// A network config field that is missing or out of range.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("`{field}` {problem}")]
+pub struct ConfigError {
+    pub field: String,
+    pub problem: String,
 }
 
 #[cfg(test)]
@@ -195,7 +215,8 @@ mod tests {
             let mut v = good.clone();
             v[field] = value;
             let e = NetworkConfig::from_json(&v).unwrap_err();
-            assert!(e.contains(named), "{field}: {e}");
+            assert_eq!(e.field.split('[').next(), Some(field));
+            assert!(e.to_string().contains(named), "{field}: {e}");
         }
     }
 }

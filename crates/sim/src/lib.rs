@@ -11,7 +11,7 @@ mod network;
 pub mod reference;
 mod weights;
 
-pub use config::NetworkConfig;
+pub use config::{ConfigError, NetworkConfig};
 pub use layers::{LayerInputs, NetworkLayers, conv_options};
 pub use learned::{
     ARCHITECTURE_FIELD, Architectures, CCONV, Network, ParticleSet, Simulate, load_network,

@@ -145,7 +145,7 @@ impl Weights {
         };
         let v: serde_json::Value =
             serde_json::from_str(json).map_err(|e| metadata(e.to_string()))?;
-        NetworkConfig::from_json(&v).map_err(metadata)
+        NetworkConfig::from_json(&v).map_err(|e| metadata(e.to_string()))
     }
 
     pub fn get(&self, name: &str) -> &[f32] {

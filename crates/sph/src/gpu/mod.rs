@@ -63,7 +63,7 @@ pub enum GpuSolverError {
     Grid(GridError),
     Search(SearchError),
     /// Mapping the solver's state record for reading failed.
-    Readback(String),
+    Readback(lf_gpu::ReadbackError),
     /// The device allows fewer storage buffers per stage than the widest stage binds.
     StorageBuffers {
         needed: u32,

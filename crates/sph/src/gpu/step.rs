@@ -64,7 +64,7 @@ impl GpuSolver<'_> {
                 .staging
                 .slice(..)
                 .get_mapped_range()
-                .map_err(|e| GpuSolverError::Readback(e.to_string()))?;
+                .map_err(|e| GpuSolverError::Readback(e.into()))?;
             out.copy_from_slice(bytemuck::cast_slice(&view[..]));
         }
         self.staging.unmap();
