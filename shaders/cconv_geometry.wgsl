@@ -1,7 +1,8 @@
 // CConv neighbour geometry (docs/design/cconv.md, "The layer's sum", "Coordinate mappings",
 // "Window and normalisation"), once per CSR entry: for output point i and neighbour j, the
 // continuous filter coordinates u of x_j − y_i (input minus output) and the window
-// importance a_ij, stored as vec4(u, a). Every layer that shares the positions, the lists
+// importance a_ij (poly6, or with PEAK the peak window of DMCF's antisymmetric conv),
+// stored as vec4(u, a). Every layer that shares the positions, the lists
 // and the mapping reads it, so the mapping (sqrt, atan, divisions) runs once per step
 // rather than once per layer and channel group. Mirrors crates/nn/src/cconv/mapping.rs.
 //!include index
@@ -100,8 +101,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         var imp = 1.0;
         if ((P.flags & 1u) != 0u) {
             let delta = (d.x * d.x + d.y * d.y) + d.z * d.z;
+//!if PEAK
+            // DMCF's peak window (1 − √q)², unclamped, in the reference's order.
+            let q = delta / P.rr;
+            imp = (1.0 - 2.0 * sqrt(q)) + q;
+//!else
             let t = 1.0 - delta / P.rr;
             imp = clamp((t * t) * t, 0.0, 1.0);
+//!endif
         }
         let p = map_to_cube(d);
         let u = vec3<f32>(filter_coordinate(p.x, P.kw, P.offset.x),

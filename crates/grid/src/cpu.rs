@@ -1,5 +1,5 @@
 //! The CPU twins, written for clarity: [`neighbors_cpu`] (brute force, the lists of
-//! `grid_build` + `grid_query`), [`counting_sort_cpu`] (`grid_build`), [`exclusive_scan_cpu`]
+//! `grid_build` + `grid_query`; [`neighbors_by_cells_cpu`] finds the same faster), [`counting_sort_cpu`] (`grid_build`), [`exclusive_scan_cpu`]
 //! (`grid_scan`) and [`transpose_csr_cpu`] (`grid_transpose`).
 
 use crate::cell::{cell_hash, cell_of, inv_cell_for, table_size_for};
@@ -49,6 +49,54 @@ pub fn neighbors_cpu(
                 csr.index.push(j as u32);
             }
         }
+        csr.row_splits.push(csr.index.len() as u32);
+    }
+    csr
+}
+
+/// The lists of [`neighbors_cpu`], found through a hash of cells instead of all pairs:
+/// the same exact f32 test on the candidates of the 27 cells around each query, each row
+/// sorted ascending, so the result equals the brute force's (a test checks it). For CPU
+/// twins of networks whose searches are too many or too large for all pairs.
+pub fn neighbors_by_cells_cpu(
+    points: &[[f32; 3]],
+    queries: &[[f32; 3]],
+    radius: f32,
+    ignore_query_points: bool,
+) -> Csr {
+    use std::collections::HashMap;
+    let r2 = radius * radius;
+    // Wider than the radius by more than f32 rounding of a distance, so every point the
+    // exact test accepts lies within one cell of its query on every axis.
+    let inv = 1.0 / (f64::from(radius) * (1.0 + 1e-5));
+    let cell = |p: [f32; 3]| p.map(|c| (f64::from(c) * inv).floor() as i64);
+    let mut cells: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (j, &p) in points.iter().enumerate() {
+        cells.entry(cell(p)).or_default().push(j as u32);
+    }
+    let mut csr = Csr {
+        row_splits: vec![0],
+        index: Vec::new(),
+    };
+    let mut row = Vec::new();
+    for &q in queries {
+        let c = cell(q);
+        row.clear();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let Some(list) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    row.extend(list.iter().copied().filter(|&j| {
+                        let p = points[j as usize];
+                        !(ignore_query_points && p == q) && dist2(p, q) <= r2
+                    }));
+                }
+            }
+        }
+        row.sort_unstable();
+        csr.index.extend_from_slice(&row);
         csr.row_splits.push(csr.index.len() as u32);
     }
     csr
@@ -148,5 +196,45 @@ pub fn transpose_csr_cpu(csr: &Csr, n_data: usize) -> TransposedCsr {
         row_splits,
         query,
         pair,
+    }
+}
+
+#[cfg(test)]
+mod by_cells {
+    use super::*;
+
+    /// Random points plus points at exactly the radius (and one ulp beyond) along each axis
+    /// and on cell faces, with and without self: the lists equal the brute force's.
+    #[test]
+    fn equals_brute_force() {
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut unit = || {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            (s.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) as f32 / (1u32 << 24) as f32
+        };
+        let r = 0.1f32;
+        let mut pts: Vec<[f32; 3]> = (0..600)
+            .map(|_| [unit() - 0.5, unit() - 0.5, unit() - 0.5])
+            .collect();
+        for k in 0..3 {
+            for d in [r, -r, f32::from_bits(r.to_bits() + 1), 2.0 * r, -2.0 * r] {
+                let mut p = [0.0f32; 3];
+                p[k] = d;
+                pts.push(p);
+            }
+        }
+        pts.push([0.0; 3]);
+        let queries: Vec<[f32; 3]> = pts.iter().step_by(3).copied().collect();
+        for ignore in [false, true] {
+            for radius in [r, 2.0 * r, 0.4] {
+                assert_eq!(
+                    neighbors_by_cells_cpu(&pts, &queries, radius, ignore),
+                    neighbors_cpu(&pts, &queries, radius, ignore),
+                    "radius {radius}, ignore {ignore}"
+                );
+            }
+        }
     }
 }

@@ -30,7 +30,7 @@ mod search;
 mod transpose;
 
 pub use cpu::{
-    Csr, SortedCells, TransposedCsr, counting_sort_cpu, exclusive_scan_cpu, neighbors_cpu,
+    Csr, SortedCells, TransposedCsr, counting_sort_cpu, exclusive_scan_cpu, neighbors_by_cells_cpu, neighbors_cpu,
     transpose_csr_cpu,
 };
 pub use grid::Grid;

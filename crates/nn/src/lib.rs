@@ -1,7 +1,9 @@
 //! Network layers of the CConv paper (Ummenhofer et al. 2020): the continuous
-//! convolution exactly as Open3D computes it, dense layers and the GEMM both share.
+//! convolution exactly as Open3D computes it, dense layers and the GEMM both share; and
+//! DMCF's antisymmetric conv (Prantl et al. 2022) built on the CConv stages.
 //! Every GPU stage has a CPU twin with the same semantics (docs/design/cconv.md).
 
+pub mod ascc;
 pub mod cconv;
 pub mod cpu;
 pub mod dense;
@@ -9,11 +11,18 @@ pub mod dense_backward;
 pub mod gemm;
 mod view;
 
+pub use ascc::{
+    AsccBackward, AsccBackwardInputs, AsccError, AsccInputs, AsccKernel, AsccLayer, AsccOptions,
+};
 pub use cconv::{
     CConvBackward, CConvBackwardInputs, CConvGeometry, CConvGrads, CConvInputs, CConvLayer,
     CConvOptions, ColumnsRef, ConvPath, CoordinateMapping, GeometryInputs, Interpolation,
     KernelGrad, KernelGradChunk, KernelGradTile, Window, cconv_backward_cpu, cconv_forward_cpu,
     cconv_forward_transform_cpu,
+};
+pub use cpu::{
+    AsccForward, AsccGrads, ascc_assemble_cpu, ascc_backward_cpu, ascc_fold_cpu, ascc_forward_cpu,
+    ascc_forward_full_cpu,
 };
 pub use dense::{Dense, dense_cpu};
 pub use dense_backward::{
@@ -30,6 +39,7 @@ fn shader_variants_validate() {
     let all: Vec<lf_gpu::Variant> = [
         gemm::GemmVariant::shader_variants(),
         cconv::shader_variants(),
+        ascc::shader_variants(),
     ]
     .concat();
     let n = lf_gpu::check_variants(&all).unwrap_or_else(|e| panic!("{e}"));

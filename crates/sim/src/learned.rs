@@ -86,7 +86,7 @@ impl Architectures {
     /// The engine's architectures.
     pub fn builtin() -> Self {
         Self {
-            loaders: vec![(CCONV, load_cconv)],
+            loaders: vec![(CCONV, load_cconv), (crate::dmcf::DMCF, crate::dmcf::load)],
         }
     }
 
@@ -127,7 +127,16 @@ pub fn load_network(path: &Path) -> Result<Box<dyn Network>, WeightsError> {
     Architectures::builtin().load(path)
 }
 
-/// The architecture a safetensors file's config names ([`CCONV`] when it names none).
+/// A release's own file names no architecture: DMCF's has its antisymmetric layer's
+/// half kernel, the CConv paper's does not.
+fn unnamed_architecture(bytes: &[u8]) -> &'static str {
+    let ascc = safetensors::SafeTensors::deserialize(bytes)
+        .is_ok_and(|st| st.tensor("sym_conv0.kernel").is_ok());
+    if ascc { crate::dmcf::DMCF } else { CCONV }
+}
+
+/// The architecture a safetensors file's config names (for a file that names none, the
+/// release it comes from: DMCF's or the CConv paper's).
 pub fn architecture_of(bytes: &[u8], path: &Path) -> Result<String, WeightsError> {
     let (_, meta) =
         safetensors::SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Format {
@@ -139,7 +148,7 @@ pub fn architecture_of(bytes: &[u8], path: &Path) -> Result<String, WeightsError
         .as_ref()
         .and_then(|m| m.get(crate::CONFIG_KEY))
     else {
-        return Ok(CCONV.to_string());
+        return Ok(unnamed_architecture(bytes).to_string());
     };
     let config: serde_json::Value =
         serde_json::from_str(json).map_err(|e| WeightsError::Metadata {

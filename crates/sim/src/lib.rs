@@ -4,6 +4,7 @@
 
 mod config;
 pub mod cpu;
+pub mod dmcf;
 pub mod integrate;
 mod layers;
 pub mod learned;
@@ -33,6 +34,8 @@ pub enum SimError {
         bytes: u64,
         limit: u64,
     },
+    /// DMCF's antisymmetric layer refused its inputs.
+    Ascc(lf_nn::AsccError),
 }
 
 impl fmt::Display for SimError {
@@ -40,6 +43,7 @@ impl fmt::Display for SimError {
         match self {
             SimError::Grid(e) => write!(f, "neighbour grid: {e}"),
             SimError::Search(e) => write!(f, "neighbour search: {e}"),
+            SimError::Ascc(e) => write!(f, "antisymmetric conv: {e}"),
             SimError::TooLarge { what, bytes, limit } => write!(
                 f,
                 "{what} needs {bytes} bytes, more than this adapter's largest storage binding ({limit}); use fewer particles or an adapter with larger bindings"

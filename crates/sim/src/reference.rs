@@ -70,10 +70,14 @@ impl RolloutFixture {
             box_normals: rows(&st, path, "box_normals")?,
             trajectory: traj.chunks(n.max(1)).map(|c| c.to_vec()).collect(),
             trajectory_steps: steps.into_iter().map(|[s]| s).collect(),
-            n_fluid_neighbors_step1: rows::<f32, 1>(&st, path, "n_fluid_neighbors_step1")?
-                .into_iter()
-                .map(|[c]| c)
-                .collect(),
+            // The CConv fixtures' only (DMCF's have none).
+            n_fluid_neighbors_step1: match st.tensor("n_fluid_neighbors_step1") {
+                Ok(_) => rows::<f32, 1>(&st, path, "n_fluid_neighbors_step1")?
+                    .into_iter()
+                    .map(|[c]| c)
+                    .collect(),
+                Err(_) => Vec::new(),
+            },
         })
     }
 }

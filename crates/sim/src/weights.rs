@@ -82,34 +82,7 @@ impl Weights {
         path: &Path,
         config: &NetworkConfig,
     ) -> Result<Self, WeightsError> {
-        let st =
-            safetensors::SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format {
-                path: path.to_owned(),
-                message: e.to_string(),
-            })?;
-        let mut tensors = BTreeMap::new();
-        for (name, shape) in config.parameter_shapes() {
-            let err = |message: String| WeightsError::Tensor {
-                path: path.to_owned(),
-                name: name.clone(),
-                message,
-            };
-            let view = st.tensor(&name).map_err(|_| err("missing".into()))?;
-            if view.dtype() != safetensors::Dtype::F32 {
-                return Err(err(format!("expected dtype F32, found {:?}", view.dtype())));
-            }
-            if view.shape() != shape.as_slice() {
-                return Err(err(format!(
-                    "expected shape {shape:?}, found {:?}",
-                    view.shape()
-                )));
-            }
-            let data: Vec<f32> = bytemuck::pod_collect_to_vec(view.data());
-            if let Some(i) = data.iter().position(|x| !x.is_finite()) {
-                return Err(err(format!("element {i} is not finite ({})", data[i])));
-            }
-            tensors.insert(name, data);
-        }
+        let tensors = read_tensors(bytes, path, config.parameter_shapes())?;
         Ok(Self {
             config: config.clone(),
             tensors,
@@ -180,4 +153,41 @@ impl Weights {
         config[crate::learned::ARCHITECTURE_FIELD] = crate::CCONV.into();
         std::collections::HashMap::from([(CONFIG_KEY.to_string(), config.to_string())])
     }
+}
+
+/// The named F32 tensors of a safetensors file, each checked for presence, dtype, shape
+/// and finiteness; other tensors in the file are ignored. Every architecture's loader.
+pub fn read_tensors(
+    bytes: &[u8],
+    path: &Path,
+    shapes: impl IntoIterator<Item = (String, Vec<usize>)>,
+) -> Result<BTreeMap<String, Vec<f32>>, WeightsError> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
+    let mut tensors = BTreeMap::new();
+    for (name, shape) in shapes {
+        let err = |message: String| WeightsError::Tensor {
+            path: path.to_owned(),
+            name: name.clone(),
+            message,
+        };
+        let view = st.tensor(&name).map_err(|_| err("missing".into()))?;
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(err(format!("expected dtype F32, found {:?}", view.dtype())));
+        }
+        if view.shape() != shape.as_slice() {
+            return Err(err(format!(
+                "expected shape {shape:?}, found {:?}",
+                view.shape()
+            )));
+        }
+        let data: Vec<f32> = bytemuck::pod_collect_to_vec(view.data());
+        if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+            return Err(err(format!("element {i} is not finite ({})", data[i])));
+        }
+        tensors.insert(name, data);
+    }
+    Ok(tensors)
 }

@@ -7,12 +7,27 @@
 //! that share those (the paper's fluid convs 0–3) compute it once.
 
 use bytemuck::{Pod, Zeroable};
-use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, TexelRows, Variant, dispatch, wgpu};
 
 use super::mapping::ExtentScalars;
-use super::{CConvOptions, CoordinateMapping};
+use super::{CConvOptions, CoordinateMapping, Window};
 
 const GEOMETRY: Shader = lf_gpu::shader!("cconv_geometry");
+
+/// The geometry shader for a window: `PEAK` selects DMCF's peak window, else poly6 (the
+/// source as before the peak window existed, so poly6 layers keep their bits). Without a
+/// window the importance is 1 whichever.
+fn geometry_shader(window: Option<Window>) -> Variant {
+    GEOMETRY
+        .variant()
+        .define("PEAK", window == Some(Window::Peak))
+}
+
+/// Both geometry shaders.
+#[cfg(test)]
+pub(crate) fn geometry_variants() -> Vec<Variant> {
+    vec![geometry_shader(None), geometry_shader(Some(Window::Peak))]
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
@@ -50,7 +65,8 @@ pub struct CConvGeometry {
     pub texels: Option<TexelRows>,
     /// False: no texels (the fills read the buffer; tests compare both).
     texels_allowed: bool,
-    pipeline: wgpu::ComputePipeline,
+    /// The poly6 and peak pipelines, each made on first use.
+    pipelines: [Option<wgpu::ComputePipeline>; 2],
     slot: ParamSlot<Params>,
 }
 
@@ -60,7 +76,7 @@ impl CConvGeometry {
             geom: gpu.zeros("cconv.geometry", 1),
             texels: None,
             texels_allowed: true,
-            pipeline: gpu.pipeline(&GEOMETRY, "main"),
+            pipelines: [None, None],
             slot: ParamSlot::new(gpu, "cconv.geometry.params", Params::zeroed()),
         }
     }
@@ -110,9 +126,12 @@ impl CConvGeometry {
             _pad3: 0,
         };
         self.slot.set(gpu, params);
+        let peak = opts.window == Some(Window::Peak);
+        let pipeline = self.pipelines[peak as usize]
+            .get_or_insert_with(|| gpu.pipeline(&geometry_shader(opts.window), "main"));
         let bind = self.slot.bind(
             gpu,
-            &self.pipeline,
+            pipeline,
             &[
                 inp.inp_positions.binding(),
                 inp.out_positions.binding(),
@@ -121,7 +140,7 @@ impl CConvGeometry {
                 self.geom.binding(),
             ],
         );
-        dispatch(pass, &self.pipeline, bind, inp.n_out as u32);
+        dispatch(pass, pipeline, bind, inp.n_out as u32);
         let pairs = inp.index.len;
         if self.texels_allowed && TexelRows::fits(gpu, pairs) {
             let t = self

@@ -1,6 +1,6 @@
 //! One neighbour's geometry (docs/design/cconv.md, "Coordinate mappings" to "Window and
 //! normalisation"): relative position → unit cube (ball_to_cube maps) → continuous filter
-//! coordinates → interpolation pairs `(s_k, w_k)`; and the poly6 window. Float operation
+//! coordinates → interpolation pairs `(s_k, w_k)`; and the windows (poly6, peak). Float operation
 //! order follows Open3D's CPU op literally; the WGSL in `shaders/cconv_columns.wgsl`
 //! mirrors every function here.
 
@@ -209,4 +209,12 @@ pub fn interpolate(u: [f32; 3], opts: &CConvOptions) -> Pairs {
 pub fn poly6(delta: f32, rr: f32) -> f32 {
     let t = 1.0 - delta / rr;
     ((t * t) * t).clamp(0.0, 1.0)
+}
+
+/// DMCF's peak window on the squared distance δ (docs/design/dmcf.md, "ASCC layer"):
+/// with `q = δ/rr`, `(1 − 2·√q) + q` = (1 − √q)², unclamped (q ≤ 1 for neighbours), in
+/// the reference's order (`s = sqrt(q); 1 − 2·s + q`).
+pub fn peak(delta: f32, rr: f32) -> f32 {
+    let q = delta / rr;
+    (1.0 - 2.0 * q.sqrt()) + q
 }

@@ -54,6 +54,19 @@ impl Interpolation {
 pub enum Window {
     /// `clamp((1 − δ/r²)³, 0, 1)`, DLF's choice.
     Poly6,
+    /// `(1 − 2·√q) + q` = (1 − √q)² with `q = δ/r²`, unclamped: DMCF's antisymmetric
+    /// conv (docs/design/dmcf.md, "ASCC layer").
+    Peak,
+}
+
+impl Window {
+    /// The importance `a_ij` of a neighbour at squared distance `delta`, `rr = fl(r·r)`.
+    pub fn importance(self, delta: f32, rr: f32) -> f32 {
+        match self {
+            Window::Poly6 => mapping::poly6(delta, rr),
+            Window::Peak => mapping::peak(delta, rr),
+        }
+    }
 }
 
 /// Constructor arguments of `open3d.ml.torch.layers.ContinuousConv` that change the math.
@@ -121,11 +134,12 @@ impl CConvOptions {
     }
 }
 
-/// The CConv stages' shader variants (fill, gather, kernel gradient).
+/// The CConv stages' shader variants (fill, geometry, gather, kernel gradient).
 #[cfg(test)]
 pub(crate) fn shader_variants() -> Vec<lf_gpu::Variant> {
     [
         gpu::columns_variants(),
+        geometry::geometry_variants(),
         transform::gather_variants(),
         grad_kernel::KernelGradTile::shader_variants(),
     ]

@@ -4,9 +4,7 @@
 use lf_grid::Csr;
 
 use crate::cconv::CConvOptions;
-use crate::cconv::mapping::{
-    ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube, poly6,
-};
+use crate::cconv::mapping::{ExtentScalars, Pairs, filter_coordinates, interpolate, map_to_cube};
 
 /// Window importance `a_ij` and interpolation pairs of neighbour `x` of output point `y`.
 pub(crate) fn neighbor_geometry(
@@ -19,7 +17,7 @@ pub(crate) fn neighbor_geometry(
     let d = [x[0] - y[0], x[1] - y[1], x[2] - y[2]];
     let a = match opts.window {
         // δ exactly as the search computes it: (dx² + dy²) + dz².
-        Some(_) => poly6((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
+        Some(w) => w.importance((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2], ex.rr),
         None => 1.0,
     };
     let u = filter_coordinates(map_to_cube(opts.coordinate_mapping, d, ex), opts);

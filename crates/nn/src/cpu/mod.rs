@@ -15,12 +15,20 @@
 //! | `gemm`, `gemm_tiled` | [`gemm_cpu`] |
 //! | `gemm` + `dense_backward_relu` | [`dense_grad_input_cpu`] |
 //! | `dense_backward_params` | [`dense_grad_params_cpu`] |
+//! | `ascc_kernel` (assemble, `FOLD`) | [`ascc_assemble_cpu`], [`ascc_fold_cpu`] |
+//! | `ascc_points` (`combine`, `outer`, `grad_features`) | [`ascc_combine_cpu`], [`ascc_outer_cpu`], [`ascc_grad_features_cpu`] |
+//! | the ASCC layer (two CConvs and the above) | [`ascc_forward_cpu`], [`ascc_backward_cpu`] |
 
+mod ascc;
 mod cconv;
 mod cconv_backward;
 mod dense;
 mod gemm;
 
+pub use ascc::{
+    AsccForward, AsccGrads, ascc_assemble_cpu, ascc_backward_cpu, ascc_combine_cpu, ascc_fold_cpu,
+    ascc_forward_cpu, ascc_forward_full_cpu, ascc_grad_features_cpu, ascc_outer_cpu,
+};
 pub use cconv::{cconv_forward_cpu, cconv_forward_transform_cpu};
 pub(crate) use cconv_backward::transposed_kernel;
 pub use cconv_backward::{
