@@ -162,3 +162,87 @@ fn gpu_small_rollout(steps: usize) {
         assert!(e <= tol, "step {step}: {e} m");
     }
 }
+
+/// The release's tensors with `edit` applied, written to a temporary file.
+fn edited_release(
+    label: &str,
+    edit: impl FnOnce(&mut Vec<(String, Vec<usize>, Vec<f32>)>),
+) -> PathBuf {
+    let path = fixture("dmcf_liquid3d.safetensors");
+    let bytes = std::fs::read(&path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut tensors: Vec<(String, Vec<usize>, Vec<f32>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, v)| {
+            (
+                name,
+                v.shape().to_vec(),
+                bytemuck::pod_collect_to_vec(v.data()),
+            )
+        })
+        .collect();
+    edit(&mut tensors);
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .iter()
+        .map(|(n, s, d)| {
+            let view = safetensors::tensor::TensorView::new(
+                safetensors::Dtype::F32,
+                s.clone(),
+                bytemuck::cast_slice(d),
+            )
+            .unwrap();
+            (n.clone(), view)
+        })
+        .collect();
+    let out = std::env::temp_dir().join(format!(
+        "lf-dmcf-{}-{label}.safetensors",
+        std::process::id()
+    ));
+    std::fs::write(&out, safetensors::serialize(views, None).unwrap()).unwrap();
+    out
+}
+
+#[test]
+fn bad_weights_name_the_file_and_tensor() {
+    lf_test_support::require_shared!("fixtures/dmcf");
+    // A missing tensor (the file still reads as DMCF by its half kernel).
+    let missing = edited_release("missing", |t| t.retain(|(n, _, _)| n != "conv210_1.kernel"));
+    let e = load_network(&missing).err().expect("refused").to_string();
+    assert!(
+        e.contains(&*missing.to_string_lossy())
+            && e.contains("`conv210_1.kernel`")
+            && e.contains("missing"),
+        "{e}"
+    );
+    // A half kernel whose symmetry axis is odd (4 of a 7-wide kernel, say).
+    let odd = edited_release("odd", |t| {
+        let h = t
+            .iter_mut()
+            .find(|(n, _, _)| n == "sym_conv0.kernel")
+            .unwrap();
+        h.1 = vec![6, 4, 6, 32, 3];
+        h.2 = vec![0.0; 6 * 4 * 6 * 32 * 3];
+    });
+    let e = load_network(&odd).err().expect("refused").to_string();
+    assert!(
+        e.contains("`sym_conv0.kernel`") && e.contains("expected shape [6, 3, 6, 32, 3]"),
+        "{e}"
+    );
+    // A non-finite weight.
+    let nan = edited_release("nan", |t| {
+        let d = t
+            .iter_mut()
+            .find(|(n, _, _)| n == "dense300_0.bias")
+            .unwrap();
+        d.2[5] = f32::NAN;
+    });
+    let e = load_network(&nan).err().expect("refused").to_string();
+    assert!(
+        e.contains("`dense300_0.bias`") && e.contains("element 5 is not finite"),
+        "{e}"
+    );
+    for p in [missing, odd, nan] {
+        std::fs::remove_file(p).ok();
+    }
+}
