@@ -62,20 +62,20 @@ fn cpu_twin_matches_step1_stage_by_stage() {
         (2, "step1.coarse_positions_stride4"),
     ] {
         let want = tensor::<3>(&path, name);
-        assert_eq!(t.sets[k].len(), want.len(), "{name}: count");
-        let e = max_position_error(&t.sets[k], &want);
+        assert_eq!(t.geometry.sets[k].len(), want.len(), "{name}: count");
+        let e = max_position_error(&t.geometry.sets[k], &want);
         assert!(e <= 1e-6, "{name}: {e} m");
     }
     let h0 = tensor::<24>(&path, "step1.input_features_fluid");
-    let e = relative(&t.h0[..24 * n], &flat(&h0));
+    let e = relative(&t.network.h0()[..24 * n], &flat(&h0));
     println!("input layer: {e:.2e} relative");
     assert!(e <= 1e-5, "input layer {e}");
     let hr = tensor::<32>(&path, "step1.hrnet_output_fluid");
-    let e = relative(&t.hrnet[..32 * n], &flat(&hr));
+    let e = relative(&t.network.hrnet()[..32 * n], &flat(&hr));
     println!("hrnet: {e:.2e} relative");
     assert!(e <= 1e-5, "hrnet {e}");
     let ascc = tensor::<3>(&path, "step1.ascc_output");
-    let e = relative(&t.ascc, &flat(&ascc));
+    let e = relative(&t.network.ascc, &flat(&ascc));
     println!("ascc: {e:.2e} relative");
     assert!(e <= 1e-5, "ascc {e}");
     let e = max_position_error(&t.x_new, &fx.trajectory[1]);
@@ -245,4 +245,330 @@ fn bad_weights_name_the_file_and_tensor() {
     for p in [missing, odd, nan] {
         std::fs::remove_file(p).ok();
     }
+}
+
+/// The backward against difference quotients of the network on the forward's geometry
+/// with its ReLU patterns held (`network_masked_cpu`): the network is then linear in each
+/// tensor and in v*, so the quotient along a random direction (each entry ± the tensor's
+/// RMS, the whole RMS as the step) is the exact directional derivative, up to f32
+/// rounding of two forwards (a few 1e-7 of the loss's terms Σ|g·Δx|): within 1e-3 of it
+/// plus 2e-7 of the terms, for every tensor and for v*.
+#[test]
+fn backward_matches_difference_quotients() {
+    use lfluids::sim::dmcf::backward::backward_step_cpu;
+    use lfluids::sim::dmcf::cpu::network_masked_cpu;
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let w = weights(&fixture("dmcf_liquid3d.safetensors"));
+    let mut rng = lf_test_support::Rng::new(29);
+    // A 4³ block over a floor patch (inward normals up).
+    let x: Vec<[f32; 3]> = (0..64)
+        .map(|i| {
+            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
+            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
+        })
+        .collect();
+    let v: Vec<[f32; 3]> = (0..64)
+        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
+        .collect();
+    let floor: Vec<[f32; 3]> = (0..21 * 21)
+        .map(|i| {
+            [
+                0.05 * (i % 21) as f32 - 0.5,
+                0.0,
+                0.05 * (i / 21) as f32 - 0.5,
+            ]
+        })
+        .collect();
+    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
+    let set = ParticleSet {
+        boundary_positions: &floor,
+        boundary_normals: &normals,
+        positions: &x,
+        velocities: &v,
+    };
+    let t = forward_step_cpu(&w, set);
+    let g: Vec<[f32; 3]> = (0..64).map(|_| [rng.sym(), rng.sym(), rng.sym()]).collect();
+    let grads = backward_step_cpu(&w, &t.geometry, (&t.f_fluid, &t.f_bound), &t.network, &g);
+    // Σ g·Δx in f64 over the f32 corrections, the ReLU patterns of the base point.
+    let loss = |w: &Dmcf, f_fluid: &[f32]| -> f64 {
+        let o = network_masked_cpu(w, &t.geometry, f_fluid, &t.f_bound, Some(&t.network)).ascc;
+        let mut sum = 0f64;
+        for (i, g) in g.iter().enumerate() {
+            for k in 0..3 {
+                sum += f64::from(g[k]) * f64::from(dmcf::OUT_SCALE * o[3 * i + k]);
+            }
+        }
+        sum
+    };
+    let base = loss(&w, &t.f_fluid);
+    // The size of the loss's terms, Σ|g·Δx|: two f32 forwards' rounding is a few 1e-7 of it.
+    let scale: f64 = g
+        .iter()
+        .zip(&t.correction)
+        .map(|(g, d)| (0..3).map(|k| f64::from(g[k] * d[k]).abs()).sum::<f64>())
+        .sum();
+    let dot = |a: &[f32], b: &[f32]| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| f64::from(*a) * f64::from(*b))
+            .sum()
+    };
+    let mut worst = 0f64;
+    let mut check = |what: &str, analytic: f64, shifted: f64| {
+        let quotient = shifted - base;
+        let e = (quotient - analytic).abs() / (analytic.abs() + 1e-3 * scale);
+        println!("{what}: analytic {analytic:.6e}, quotient {quotient:.6e}, {e:.1e}");
+        worst = worst.max(e);
+        assert!(
+            (quotient - analytic).abs() <= 1e-3 * analytic.abs() + 2e-7 * scale,
+            "{what}: analytic {analytic:e}, quotient {quotient:e}, terms {scale:e}"
+        );
+    };
+    assert_eq!(grads.params.len(), 49, "a gradient for every tensor");
+    for (name, grad) in &grads.params {
+        let value = w.get(name);
+        let rms = (value.iter().map(|x| x * x).sum::<f32>() / value.len() as f32).sqrt();
+        let d: Vec<f32> = value
+            .iter()
+            .map(|_| if rng.unit() < 0.5 { -rms } else { rms })
+            .collect();
+        let mut shifted = w.clone();
+        let tensor = shifted.tensors.get_mut(name).unwrap();
+        tensor.iter_mut().zip(&d).for_each(|(x, d)| *x += d);
+        check(name, dot(grad, &d), loss(&shifted, &t.f_fluid));
+    }
+    // v*: the velocity columns of the fluid's input features, 0.1 m/s along a random direction.
+    let d: Vec<f32> = (0..64 * 3).map(|_| 0.1 * rng.sym()).collect();
+    let grad_v: Vec<f32> = grads.v_star.iter().flatten().copied().collect();
+    let mut f = t.f_fluid.clone();
+    for i in 0..64 {
+        for k in 0..3 {
+            f[4 * i + 1 + k] += d[3 * i + k];
+        }
+    }
+    check("v*", dot(&grad_v, &d), loss(&w, &f));
+    println!("worst relative difference {worst:.1e}");
+}
+
+use lf_test_support::Rng;
+use lfluids::sim::dmcf::cpu::boundary_window;
+use lfluids::sim::dmcf::gpu::GpuSimulator;
+use lfluids::sim::dmcf::lattice::{centroid, lattice_cpu};
+use lfluids::sim::dmcf::points::{advect_gpu, divide_gpu, lattices_gpu, window_gpu};
+use lfluids::sim::dmcf::{DT, LATTICE_SPACINGS, OUT_SCALE, advect_cpu};
+use lfluids::sim::{SimError, Simulate};
+
+fn bits<const D: usize>(v: &[[f32; D]]) -> Vec<[u32; D]> {
+    v.iter().map(|p| p.map(f32::to_bits)).collect()
+}
+
+/// P0 = [x*; b'] of the fixture's step 1, by the twin.
+fn fixture_p0(fx: &RolloutFixture) -> Vec<[f32; 3]> {
+    let (x_star, _) = advect_cpu(&fx.fluid_positions0, &fx.fluid_velocities0);
+    let kept = boundary_window(&x_star, &fx.box_positions);
+    let b = kept.iter().map(|&i| fx.box_positions[i as usize]);
+    x_star.iter().copied().chain(b).collect()
+}
+
+#[test]
+fn gpu_point_stages_are_the_twins_on_the_fixture() {
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let path = fixture("dmcf_rollout_small.safetensors");
+    let fx = RolloutFixture::load(&path).expect("fixture");
+    let gpu = lf_test_support::shared_gpu();
+    let (x, v) = (&fx.fluid_positions0, &fx.fluid_velocities0);
+    let (xs, vs) = advect_cpu(x, v);
+    let (gx, gv) = advect_gpu(gpu, x, v).expect("advect");
+    assert_eq!(bits(&gx), bits(&xs), "x*");
+    assert_eq!(bits(&gv), bits(&vs), "v*");
+    let kept = window_gpu(gpu, &xs, &fx.box_positions).expect("window");
+    assert_eq!(kept, boundary_window(&xs, &fx.box_positions), "window");
+    let p0 = fixture_p0(&fx);
+    let gpu_sets = lattices_gpu(gpu, &p0, &p0).expect("lattices");
+    let c = centroid(&p0);
+    for (k, name) in [
+        (0, "step1.coarse_positions_stride2"),
+        (1, "step1.coarse_positions_stride4"),
+    ] {
+        let twin = lattice_cpu(&p0, LATTICE_SPACINGS[k]);
+        assert_eq!(bits(&gpu_sets[k]), bits(&twin), "{name}: GPU against twin");
+        let want = tensor::<3>(&path, name);
+        assert_eq!(gpu_sets[k].len(), want.len(), "{name}: count");
+        let e = max_position_error(&gpu_sets[k], &want);
+        println!("{name}: {} points, {e:.2e} m from the fixture", want.len());
+        assert!(e <= 1e-6, "{name}: {e} m");
+    }
+    println!("centroid: tree {c:?}, f64 sum {:?}", mean_f64(&p0));
+}
+
+/// The centroid summed in f64 and rounded once (the twin's order before the GPU's).
+fn mean_f64(p: &[[f32; 3]]) -> [f32; 3] {
+    let mut s = [0f64; 3];
+    for q in p {
+        for k in 0..3 {
+            s[k] += q[k] as f64;
+        }
+    }
+    s.map(|x| (x / p.len() as f64) as f32)
+}
+
+#[test]
+fn gpu_point_stages_are_the_twins_on_random_inputs() {
+    let gpu = lf_test_support::shared_gpu();
+    for (seed, n) in [(1u64, 1usize), (2, 17), (3, 300), (4, 5000)] {
+        let mut rng = Rng::new(seed);
+        let x = rng.points(n, -1.5, 2.5);
+        let v = rng.points(n, -4.0, 4.0);
+        let (xs, vs) = advect_cpu(&x, &v);
+        let (gx, gv) = advect_gpu(gpu, &x, &v).expect("advect");
+        assert_eq!(
+            (bits(&gx), bits(&gv)),
+            (bits(&xs), bits(&vs)),
+            "advect n={n}"
+        );
+        // Boundary points around the fluid, some exactly on the window's faces.
+        let mut b = rng.points(3 * n + 5, -4.0, 5.0);
+        let lo = boundary_window(&xs, &[[f32::MIN; 3]]);
+        assert!(lo.is_empty());
+        let (mn, mx) = xs.iter().fold(([f32::MAX; 3], [f32::MIN; 3]), |(a, z), p| {
+            (
+                std::array::from_fn(|k| a[k].min(p[k])),
+                std::array::from_fn(|k| z[k].max(p[k])),
+            )
+        });
+        b.push([mn[0] - 0.8, mx[1] + 0.8, mn[2] - 0.8]);
+        b.push([mx[0] + 0.8, mn[1] - 0.8, mx[2] + 0.8]);
+        let kept = window_gpu(gpu, &xs, &b).expect("window");
+        assert_eq!(kept, boundary_window(&xs, &b), "window n={n}");
+        // The lattices: points on lattice planes and a cloud; tables sized for the
+        // points, then for too little (the step grows them).
+        let mut p0 = rng.points(n, -1.0, 1.0);
+        p0.extend((0..n / 4).map(|i| [0.05 * i as f32, 0.1 * (i % 7) as f32, 0.0]));
+        for sized_for in [&p0[..], &p0[..1]] {
+            let g = lattices_gpu(gpu, &p0, sized_for).expect("lattices");
+            for k in 0..2 {
+                let twin = lattice_cpu(&p0, LATTICE_SPACINGS[k]);
+                assert_eq!(bits(&g[k]), bits(&twin), "lattice {k}, n={n}");
+            }
+        }
+    }
+}
+
+#[test]
+fn gpu_lattice_past_the_binding_limit_is_refused() {
+    let gpu = lf_test_support::shared_gpu();
+    let p0 = [[0.0; 3], [1000.0, 1000.0, 1000.0]];
+    match lattices_gpu(gpu, &p0, &p0) {
+        Err(SimError::TooLarge { what, bytes, limit }) => {
+            println!("{what}: {bytes} > {limit}");
+            assert!(bytes > limit && what.contains("lattice"));
+        }
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("a 1 km lattice of 5 cm cells was built"),
+    }
+}
+
+/// `div_rn` (the GPU's correctly rounded division) against the CPU's `/`, bit for bit:
+/// random operands over the whole range, subnormals, results that overflow or underflow.
+#[test]
+fn gpu_division_is_correctly_rounded() {
+    let gpu = lf_test_support::shared_gpu();
+    let mut rng = Rng::new(7);
+    let finite = |rng: &mut Rng| loop {
+        let f = f32::from_bits(rng.next_u32());
+        if f.is_finite() {
+            return f;
+        }
+    };
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for _ in 0..200_000 {
+        a.push(finite(&mut rng));
+        b.push(finite(&mut rng));
+    }
+    for _ in 0..50_000 {
+        // Ordinary magnitudes (the stages' own: positions over spacings, counts, dt).
+        a.push(rng.uniform(-3.0, 3.0));
+        b.push([0.05, 0.1, DT, 3.0, 20491.0][rng.next_u32() as usize % 5]);
+    }
+    let specials = [
+        0.0,
+        -0.0,
+        1.0,
+        f32::MIN_POSITIVE,
+        1e-45,
+        3e-39,
+        f32::MAX,
+        -f32::MAX,
+        f32::INFINITY,
+        f32::NAN,
+        0.1,
+        3.0,
+    ];
+    for &x in &specials {
+        for &y in &specials {
+            a.push(x);
+            b.push(y);
+        }
+    }
+    let q = divide_gpu(gpu, &a, &b);
+    let mut wrong = 0;
+    for i in 0..a.len() {
+        let want = a[i] / b[i];
+        let same = q[i].to_bits() == want.to_bits() || (q[i].is_nan() && want.is_nan());
+        if !same {
+            if wrong < 10 {
+                println!("{:e} / {:e}: {:e}, not {:e}", a[i], b[i], q[i], want);
+            }
+            wrong += 1;
+        }
+    }
+    assert_eq!(wrong, 0, "{wrong} of {} quotients differ", a.len());
+}
+
+/// One GPU step on the small scene twice: the same bits; its point sets the twin's, bit
+/// for bit, and its correction the twin's formula on its own ASCC output.
+#[test]
+fn gpu_step_is_deterministic_and_its_point_sets_are_the_twins() {
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let fx = RolloutFixture::load(&fixture("dmcf_rollout_small.safetensors")).expect("fixture");
+    let w = weights(&fixture("dmcf_liquid3d.safetensors"));
+    let gpu = lf_test_support::shared_gpu();
+    let set = ParticleSet {
+        boundary_positions: &fx.box_positions,
+        boundary_normals: &fx.box_normals,
+        positions: &fx.fluid_positions0,
+        velocities: &fx.fluid_velocities0,
+    };
+    let mut a = GpuSimulator::new(gpu, &w, set).expect("simulator");
+    let t = a.step_traced().expect("step");
+    let (x, v) = (&fx.fluid_positions0, &fx.fluid_velocities0);
+    let (xs, vs) = advect_cpu(x, v);
+    assert_eq!((bits(&t.x_star), bits(&t.v_star)), (bits(&xs), bits(&vs)));
+    assert_eq!(t.boundary_kept, boundary_window(&xs, &fx.box_positions));
+    let p0 = fixture_p0(&fx);
+    assert_eq!(bits(&t.sets[0]), bits(&p0), "P0");
+    for k in 0..2 {
+        let twin = lattice_cpu(&p0, LATTICE_SPACINGS[k]);
+        assert_eq!(bits(&t.sets[k + 1]), bits(&twin), "P{}", k + 1);
+    }
+    let (xa, va) = (a.positions(), a.velocities());
+    let x_new: Vec<[f32; 3]> = (0..x.len())
+        .map(|i| std::array::from_fn(|k| xs[i][k] + OUT_SCALE * t.ascc[3 * i + k]))
+        .collect();
+    let v_new: Vec<[f32; 3]> = (0..x.len())
+        .map(|i| std::array::from_fn(|k| (x_new[i][k] - x[i][k]) / DT))
+        .collect();
+    assert_eq!(
+        (bits(&xa), bits(&va)),
+        (bits(&x_new), bits(&v_new)),
+        "correction"
+    );
+    let mut b = w.simulator(gpu, set).expect("simulator");
+    b.step().expect("step");
+    assert_eq!(bits(&b.positions()), bits(&xa), "positions, second run");
+    assert_eq!(bits(&b.velocities()), bits(&va), "velocities, second run");
+    let e = max_position_error(&xa, &fx.trajectory[1]);
+    println!("step 1: {e:.2e} m from the fixture");
+    assert!(e <= 1e-5);
 }

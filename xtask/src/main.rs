@@ -6,7 +6,10 @@
 //! - `cargo xtask rollout [ARGS]`: the same set-up, then `lf rollout ARGS` in release mode.
 //! - `cargo xtask bench [ARGS]`: the engine's benchmark side by side with the peers
 //!   (Open3D's CConv ops via `../shared/peers`), whose Python venv it creates on first use;
-//!   `cargo xtask bench --train` times the training step against PyTorch + Open3D's.
+//!   `cargo xtask bench --train` times the training step against PyTorch + Open3D's;
+//!   `cargo xtask bench --dmcf [ARGS]` one step of DMCF's published network against its
+//!   port (`lf bench --model ../shared/fixtures/dmcf/dmcf_liquid3d.safetensors`), the
+//!   engine's figure alone when the venv cannot be made.
 //! - `cargo xtask bench-sph [ARGS]`: wall seconds per simulated second of our DFSPH (CPU
 //!   and GPU solvers) on the example scene side by side with SPlisHSPlasH 2.19 from the
 //!   same venv (`lf bench-sph --peer-python ...`).
@@ -112,6 +115,17 @@ fn main() -> ExitCode {
             run(cargo()
                 .args(["run", "--release", "-p", "lf-cli", "--", "rollout"])
                 .args(&rest))
+        }),
+        "bench" if rest.iter().any(|a| a == "--dmcf") => ensure_adapter().and_then(|_| {
+            let model = root().join("../shared/fixtures/dmcf/dmcf_liquid3d.safetensors");
+            let mut cmd = cargo();
+            cmd.args(["run", "--release", "-p", "lf-cli", "--", "bench", "--model"])
+                .arg(model);
+            match peers_python() {
+                Ok(py) => drop(cmd.arg("--peer-python").arg(py)),
+                Err(e) => eprintln!("xtask: no peers' venv ({e}): the engine's figure only"),
+            }
+            run(cmd.args(rest.iter().filter(|a| *a != "--dmcf")))
         }),
         "bench" => ensure_adapter()
             .and_then(|_| peers_python())

@@ -23,7 +23,7 @@ pub fn run(a: Args) -> CliResult {
         .inputs
         .iter()
         .map(|p| -> CliResult<_> {
-            let net = lf_sim::load_network(p)?;
+            let net = crate::import_model::load_network(p)?;
             net.cconv().cloned().ok_or_else(|| {
                 format!(
                     "{}: architecture `{}`: averaging reads the CConv network's tensors",

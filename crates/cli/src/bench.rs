@@ -5,6 +5,9 @@
 //! per training sample (forward + backward of the paper's two-step unroll on the
 //! `dlf_train_step` fixture, 8,000 particles) for `TrainGraph::accumulate` and for
 //! PyTorch + Open3D (`dlf_reference.py --train-step`), and iterations/s at batch 16.
+//! With `--model` a DMCF model file, DMCF's step instead: ms per step on the same example
+//! scene (`dmcf_rollout_full`'s initial state, or `--scene small`) for the engine and for
+//! the port to PyTorch + Open3D's ops (`../shared/peers/dmcf_reference.py`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -41,6 +44,93 @@ pub struct Args {
     /// Time the training step instead (`--steps` timed samples after one warm-up).
     #[arg(long)]
     train: bool,
+    /// Time this DMCF model file instead (e.g. DMCF's published Liquid3d network,
+    /// ../shared/fixtures/dmcf/dmcf_liquid3d.safetensors): one step on the example scene
+    /// against its port to PyTorch + Open3D's ops (dmcf_reference.py), same cores.
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// With --model: the example scene's 8,000-particle cube (`full`) or 1,000 (`small`).
+    #[arg(long, default_value = "full", value_parser = ["full", "small"])]
+    scene: String,
+}
+
+/// The host in words: its CPU model and the cores this process may use.
+fn host() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find_map(|l| l.strip_prefix("model name"))
+                .map(|m| m.trim_start_matches([' ', '\t', ':']).to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{cores} cores of {cpu}")
+}
+
+/// The DMCF port's median ms per step (`dmcf_reference.py`, which skips 3 warm-up steps).
+fn peer_dmcf(python: &Path, model: &Path, scene: &str, steps: usize) -> CliResult<f64> {
+    let script = fixture::shared("peers/dmcf_reference.py");
+    let mut cmd = Command::new(python);
+    cmd.arg(&script).arg(model).args([
+        "--scene",
+        scene,
+        "--steps",
+        &(steps + 3).to_string(),
+        "--threads",
+        "2",
+    ]);
+    crate::peer::figure(cmd, &script, "median_step_ms")
+}
+
+/// `--model`: DMCF's step on the example scene, the engine's figure, the peer's and the
+/// ratio (the engine's alone, saying why, without the peers' venv).
+fn run_dmcf(gpu: &Gpu, model: &Path, a: &Args) -> CliResult {
+    let net = lf_sim::load_network(model)?;
+    if net.architecture() != lf_sim::dmcf::DMCF {
+        return Err(format!(
+            "--model {}: a `{}` network; this bench times DMCF's (`{}`)",
+            model.display(),
+            net.architecture(),
+            lf_sim::dmcf::DMCF
+        )
+        .into());
+    }
+    let path = fixture::shared(&format!(
+        "fixtures/dmcf/dmcf_rollout_{}.safetensors",
+        a.scene
+    ));
+    let fx = RolloutFixture::load(&path)?;
+    let (x, v) = (&fx.fluid_positions0, &fx.fluid_velocities0);
+    let steps = a.steps.max(1);
+    let (bp, bn) = (&fx.box_positions, &fx.box_normals);
+    let ms = time_steps(gpu, net.as_ref(), bp, bn, x, v, steps)?;
+    println!("machine: {}", host());
+    println!(
+        "engine: {ms:.1} ms/step (DMCF Liquid3d, {} scene: {} fluid, {} boundary; median of \
+         {steps} after 2 warm-up) on {}",
+        a.scene,
+        x.len(),
+        bp.len(),
+        gpu.describe()
+    );
+    match &a.peer_python {
+        Some(py) if py.exists() => {
+            let peer_ms = peer_dmcf(py, model, &a.scene, steps)?;
+            println!("pytorch+open3d: {peer_ms:.1} ms/step (dmcf_reference.py, CPU, 2 threads)");
+            println!("ratio engine/peer: {:.2}", ms / peer_ms);
+        }
+        Some(py) => println!(
+            "peer: no Python at {} (../shared/peers/setup.sh VENV makes the peers' venv): \
+             the engine's figure only",
+            py.display()
+        ),
+        None => println!(
+            "peer: no --peer-python (the venv of ../shared/peers/setup.sh; `cargo xtask \
+             bench --dmcf` makes it): the engine's figure only"
+        ),
+    }
+    Ok(())
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -186,6 +276,9 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    if let Some(model) = &a.model {
+        return run_dmcf(&open_gpu(adapter)?, model, &a);
+    }
     let fx = RolloutFixture::load(&fixture::rollout_full())?;
     let w = Weights::load(&fixture::pretrained(), &NetworkConfig::default())?;
     let gpu = open_gpu(adapter)?;

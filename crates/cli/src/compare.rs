@@ -4,9 +4,10 @@
 
 use std::path::PathBuf;
 
+use lf_sim::ParticleSet;
 use lf_sim::reference::{ContainerBox, RolloutFixture, max_position_error, mean_nearest_distance};
-use lf_sim::{ParticleSet, load_network};
 
+use crate::import_model::load_network;
 use crate::{CliResult, fixture, open_gpu};
 
 #[derive(clap::Args)]

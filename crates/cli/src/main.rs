@@ -7,7 +7,10 @@ mod compare;
 mod fixture;
 mod generate;
 mod import;
+mod import_model;
+mod live;
 mod peer;
+mod render;
 mod rollout;
 mod train;
 mod validate;
@@ -40,8 +43,10 @@ pub fn workspace_path(rel: &str) -> PathBuf {
 const EXAMPLES: &str = "\
 Examples (from a checkout; elsewhere set LF_HOME to one):
   lf rollout --scene assets/scenes/dam_break.json --frames 100 --out out/dam.mcap
+  lf render --rollout out/dam.mcap --out out/frames --every 5 --apng out/dam.png
   lf generate --out data --scenes 20 --validation 2 --seconds 2
   lf import --format vtk --from run/vtk --out data/imported.mcap
+  lf import-model --from pretrained_model_weights.pt --out cconv.safetensors
   lf train --data data --out runs/small --preset small --iterations 1000
   lf eval --model runs/small/model.safetensors --data data --out eval.json
   lf average runs/small/a.safetensors runs/small/b.safetensors --out mean.safetensors
@@ -72,6 +77,8 @@ struct Cli {
 enum Command {
     /// Roll a scene out with a model and write an MCAP file (opens in Foxglove).
     Rollout(rollout::Args),
+    /// Draw a rollout's frames as PNG files (and an animated PNG) on the adapter.
+    Render(render::Args),
     /// Milliseconds per network step, side by side with Open3D's CConv ops.
     Bench(bench::Args),
     /// Roll out a reference fixture and compare it frame by frame.
@@ -81,6 +88,9 @@ enum Command {
     /// Convert another tool's particle files (SPlisHSPlasH VTK, partio BGEO, CConv
     /// msgpack) into one dataset file (MCAP).
     Import(import::Args),
+    /// Convert a published network's checkpoint (PyTorch .pt, TensorFlow ckpt) into a
+    /// model file (safetensors) for --model.
+    ImportModel(import_model::Args),
     /// Train the network on a dataset (resumes the run directory's checkpoint).
     Train(train::TrainArgs),
     /// The paper's metrics of a model on a dataset, as JSON.
@@ -206,10 +216,12 @@ fn main() -> ExitCode {
     let adapter = cli.adapter.as_deref();
     let result = match cli.command {
         Command::Rollout(a) => rollout::run(adapter, a),
+        Command::Render(a) => render::run(adapter, a),
         Command::Bench(a) => bench::run(adapter, a),
         Command::Compare(a) => compare::run(adapter, a),
         Command::Generate(a) => generate::run(adapter, *a),
         Command::Import(a) => import::run(a),
+        Command::ImportModel(a) => import_model::run(a),
         Command::Train(a) => train::train(adapter, a),
         Command::Eval(a) => train::eval(adapter, a),
         Command::Average(a) => average::run(a),

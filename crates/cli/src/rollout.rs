@@ -5,10 +5,12 @@ use std::path::PathBuf;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
+use lf_render::Positions;
 use lf_scene::{Fluid, REMOVAL_INTERVAL, remove_out_of_scene};
+use lf_sim::ParticleSet;
 use lf_sim::reference::ContainerBox;
-use lf_sim::{ParticleSet, load_network};
 
+use crate::import_model::load_network;
 use crate::{CliResult, load_scene, open_gpu, scene_fits_model, workspace_path};
 
 /// The paper's example scene.
@@ -23,8 +25,9 @@ pub struct Args {
     #[arg(long, default_value_os_t = workspace_path(DEFAULT_SCENE))]
     scene: PathBuf,
     /// Model file (safetensors; its metadata names the architecture, e.g. the paper's
-    /// pretrained weights or one `lf train` wrote). Default: the model this project
-    /// trained (assets/models/README.md).
+    /// pretrained weights or one `lf train` wrote), or a checkpoint `lf import-model`
+    /// reads (a PyTorch .pt, a TensorFlow ckpt.index), converted in memory. Default: the
+    /// model this project trained (assets/models/README.md).
     #[arg(long, default_value_os_t = default_model())]
     model: PathBuf,
     /// Network steps (frames at 50 fps) to run.
@@ -37,6 +40,14 @@ pub struct Args {
     /// have more particles than this, fluid emitted over the rollout included.
     #[arg(long, default_value_t = lf_scene::DEFAULT_PARTICLES_MAX)]
     particles_max: usize,
+    /// Also draw every frame as DIR/frame_NNNNN.png on the same device as the steps
+    /// (with `lf render`'s camera options below).
+    #[arg(long, value_name = "DIR")]
+    render: Option<PathBuf>,
+    #[command(flatten)]
+    view: crate::render::ViewArgs,
+    #[command(flatten)]
+    live: crate::live::LiveArgs,
 }
 
 /// The model this project trained, shipped in the repository.
@@ -55,6 +66,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     lf_data::atomic::check_target(&a.out).map_err(|e| format!("--out: {e}"))?;
     crate::check_default(&a.model, &default_model(), "--model")?;
     crate::check_default(&a.scene, &workspace_path(DEFAULT_SCENE), "--scene")?;
+    // Before the model and the scene load, so a client can connect meanwhile.
+    crate::live::start(&a.live, &crate::live::POINT_CLOUD_TOPICS)?;
     let net = load_network(&a.model)?;
     let scene = load_scene(&a.scene, a.particles_max)?;
     scene_fits_model(&scene, net.as_ref(), &a.model)?;
@@ -120,6 +133,8 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
     let mut out = RolloutWriter::create(&a.out, settings)?;
+    // --live: every frame the file gets, as the file gets it.
+    out.set_sink(crate::live::frame_sink());
     out.write_frame(
         BOUNDARY_TOPIC,
         0.0,
@@ -146,6 +161,9 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         velocities: &fluid.velocities,
     };
     let mut sim = net.simulator(&gpu, set)?;
+    let mut drawn = (a.render.as_deref())
+        .map(|dir| crate::render::rollout_frames(&gpu, &a.view, dir, boundary, &fluid, &*net))
+        .transpose()?;
     eprintln!(
         "scene {}: {} fluid, {} boundary particles; {} frames",
         a.scene.display(),
@@ -165,6 +183,13 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         &fluid.positions,
         &[("speed", &speeds(&fluid.velocities))],
     )?;
+    if let Some(d) = drawn.as_mut() {
+        d.write(
+            0,
+            Positions::Host(&fluid.positions),
+            Some(&speeds(&fluid.velocities)),
+        )?;
+    }
     // Stability: particles outside the boundary's bounding box (the container), per frame;
     // a scene without walls has no container to leave.
     let container = (!boundary.is_empty()).then(|| ContainerBox::of(&boundary.positions));
@@ -233,11 +258,22 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             &fluid.positions,
             &[("speed", &speed)],
         )?;
+        if let Some(d) = drawn.as_mut() {
+            // The simulator's own positions buffer, drawn where it is.
+            d.write(
+                frame as usize,
+                Positions::Device(sim.positions_buffer()),
+                Some(&speed),
+            )?;
+        }
         bar.set_message(format!("{} particles", fluid.len()));
         bar.inc(1);
     }
     bar.finish();
     out.finish()?;
+    if let Some(d) = drawn {
+        d.finish()?;
+    }
     match worst_outside {
         _ if container.is_none() => {
             eprintln!("no walls: every frame finite, no container to stay inside")

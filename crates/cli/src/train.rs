@@ -101,6 +101,10 @@ pub struct TrainArgs {
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     checkpoint_every: u64,
+    /// `--live`: each metrics record streams as JSON on /train/metrics, stamped at
+    /// `iteration` seconds as in metrics.mcap.
+    #[command(flatten)]
+    live: crate::live::LiveArgs,
 }
 
 /// Sets an option the checkpoint keeps to the flag's value, saying so when that changes it.
@@ -171,7 +175,7 @@ fn trainable<'n>(net: &'n dyn lf_sim::Network, path: &Path) -> CliResult<&'n Wei
 
 /// The weights of `path` (model or checkpoint), which must be of network `config`.
 fn init_from(path: &Path, config: &NetworkConfig) -> CliResult<Weights> {
-    let net = lf_sim::load_network(path).map_err(|e| format!("--init: {e}"))?;
+    let net = crate::import_model::load_network(path).map_err(|e| format!("--init: {e}"))?;
     let w = trainable(net.as_ref(), path)?.clone();
     if w.config != *config {
         return Err(format!(
@@ -257,6 +261,8 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         train.extend(t);
         valid.extend(v);
     }
+    let metrics = crate::live::Topic::Json(lf_train::run::METRICS_TOPIC);
+    crate::live::start(&a.live, &[metrics])?;
     let gpu = open_gpu(adapter)?;
     let dir = RunDir::open(&a.out)?;
     let init = || init.unwrap_or_else(|| init_weights(&config, a.seed));
@@ -366,6 +372,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
                 bar.set_message(format!("{:.4}", s.loss));
             }
             Event::Validation(line) => bar.println(line),
+            Event::Logged(record) => {
+                let it = record["iteration"].as_u64().unwrap_or(0);
+                let topic = lf_train::run::METRICS_TOPIC;
+                crate::live::json(topic, it * 1_000_000_000, &record.to_string());
+            }
         },
     )?;
     bar.finish();
@@ -397,7 +408,7 @@ pub fn eval(adapter: Option<&str>, a: EvalArgs) -> CliResult {
     if let Some(out) = &a.out {
         lf_data::atomic::check_target(out).map_err(|e| format!("--out: {e}"))?;
     }
-    let net = lf_sim::load_network(&a.model)?;
+    let net = crate::import_model::load_network(&a.model)?;
     let mut scenes = Vec::new();
     for data in &a.data {
         let valid = data.join("valid");

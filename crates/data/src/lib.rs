@@ -8,8 +8,8 @@
 //! - **One schema**: name `foxglove.PointCloud`, encoding `protobuf`, data a serialized
 //!   `google.protobuf.FileDescriptorSet` with `google/protobuf/timestamp.proto`,
 //!   `foxglove/Vector3.proto`, `foxglove/Quaternion.proto`, `foxglove/Pose.proto`,
-//!   `foxglove/PackedElementField.proto` and `foxglove/PointCloud.proto`, as Foxglove
-//!   publishes them (fields 1–6 of PointCloud).
+//!   `foxglove/PackedElementField.proto` and `foxglove/PointCloud.proto`, as the Foxglove
+//!   SDK (`foxglove` crate) ships them (fields 1–6 of PointCloud), dependencies first.
 //! - **One channel per topic**, message encoding `protobuf`. By convention:
 //!   - [`FLUID_TOPIC`] `/fluid`: fluid particles, one message per frame, fields
 //!     `x, y, z` and then e.g. `speed` (rollouts) or `vx, vy, vz` (datasets).
@@ -17,7 +17,7 @@
 //!     `nx, ny, nz`, written once at time 0 when the boundary is static.
 //!
 //!   Any topic and any set of named per-point f32 fields may be written.
-//! - **Messages**: each a `foxglove.PointCloud` with
+//! - **Messages**: each a `foxglove.PointCloud`, encoded by the Foxglove SDK, with
 //!   - `timestamp` = simulation time (seconds + nanoseconds), and the MCAP record's
 //!     `log_time` = `publish_time` = the same time in nanoseconds;
 //!   - `frame_id` = `"world"`, `pose` = identity (position 0, orientation w = 1);
@@ -94,10 +94,10 @@ mod error;
 pub mod import;
 pub mod json_log;
 pub mod lock;
+pub mod model_import;
 pub mod pointcloud;
 pub mod protobuf;
 mod reader;
-pub mod schema;
 mod writer;
 
 pub use error::{Error, ErrorKind, Result};
@@ -113,9 +113,12 @@ pub use import::dlf_msgpack::read_dlf_record;
 pub use import::vtk::{find_vtk_series, read_vtk_frame, read_vtk_series};
 pub use json_log::write_json_log;
 pub use lock::DirLock;
+pub use model_import::{
+    Architecture, ImportError, ImportErrorKind, ImportedModel, SourceFormat, import_model,
+};
 pub use pointcloud::PointCloudFrame;
 pub use reader::{read_metadata, read_point_clouds};
-pub use writer::RolloutWriter;
+pub use writer::{FrameSink, RolloutWriter};
 
 /// Topic of the fluid particles.
 pub const FLUID_TOPIC: &str = "/fluid";

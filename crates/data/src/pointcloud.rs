@@ -4,12 +4,21 @@
 //! by `fields`. We always write little-endian FLOAT32 fields `x, y, z` first and then the
 //! caller's named per-point floats, but decode whatever field order and offsets a message
 //! declares.
+//!
+//! The schema and the encoding are the Foxglove SDK's (`foxglove::messages::PointCloud`,
+//! prost), byte for byte what the hand-written encoder this replaced wrote. Decoding stays
+//! ours: the SDK's `Timestamp` holds `u32` seconds where the schema's
+//! `google.protobuf.Timestamp` has `int64`, so a foreign file's negative or far-future
+//! time would decode silently wrapped; ours refuses it, naming the field.
 
-use crate::protobuf::{Decoder, Encoder, Value};
-use crate::schema::NUMERIC_TYPES;
+use foxglove::messages::packed_element_field::NumericType;
+
+use crate::protobuf::{Decoder, Value};
 
 /// MCAP schema name: the fully qualified protobuf message name, as Foxglove expects.
 pub const SCHEMA_NAME: &str = "foxglove.PointCloud";
+/// The latest time a `foxglove.Timestamp` holds (its seconds are `u32`), in nanoseconds.
+pub const MAX_TIME_NS: u64 = (u32::MAX as u64 + 1) * 1_000_000_000 - 1;
 /// MCAP schema encoding: `data` is a serialized `google.protobuf.FileDescriptorSet`.
 pub const SCHEMA_ENCODING: &str = "protobuf";
 /// MCAP message encoding of the channels.
@@ -109,10 +118,23 @@ pub fn ns_to_seconds(ns: u64) -> f64 {
 }
 
 fn numeric_type_name(t: u32) -> &'static str {
-    NUMERIC_TYPES
-        .iter()
-        .find(|&&(_, n)| n == t)
-        .map_or("an unknown type", |&(name, _)| name)
+    i32::try_from(t)
+        .ok()
+        .and_then(|t| NumericType::try_from(t).ok())
+        .map_or("an unknown type", |t| t.as_str_name())
+}
+
+/// The schema record of every point-cloud channel: `(name, encoding, data)`, data the
+/// serialized `FileDescriptorSet` of `foxglove/PointCloud.proto` and its imports, as the
+/// Foxglove SDK ships it.
+pub fn schema() -> (&'static str, &'static str, std::borrow::Cow<'static, [u8]>) {
+    let s = <foxglove::messages::PointCloud as foxglove::Encode>::get_schema()
+        .expect("foxglove.PointCloud has a schema");
+    debug_assert_eq!(
+        (s.name.as_str(), s.encoding.as_str()),
+        (SCHEMA_NAME, SCHEMA_ENCODING)
+    );
+    (SCHEMA_NAME, SCHEMA_ENCODING, s.data)
 }
 
 impl PointCloud {
@@ -123,6 +145,11 @@ impl PointCloud {
         positions: &[[f32; 3]],
         columns: &[(&str, &[f32])],
     ) -> Result<Self, String> {
+        if time_ns > MAX_TIME_NS {
+            return Err(format!(
+                "time {time_ns} ns is past what foxglove.Timestamp holds (2^32 s)"
+            ));
+        }
         let n = positions.len();
         let mut fields: Vec<PackedElementField> = Vec::with_capacity(3 + columns.len());
         for (i, name) in POSITION_FIELDS
@@ -243,46 +270,49 @@ impl PointCloud {
         })
     }
 
-    /// Protobuf encoding. Zero scalars are left out, as proto3 does; the `timestamp` and
-    /// `pose` sub-messages are always written so their presence is explicit.
-    pub fn encode(&self) -> Vec<u8> {
-        let mut e = Encoder::new();
-        e.message(1, |t| {
-            if self.timestamp_sec != 0 {
-                t.varint(1, self.timestamp_sec as u64);
-            }
-            if self.timestamp_nsec != 0 {
-                // int32 varints are sign-extended to 64 bits.
-                t.varint(2, i64::from(self.timestamp_nsec) as u64);
-            }
-        });
-        if !self.frame_id.is_empty() {
-            e.string(2, &self.frame_id);
-        }
-        e.message(3, |p| {
-            p.message(1, |v| encode_doubles(v, &self.pose.position));
-            p.message(2, |q| encode_doubles(q, &self.pose.orientation));
-        });
-        if self.point_stride != 0 {
-            e.fixed32(4, self.point_stride);
-        }
-        for f in &self.fields {
-            e.message(5, |m| {
-                if !f.name.is_empty() {
-                    m.string(1, &f.name);
-                }
-                if f.offset != 0 {
-                    m.fixed32(2, f.offset);
-                }
-                if f.numeric_type != 0 {
-                    m.varint(3, u64::from(f.numeric_type));
-                }
-            });
-        }
-        if !self.data.is_empty() {
-            e.bytes(6, &self.data);
-        }
-        e.into_bytes()
+    /// Protobuf encoding, by the Foxglove SDK (prost): zero scalars are left out, as
+    /// proto3 does; the `timestamp` and `pose` sub-messages are always written so their
+    /// presence is explicit. An error for a time the schema's Timestamp cannot hold (see
+    /// [`MAX_TIME_NS`]) or a numeric type past `i32`.
+    pub fn encode(&self) -> Result<Vec<u8>, String> {
+        use foxglove::messages as fx;
+        let (sec, nsec) = (self.timestamp_sec, self.timestamp_nsec);
+        let timestamp = u32::try_from(sec)
+            .ok()
+            .zip(u32::try_from(nsec).ok())
+            .and_then(|(s, n)| fx::Timestamp::new_checked(s, n))
+            .ok_or_else(|| format!("timestamp {sec} s {nsec} ns is outside foxglove.Timestamp"))?;
+        let [x, y, z] = self.pose.position;
+        let [qx, qy, qz, qw] = self.pose.orientation;
+        let fields = (self.fields.iter())
+            .map(|f| {
+                Ok(fx::PackedElementField {
+                    name: f.name.clone(),
+                    offset: f.offset,
+                    r#type: i32::try_from(f.numeric_type)
+                        .map_err(|_| format!("field `{}`: numeric type too large", f.name))?,
+                })
+            })
+            .collect::<Result<_, String>>()?;
+        let message = fx::PointCloud {
+            timestamp: Some(timestamp),
+            frame_id: self.frame_id.clone(),
+            pose: Some(fx::Pose {
+                position: Some(fx::Vector3 { x, y, z }),
+                orientation: Some(fx::Quaternion {
+                    x: qx,
+                    y: qy,
+                    z: qz,
+                    w: qw,
+                }),
+            }),
+            point_stride: self.point_stride,
+            fields,
+            data: foxglove::bytes::Bytes::copy_from_slice(&self.data),
+        };
+        let mut buf = Vec::with_capacity(self.data.len() + 256);
+        foxglove::Encode::encode(&message, &mut buf).map_err(|e| e.to_string())?;
+        Ok(buf)
     }
 
     /// Decodes a protobuf `foxglove.PointCloud`, fields in any order; unknown fields are
@@ -324,15 +354,6 @@ fn expect_unknown(msg: &str, n: u32, v: Value<'_>, known: &[u32]) -> Result<(), 
         ))
     } else {
         Ok(())
-    }
-}
-
-fn encode_doubles(e: &mut Encoder, values: &[f64]) {
-    for (i, &v) in values.iter().enumerate() {
-        // Compare bits so -0.0 is kept.
-        if v.to_bits() != 0 {
-            e.double(i as u32 + 1, v);
-        }
     }
 }
 
@@ -386,6 +407,7 @@ fn decode_field(b: &[u8]) -> Result<PackedElementField, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::protobuf::Encoder;
 
     #[test]
     fn columns_round_trip_bitwise() {
@@ -394,7 +416,7 @@ mod tests {
         let pc = PointCloud::from_columns(1_500_000_001, &positions, &[("speed", &speed)]).unwrap();
         assert_eq!(pc.point_stride, 16);
         assert_eq!(pc.fields[3].offset, 12);
-        let back = PointCloud::decode(&pc.encode()).unwrap();
+        let back = PointCloud::decode(&pc.encode().unwrap()).unwrap();
         assert_eq!(back, pc);
         let frame = back.to_frame().unwrap();
         assert_eq!(frame.time_ns, 1_500_000_001);
@@ -404,6 +426,137 @@ mod tests {
             bits(positions.as_flattened())
         );
         assert_eq!(bits(frame.field("speed").unwrap()), bits(&speed));
+    }
+
+    /// The encoding the hand-written encoder wrote before the SDK's replaced it, field by
+    /// field: the files written since must not differ by a byte.
+    fn hand_encoding(pc: &PointCloud) -> Vec<u8> {
+        let doubles = |e: &mut Encoder, v: &[f64]| {
+            for (i, &v) in v.iter().enumerate() {
+                if v.to_bits() != 0 {
+                    e.double(i as u32 + 1, v);
+                }
+            }
+        };
+        let mut e = Encoder::new();
+        e.message(1, |t| {
+            if pc.timestamp_sec != 0 {
+                t.varint(1, pc.timestamp_sec as u64);
+            }
+            if pc.timestamp_nsec != 0 {
+                t.varint(2, i64::from(pc.timestamp_nsec) as u64);
+            }
+        });
+        if !pc.frame_id.is_empty() {
+            e.string(2, &pc.frame_id);
+        }
+        e.message(3, |p| {
+            p.message(1, |v| doubles(v, &pc.pose.position));
+            p.message(2, |q| doubles(q, &pc.pose.orientation));
+        });
+        if pc.point_stride != 0 {
+            e.fixed32(4, pc.point_stride);
+        }
+        for f in &pc.fields {
+            e.message(5, |m| {
+                if !f.name.is_empty() {
+                    m.string(1, &f.name);
+                }
+                if f.offset != 0 {
+                    m.fixed32(2, f.offset);
+                }
+                if f.numeric_type != 0 {
+                    m.varint(3, u64::from(f.numeric_type));
+                }
+            });
+        }
+        if !pc.data.is_empty() {
+            e.bytes(6, &pc.data);
+        }
+        e.into_bytes()
+    }
+
+    #[test]
+    fn sdk_encoding_is_the_hand_encoding_byte_for_byte() {
+        let mut rng = lf_scene::rng::SplitMix64::new(28);
+        let names = ["speed", "vx", "vy", "vz", "nx"];
+        for case in 0..500u64 {
+            let n = (rng.next_u64() % 200) as usize;
+            let time_ns = match case {
+                0 => 0,
+                1 => 999_999_999,
+                2 => 1_000_000_000,
+                3 => MAX_TIME_NS,
+                _ => rng.next_u64() % MAX_TIME_NS,
+            };
+            // Any bits: NaNs, infinities, -0.0 and subnormals travel as they are.
+            let mut f = || f32::from_bits(rng.next_u64() as u32);
+            let positions: Vec<[f32; 3]> = (0..n).map(|_| [f(), f(), f()]).collect();
+            let k = case as usize % (names.len() + 1);
+            let cols: Vec<Vec<f32>> = (0..k).map(|_| (0..n).map(|_| f()).collect()).collect();
+            let columns: Vec<(&str, &[f32])> =
+                (0..k).map(|i| (names[i], cols[i].as_slice())).collect();
+            let pc = PointCloud::from_columns(time_ns, &positions, &columns).unwrap();
+            let sdk = pc.encode().unwrap();
+            assert_eq!(
+                sdk,
+                hand_encoding(&pc),
+                "case {case}: {n} points, {k} columns"
+            );
+            assert_eq!(PointCloud::decode(&sdk).unwrap(), pc);
+        }
+    }
+
+    #[test]
+    fn times_past_foxglove_timestamp_are_refused() {
+        let err = PointCloud::from_columns(MAX_TIME_NS + 1, &[], &[]).unwrap_err();
+        assert!(err.contains("2^32 s"), "{err}");
+        let mut pc = PointCloud::from_columns(0, &[], &[]).unwrap();
+        pc.timestamp_sec = -1;
+        assert!(pc.encode().unwrap_err().contains("-1 s"));
+    }
+
+    /// The SDK's schema: the same six files and message definitions the hand-built
+    /// descriptors had (and Foxglove publishes), each file after the files it imports.
+    #[test]
+    fn schema_is_foxglove_point_cloud_with_its_imports_first() {
+        let (name, encoding, data) = schema();
+        assert_eq!((name, encoding), ("foxglove.PointCloud", "protobuf"));
+        let mut files: Vec<(String, Vec<String>)> = Vec::new();
+        for f in Decoder::new(&data) {
+            let (1, Value::Len(file)) = f.unwrap() else {
+                panic!("FileDescriptorSet.file expected")
+            };
+            let (mut name, mut deps) = (String::new(), Vec::new());
+            for g in Decoder::new(file) {
+                match g.unwrap() {
+                    (1, Value::Len(n)) => name = String::from_utf8(n.to_vec()).unwrap(),
+                    (3, Value::Len(d)) => deps.push(String::from_utf8(d.to_vec()).unwrap()),
+                    _ => {}
+                }
+            }
+            for d in &deps {
+                assert!(
+                    files.iter().any(|(n, _)| n == d),
+                    "{name} before its import {d}"
+                );
+            }
+            files.push((name, deps));
+        }
+        let mut names: Vec<&str> = files.iter().map(|(n, _)| n.as_str()).collect();
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "foxglove/PackedElementField.proto",
+                "foxglove/PointCloud.proto",
+                "foxglove/Pose.proto",
+                "foxglove/Quaternion.proto",
+                "foxglove/Vector3.proto",
+                "google/protobuf/timestamp.proto",
+            ]
+        );
+        assert_eq!(files.last().unwrap().0, "foxglove/PointCloud.proto");
     }
 
     #[test]

@@ -9,8 +9,7 @@ use mcap::{Compression, WriteOptions, Writer};
 use crate::ROLLOUT_METADATA;
 use crate::atomic::AtomicFile;
 use crate::error::{Error, Result};
-use crate::pointcloud::{self, MESSAGE_ENCODING, PointCloud, SCHEMA_ENCODING, SCHEMA_NAME};
-use crate::schema::point_cloud_descriptor_set;
+use crate::pointcloud::{self, MESSAGE_ENCODING, PointCloud};
 
 /// Uncompressed chunk size. Foxglove loads whole chunks when it seeks, so chunks stay
 /// around a megabyte (a 60k-particle frame with speed); larger frames get a chunk each.
@@ -21,6 +20,12 @@ struct ChannelState {
     sequence: u32,
 }
 
+/// Gets every frame a writer writes, after the file has it: the topic, the time in
+/// nanoseconds (the record's `log_time`) and the encoded `foxglove.PointCloud`, the very
+/// bytes of the file's message. E.g. `lf rollout --live` streams them to Foxglove; what it
+/// does cannot change the file.
+pub type FrameSink = Box<dyn FnMut(&str, u64, &[u8]) + Send>;
+
 /// Writes an MCAP file of point clouds; the file appears at its path only after
 /// [`finish`](Self::finish). Dropping the writer without `finish` deletes the partial
 /// output and leaves any existing file at the path as it was.
@@ -29,6 +34,7 @@ pub struct RolloutWriter {
     mcap: Option<Writer<AtomicFile>>,
     schema_id: u16,
     channels: BTreeMap<String, ChannelState>,
+    sink: Option<FrameSink>,
 }
 
 impl RolloutWriter {
@@ -63,15 +69,23 @@ impl RolloutWriter {
         let mut mcap = options
             .create(file)
             .map_err(|e| Error::mcap(&path, "writing the MCAP header", e))?;
+        let (name, encoding, data) = pointcloud::schema();
         let schema_id = mcap
-            .add_schema(SCHEMA_NAME, SCHEMA_ENCODING, &point_cloud_descriptor_set())
+            .add_schema(name, encoding, &data)
             .map_err(|e| Error::mcap(&path, "writing the foxglove.PointCloud schema", e))?;
         Ok(Self {
             path,
             mcap: Some(mcap),
             schema_id,
             channels: BTreeMap::new(),
+            sink: None,
         })
+    }
+
+    /// Sends every frame written from now on to `sink` too (see [`FrameSink`]); `None`
+    /// stops it.
+    pub fn set_sink(&mut self, sink: Option<FrameSink>) {
+        self.sink = sink;
     }
 
     /// The final path of the file.
@@ -111,7 +125,8 @@ impl RolloutWriter {
                 format!("frame time {time_s} s on `{topic}` is not a non-negative finite time"),
             )
         })?;
-        let cloud = PointCloud::from_columns(time_ns, positions, fields)
+        let encoded = PointCloud::from_columns(time_ns, positions, fields)
+            .and_then(|cloud| cloud.encode())
             .map_err(|e| Error::invalid_input(path, format!("frame on `{topic}`: {e}")))?;
         let mcap = self.mcap.as_mut().expect("writer present until finish");
         let channel = match self.channels.get_mut(topic) {
@@ -132,8 +147,12 @@ impl RolloutWriter {
             publish_time: time_ns,
         };
         channel.sequence = channel.sequence.wrapping_add(1);
-        mcap.write_to_known_channel(&header, &cloud.encode())
-            .map_err(|e| Error::mcap(path, format!("writing a frame on `{topic}`"), e))
+        mcap.write_to_known_channel(&header, &encoded)
+            .map_err(|e| Error::mcap(path, format!("writing a frame on `{topic}`"), e))?;
+        if let Some(sink) = self.sink.as_mut() {
+            sink(topic, time_ns, &encoded);
+        }
+        Ok(())
     }
 
     /// Writes the summary and index, syncs, and moves the file into place.

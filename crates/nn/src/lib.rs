@@ -1,6 +1,7 @@
 //! Network layers of the CConv paper (Ummenhofer et al. 2020): the continuous
 //! convolution exactly as Open3D computes it, dense layers and the GEMM both share; and
-//! DMCF's antisymmetric conv (Prantl et al. 2022) built on the CConv stages.
+//! DMCF's antisymmetric conv (Prantl et al. 2022) built on the CConv stages; the
+//! message-passing stages of graph networks (segment sums over CSR lists, LayerNorm).
 //! Every GPU stage has a CPU twin with the same semantics (docs/design/cconv.md).
 
 pub mod ascc;
@@ -9,6 +10,7 @@ pub mod cpu;
 pub mod dense;
 pub mod dense_backward;
 pub mod gemm;
+pub mod graph;
 mod view;
 
 pub use ascc::{
@@ -30,6 +32,10 @@ pub use dense_backward::{
     dense_grad_params_cpu,
 };
 pub use gemm::{ALoad, AOperand, CpuView, Gemm, GemmEpilogue, GemmVariant, gemm_cpu};
+pub use graph::{
+    CpuViewMut, GatherAdd, GatherAddInputs, LayerNorm, LayerNormBackward, LayerNormBackwardInputs,
+    SegmentSum, SegmentSumInputs,
+};
 pub use view::{MatView, MatViewMut};
 
 /// Every shader variant this crate's kernel families can request, composed and checked by
@@ -40,6 +46,7 @@ fn shader_variants_validate() {
         gemm::GemmVariant::shader_variants(),
         cconv::shader_variants(),
         ascc::shader_variants(),
+        graph::shader_variants(),
     ]
     .concat();
     let n = lf_gpu::check_variants(&all).unwrap_or_else(|e| panic!("{e}"));

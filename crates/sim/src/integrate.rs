@@ -3,8 +3,8 @@
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, dispatch, shader, wgpu};
 
-const INTEGRATE: lf_gpu::Shader = shader!("integrate");
-const CORRECT: lf_gpu::Shader = shader!("correct");
+pub(crate) const INTEGRATE: lf_gpu::Shader = shader!("integrate");
+pub(crate) const CORRECT: lf_gpu::Shader = shader!("correct");
 
 /// CPU twin of `integrate.wgsl`: returns `(x*, v*)`.
 pub fn integrate_cpu(

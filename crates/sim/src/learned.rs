@@ -86,7 +86,11 @@ impl Architectures {
     /// The engine's architectures.
     pub fn builtin() -> Self {
         Self {
-            loaders: vec![(CCONV, load_cconv), (crate::dmcf::DMCF, crate::dmcf::load)],
+            loaders: vec![
+                (CCONV, load_cconv),
+                (crate::dmcf::DMCF, crate::dmcf::load),
+                (crate::gns::GNS, crate::gns::load),
+            ],
         }
     }
 

@@ -5,6 +5,7 @@
 mod config;
 pub mod cpu;
 pub mod dmcf;
+pub mod gns;
 pub mod integrate;
 mod layers;
 pub mod learned;
@@ -36,6 +37,8 @@ pub enum SimError {
     },
     /// DMCF's antisymmetric layer refused its inputs.
     Ascc(lf_nn::AsccError),
+    /// A step's sizes could not be read back from the GPU.
+    Readback(lf_gpu::ReadbackError),
 }
 
 impl fmt::Display for SimError {
@@ -44,6 +47,7 @@ impl fmt::Display for SimError {
             SimError::Grid(e) => write!(f, "neighbour grid: {e}"),
             SimError::Search(e) => write!(f, "neighbour search: {e}"),
             SimError::Ascc(e) => write!(f, "antisymmetric conv: {e}"),
+            SimError::Readback(e) => write!(f, "reading a step's sizes back failed: {e}"),
             SimError::TooLarge { what, bytes, limit } => write!(
                 f,
                 "{what} needs {bytes} bytes, more than this adapter's largest storage binding ({limit}); use fewer particles or an adapter with larger bindings"

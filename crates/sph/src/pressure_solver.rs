@@ -1,6 +1,7 @@
 //! The CPU and the GPU DFSPH behind one trait (as salva's `PressureSolver`), so a caller
-//! picks one at run time: the same step semantics (`TimeStepDFSPH::step`), the state read
-//! back as vectors.
+//! picks one at run time: the same step semantics (`TimeStepDFSPH::step`). Particle data
+//! crosses this face as `[x, y, z]` rows, as it does the learned simulators' and the GPU
+//! buffers' (glam's vectors stay inside the solvers).
 
 use glam::Vec3;
 use lf_gpu::Gpu;
@@ -12,7 +13,7 @@ pub trait DfsphSolver {
     /// One time step (its length set by the CFL rule when that is on).
     fn step(&mut self) -> Result<StepStats, GpuSolverError>;
     /// Fluid positions and velocities now (a readback on the GPU).
-    fn state(&self) -> (Vec<Vec3>, Vec<Vec3>);
+    fn state(&self) -> (Vec<[f32; 3]>, Vec<[f32; 3]>);
     /// Which solver this is and where it runs.
     fn describe(&self) -> String;
 }
@@ -22,8 +23,8 @@ impl DfsphSolver for Solver {
         Ok(Solver::step(self))
     }
 
-    fn state(&self) -> (Vec<Vec3>, Vec<Vec3>) {
-        (self.positions().to_vec(), self.velocities().to_vec())
+    fn state(&self) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        (rows(self.positions()), rows(self.velocities()))
     }
 
     fn describe(&self) -> String {
@@ -36,8 +37,8 @@ impl DfsphSolver for GpuSolver<'_> {
         GpuSolver::step(self)
     }
 
-    fn state(&self) -> (Vec<Vec3>, Vec<Vec3>) {
-        (self.positions(), self.velocities())
+    fn state(&self) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        (rows(&self.positions()), rows(&self.velocities()))
     }
 
     fn describe(&self) -> String {
@@ -50,11 +51,14 @@ impl DfsphSolver for GpuSolver<'_> {
 pub fn dfsph_solver<'g>(
     gpu: Option<&'g Gpu>,
     config: DfsphConfig,
-    boundary: Vec<Vec3>,
-    positions: Vec<Vec3>,
-    velocities: Vec<Vec3>,
+    boundary: &[[f32; 3]],
+    positions: &[[f32; 3]],
+    velocities: &[[f32; 3]],
     threads: usize,
 ) -> Result<Box<dyn DfsphSolver + 'g>, GpuSolverError> {
+    let vectors = |v: &[[f32; 3]]| -> Vec<Vec3> { v.iter().map(|&p| Vec3::from(p)).collect() };
+    let (boundary, positions, velocities) =
+        (vectors(boundary), vectors(positions), vectors(velocities));
     Ok(match gpu {
         Some(g) => Box::new(GpuSolver::new(
             g,
@@ -69,4 +73,8 @@ pub fn dfsph_solver<'g>(
             Box::new(s)
         }
     })
+}
+
+fn rows(v: &[Vec3]) -> Vec<[f32; 3]> {
+    v.iter().map(|p| p.to_array()).collect()
 }

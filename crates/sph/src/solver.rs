@@ -17,7 +17,7 @@ pub struct DfsphConfig {
     pub particle_radius: f32,
     /// Rest density ρ0 (kg/m³).
     pub density0: f32,
-    pub gravity: Vec3,
+    pub gravity: [f32; 3],
     /// The time step without CFL (and the first step's with it).
     pub time_step: f32,
     /// Adaptive step (`cflMethod 1`); `None` = `cflMethod 0` (the paper's).
@@ -49,7 +49,7 @@ impl Default for DfsphConfig {
         DfsphConfig {
             particle_radius: 0.025,
             density0: 1000.0,
-            gravity: Vec3::new(0.0, -9.81, 0.0),
+            gravity: [0.0, -9.81, 0.0],
             time_step: 0.001,
             cfl: None,
             max_error: 0.01,
@@ -334,7 +334,7 @@ impl Solver {
 
         // SPlisHSPlasH's order (`computeNonPressureForces`): surface tension, viscosity,
         // XSPH.
-        clear_accelerations(cfg.gravity, &mut f.accel);
+        clear_accelerations(Vec3::from(cfg.gravity), &mut f.accel);
         if cfg.surface_tension != 0.0 || cfg.surface_tension_boundary != 0.0 {
             surface_tension_becker2007(
                 &p,

@@ -399,7 +399,7 @@ fn non_pressure_and_integration() {
         let b = Bench::new(cfg);
         let (h, rho0) = (b.h, b.cfg.density0);
         b.check(Stage::NonPressure, &["accel"], SUM_TOL, |p, f| {
-            clear_accelerations(b.cfg.gravity, &mut f.accel);
+            clear_accelerations(glam::Vec3::from(b.cfg.gravity), &mut f.accel);
             let c = &b.cfg;
             if c.surface_tension != 0.0 || c.surface_tension_boundary != 0.0 {
                 surface_tension_becker2007(

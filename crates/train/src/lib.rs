@@ -7,6 +7,7 @@ mod adam;
 mod average;
 pub mod chain;
 pub mod dataset;
+pub mod dmcf;
 mod graph;
 pub mod graph_cpu;
 mod init;

@@ -94,11 +94,16 @@ pub struct Cadence {
     pub checkpoint_every: u64,
 }
 
-/// What the loop tells its caller (a progress bar, a terminal).
+/// Topic of the metrics log in `metrics.mcap` (and of `lf train --live`).
+pub const METRICS_TOPIC: &str = "/train/metrics";
+
+/// What the loop tells its caller (a progress bar, a terminal, a live view).
 pub enum Event<'a> {
     Iteration(&'a IterationStats),
     /// A validation's line, in words.
     Validation(String),
+    /// The iteration's record, just appended to `metrics.jsonl` as this JSON.
+    Logged(&'a serde_json::Value),
 }
 
 /// The mean over scenes of their sequence distances, and the sum over scenes of each
@@ -153,6 +158,7 @@ pub fn run(
             line["validation"] = j;
         }
         writeln!(log, "{line}").map_err(TrainError::io(&log_path))?;
+        on(Event::Logged(&line));
         if s.iteration % cadence.checkpoint_every == 0 || last {
             log.flush().map_err(TrainError::io(&log_path))?;
             trainer.save(&ckpt)?;
@@ -248,5 +254,5 @@ fn write_metrics_mcap(log: &Path, out: &Path) -> Result<(), TrainError> {
             (it * 1_000_000_000, l.to_string())
         })
         .collect();
-    Ok(lf_data::write_json_log(out, "/train/metrics", &records)?)
+    Ok(lf_data::write_json_log(out, METRICS_TOPIC, &records)?)
 }

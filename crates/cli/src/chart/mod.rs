@@ -15,10 +15,11 @@ use glam::Vec3;
 use lf_gpu::Gpu;
 use lf_scene::Scene;
 use lf_sim::reference::ContainerBox;
-use lf_sim::{Network, ParticleSet, Simulate, load_network};
+use lf_sim::{Network, ParticleSet, Simulate};
 use lf_sph::DfsphConfig;
 use serde_json::{Value, json};
 
+use crate::import_model::load_network;
 use crate::validate::{PAPER_VOLUME_FACTOR, dfsph, scene_particles};
 use crate::{CliResult, open_gpu, workspace_path};
 
@@ -232,7 +233,7 @@ impl Candidate for DfsphRun<'_> {
     }
 
     fn positions(&self) -> Vec<[f32; 3]> {
-        self.solver.state().0.iter().map(|p| p.to_array()).collect()
+        self.solver.state().0
     }
 }
 

@@ -105,6 +105,8 @@ pub struct Args {
     /// stopping.
     #[arg(long)]
     pub(super) keep_going: bool,
+    #[command(flatten)]
+    pub(super) live: crate::live::LiveArgs,
     /// Container inner extent along x in m, drawn from LO,HI.
     #[arg(long, value_parser = parse_range, default_value = "1.5,2.5", allow_hyphen_values = true)]
     pub(super) container_x: Range,
@@ -428,7 +430,7 @@ pub(super) fn check_args(a: &Args, gen_cfg: &GeneratorConfig) -> CliResult {
         a.velocity_xz.0.abs().max(a.velocity_xz.1.abs()),
         a.velocity_y.0.abs().max(a.velocity_y.1.abs()),
     );
-    let g = DfsphConfig::default().gravity.length() as f64;
+    let g = glam::Vec3::from(DfsphConfig::default().gravity).length() as f64;
     let v_max = (2.0 * vxz * vxz + vy * vy).sqrt() + (2.0 * g * y).sqrt();
     let limit = 0.4 * 2.0 * r / v_max;
     if a.time_step as f64 > limit {

@@ -60,6 +60,7 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     let gen_cfg = a.generator();
     check_args(&a, &gen_cfg)?;
     let sph = a.solver_config();
+    crate::live::start(&a.live, &crate::live::POINT_CLOUD_TOPICS)?;
     // Opened before anything is written, so a missing adapter leaves no directory.
     let gpu = match a.solver {
         SolverKind::Gpu => Some(open_gpu(adapter)?),

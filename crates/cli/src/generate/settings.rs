@@ -90,7 +90,7 @@ pub(super) fn solver_json(c: &DfsphConfig) -> Value {
         "method": "DFSPH (SPlisHSPlasH TimeStepDFSPH), Akinci 2012 boundary",
         "particle_radius": d(c.particle_radius),
         "density0": d(c.density0),
-        "gravity": c.gravity.to_array().map(d),
+        "gravity": c.gravity.map(d),
         "time_step": d(c.time_step),
         "cfl": c.cfl.map(|k| json!({
             "factor": d(k.factor),

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 use indicatif::ProgressBar;
 use lf_data::{DatasetSource, DatasetWriter};
 use lf_gpu::Gpu;
@@ -45,17 +45,17 @@ pub(super) fn simulate(
     stop: &AtomicBool,
 ) -> crate::CliResult<(Ended, RunStats)> {
     let fluid = scene.fluid();
-    let v3 = |v: &[[f32; 3]]| v.iter().map(|&p| Vec3::from_array(p)).collect::<Vec<_>>();
     // The solver samples its own wall particles (as SPlisHSPlasH does); at
     // SOLVER_BOUNDARY_SAMPLING 1 they are the network's points, so reuse them.
-    let solver_boundary = if lf_sph::boundary::SOLVER_BOUNDARY_SAMPLING == 1.0 {
-        v3(&scene.boundary.positions)
+    let solver_boundary: Vec<[f32; 3]> = if lf_sph::boundary::SOLVER_BOUNDARY_SAMPLING == 1.0 {
+        scene.boundary.positions.clone()
     } else {
         // Every wall: the container and the obstacles, seeded as the scene samples them.
         (scene.wall_meshes().iter().enumerate())
             .flat_map(|(i, m)| {
                 lf_sph::sample_boundary(m, sph.particle_radius, derive_seed(scene.seed, i as u64))
             })
+            .map(|p| p.to_array())
             .collect()
     };
     let solver_boundary_n = solver_boundary.len();
@@ -63,9 +63,9 @@ pub(super) fn simulate(
     let mut solver = lf_sph::dfsph_solver(
         gpu,
         sph.clone(),
-        solver_boundary,
-        v3(&fluid.positions),
-        v3(&fluid.velocities),
+        &solver_boundary,
+        &fluid.positions,
+        &fluid.velocities,
         // --jobs scenes at once share the cores.
         (lf_sph::par::default_threads() / a.jobs).max(1),
     )?;
@@ -76,10 +76,13 @@ pub(super) fn simulate(
     };
     // Frames stream to a temporary beside `path`; on failure the same file is finished
     // with the failure in its metadata and moved to `failed_path` instead.
-    let mut out = DatasetWriter::create(
+    // --live: this scene's frames as the file gets them, unless another scene has the
+    // stream (--jobs N).
+    let mut out = DatasetWriter::create_with_sink(
         path,
         source,
         Some((&scene.boundary.positions, &scene.boundary.normals)),
+        crate::live::frame_sink(),
     )?;
     out.write_frame(0, &fluid.positions, &fluid.velocities)?;
     bar.inc(1);
@@ -131,9 +134,7 @@ pub(super) fn simulate(
                 stats.unconverged_run = 0;
             }
         }
-        let arrays = |v: Vec<Vec3>| -> Vec<[f32; 3]> { v.iter().map(|p| p.to_array()).collect() };
         let (x, v) = solver.state();
-        let (x, v) = (arrays(x), arrays(v));
         if let Some(i) = x
             .iter()
             .chain(&v)

@@ -183,7 +183,7 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
         let p99 = quantile(&mut xs, 0.99);
         ((max as f64 + r) / a_eff, (p99 as f64 + r) / a_eff)
     };
-    let (x0, _) = solver.state();
+    let (x0, _) = super::solvers::state_vectors(solver.as_ref());
     let f0 = front(&x0);
     let (mut zmax, mut z99) = (vec![(0.0, f0.0)], vec![(0.0, f0.1)]);
     let mut t = 0.0f64;
@@ -193,7 +193,7 @@ pub(super) fn dam_break(adapter: Option<&str>, a: DamBreakArgs) -> CliResult {
         let s = solver.step()?;
         its.add(&s);
         t += s.time_step as f64;
-        let (x, _) = solver.state();
+        let (x, _) = super::solvers::state_vectors(solver.as_ref());
         if x.iter().any(|p| !p.is_finite()) {
             return Err(format!("non-finite particle at t = {t:.4} s").into());
         }

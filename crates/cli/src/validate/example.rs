@@ -417,7 +417,7 @@ pub(super) fn example(adapter: Option<&str>, a: ExampleArgs) -> CliResult {
             }
             wall += t0.elapsed().as_secs_f64();
         }
-        let (xo, vo) = solver.state();
+        let (xo, vo) = super::solvers::state_vectors(solver.as_ref());
         let (xp, vp) = (&peer.positions[k], &peer.velocities[k]);
         let (co, cp) = (centre_of_mass(&xo), centre_of_mass(xp));
         let (ko, kp) = (kinetic_energy(mass, &vo), kinetic_energy(peer_mass, vp));

@@ -20,7 +20,9 @@ pub(crate) fn dfsph<'g>(
 ) -> crate::CliResult<Box<dyn DfsphSolver + 'g>> {
     if volume_factor == PAPER_VOLUME_FACTOR {
         let threads = lf_sph::par::default_threads();
-        return Ok(lf_sph::dfsph_solver(gpu, cfg, boundary, x, v, threads)?);
+        let rows = |v: &[Vec3]| -> Vec<[f32; 3]> { v.iter().map(|p| p.to_array()).collect() };
+        let (b, x, v) = (rows(&boundary), rows(&x), rows(&v));
+        return Ok(lf_sph::dfsph_solver(gpu, cfg, &b, &x, &v, threads)?);
     }
     if gpu.is_some() {
         return Err(
@@ -87,4 +89,11 @@ impl Iterations {
             self.unconverged
         )
     }
+}
+
+/// A solver's state as vectors (this module's analyses compute with glam).
+pub(crate) fn state_vectors(s: &dyn DfsphSolver) -> (Vec<Vec3>, Vec<Vec3>) {
+    let (x, v) = s.state();
+    let vectors = |v: Vec<[f32; 3]>| v.into_iter().map(Vec3::from).collect();
+    (vectors(x), vectors(v))
 }

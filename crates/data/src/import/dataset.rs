@@ -92,6 +92,17 @@ impl DatasetWriter {
         source: DatasetSource,
         boundary: Option<BoundaryPoints<'_>>,
     ) -> Result<Self> {
+        Self::create_with_sink(path, source, boundary, None)
+    }
+
+    /// Like [`create`](Self::create), with every frame (the boundary's included) also
+    /// sent to `sink` (see [`FrameSink`](crate::FrameSink)).
+    pub fn create_with_sink(
+        path: impl AsRef<Path>,
+        source: DatasetSource,
+        boundary: Option<BoundaryPoints<'_>>,
+        sink: Option<crate::FrameSink>,
+    ) -> Result<Self> {
         let path = path.as_ref();
         if !(source.fps.is_finite() && source.fps > 0.0) {
             return Err(Error::invalid_input(
@@ -108,6 +119,7 @@ impl DatasetWriter {
             ));
         }
         let mut w = RolloutWriter::create_bare(path)?;
+        w.set_sink(sink);
         let mut boundary_points = 0;
         if let Some((b, n)) = boundary {
             let (nx, ny, nz) = columns(n);

@@ -18,12 +18,15 @@
 //! | `ascc_kernel` (assemble, `FOLD`) | [`ascc_assemble_cpu`], [`ascc_fold_cpu`] |
 //! | `ascc_points` (`combine`, `outer`, `grad_features`) | [`ascc_combine_cpu`], [`ascc_outer_cpu`], [`ascc_grad_features_cpu`] |
 //! | the ASCC layer (two CConvs and the above) | [`ascc_forward_cpu`], [`ascc_backward_cpu`] |
+//! | `graph_segment`, `graph_gather` | [`segment_sum_cpu`], [`gather_add_cpu`] |
+//! | `layer_norm`, `layer_norm_backward_input`, `layer_norm_backward_params` | [`layer_norm_cpu`], [`layer_norm_grad_input_cpu`], [`layer_norm_grad_params_cpu`] |
 
 mod ascc;
 mod cconv;
 mod cconv_backward;
 mod dense;
 mod gemm;
+mod graph;
 
 pub use ascc::{
     AsccForward, AsccGrads, ascc_assemble_cpu, ascc_backward_cpu, ascc_combine_cpu, ascc_fold_cpu,
@@ -38,3 +41,7 @@ pub use cconv_backward::{
 };
 pub use dense::{dense_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
 pub use gemm::{CpuView, gemm_cpu};
+pub use graph::{
+    CpuViewMut, LAYER_NORM_EPS, RowStats, csr_row_ids_cpu, gather_add_cpu, layer_norm_cpu,
+    layer_norm_grad_input_cpu, layer_norm_grad_params_cpu, layer_norm_stats, segment_sum_cpu,
+};

@@ -1,16 +1,100 @@
 //! CPU twin of one DMCF step (docs/design/dmcf.md, "One step"), built from the layers'
-//! CPU twins (the CConv, the dense, the ASCC) and written for clarity, not speed.
+//! CPU twins (the CConv, the dense, the ASCC) and written for clarity, not speed. The
+//! geometry (point sets and neighbour lists) is found first and the network then runs on
+//! it, so the backward and its checks can hold it fixed.
 
-use lf_gpu::{Gpu, GpuBuf};
 use lf_grid::{Csr, neighbors_by_cells_cpu};
 use lf_nn::{ascc_forward_cpu, cconv_forward_cpu, dense_cpu};
 
 use super::{
-    Dmcf, EXTENTS, INPUT_BRANCH, LATTICE_SPACINGS, OUT_SCALE, ScaleConv, advect_cpu, ascc_options,
+    DT, Dmcf, EXTENTS, INPUT_BRANCH, LATTICE_SPACINGS, OUT_SCALE, advect_cpu, ascc_options,
     conv_options, hrnet_convs, lattice::lattice_cpu,
 };
-use crate::SimError;
-use crate::learned::{ParticleSet, Simulate};
+use crate::learned::ParticleSet;
+
+/// Indices of [`Geometry::sets`] past the three scales: the fluid, the kept boundary.
+pub const FLUID: usize = 3;
+pub const BOUNDARY: usize = 4;
+
+/// A neighbour list's key: (input set, output set, radius bits, self excluded).
+pub type ListKey = (usize, usize, u32, bool);
+
+/// Every list the network reads, in the order its layers first read them: the input
+/// layer's two, the HRNet's, then the ASCC's (self excluded).
+pub fn list_keys() -> Vec<ListKey> {
+    let mut keys: Vec<ListKey> = Vec::new();
+    let mut add = |inp, out, extent: f32, ignore| {
+        let k = (inp, out, (0.5 * extent).to_bits(), ignore);
+        if !keys.contains(&k) {
+            keys.push(k);
+        }
+    };
+    add(FLUID, 0, EXTENTS[0], false);
+    add(BOUNDARY, 0, EXTENTS[0], false);
+    for c in hrnet_convs().iter().flatten() {
+        add(c.inp, c.out, c.extent(), false);
+    }
+    add(0, 0, ascc_options().extent, true);
+    keys
+}
+
+/// One step's geometry: the point sets P0 = [x*; b'], P1, P2, the fluid x* and the kept
+/// boundary b', and every neighbour list among them.
+#[derive(Clone, Debug)]
+pub struct Geometry {
+    pub sets: [Vec<[f32; 3]>; 5],
+    pub lists: Vec<(ListKey, Csr)>,
+}
+
+impl Geometry {
+    pub fn new(x_star: &[[f32; 3]], b: &[[f32; 3]]) -> Self {
+        let p0: Vec<[f32; 3]> = x_star.iter().chain(b).copied().collect();
+        let p1 = lattice_cpu(&p0, LATTICE_SPACINGS[0]);
+        let p2 = lattice_cpu(&p0, LATTICE_SPACINGS[1]);
+        let sets = [p0, p1, p2, x_star.to_vec(), b.to_vec()];
+        let lists = list_keys()
+            .into_iter()
+            .map(|k @ (inp, out, r, ignore)| {
+                let csr = neighbors_by_cells_cpu(&sets[inp], &sets[out], f32::from_bits(r), ignore);
+                (k, csr)
+            })
+            .collect();
+        Self { sets, lists }
+    }
+
+    /// The list from set `inp` to set `out` at `radius`.
+    pub fn list(&self, inp: usize, out: usize, radius: f32, ignore: bool) -> &Csr {
+        let key = (inp, out, radius.to_bits(), ignore);
+        let found = self.lists.iter().find(|(k, _)| *k == key);
+        &found
+            .expect("every list the network reads is in list_keys")
+            .1
+    }
+
+    pub fn rows(&self, set: usize) -> usize {
+        self.sets[set].len()
+    }
+}
+
+/// The network's values on one geometry.
+#[derive(Clone, Debug)]
+pub struct NetworkTrace {
+    /// Every layer's outputs by scale: `[h0]` (the input layer's 24 channels on P0), then
+    /// each HRNet layer's; the last is `[u]`, 32 channels on P0.
+    pub layers: Vec<Vec<Vec<f32>>>,
+    /// The ASCC's 3 channels on P0.
+    pub ascc: Vec<f32>,
+}
+
+impl NetworkTrace {
+    pub fn h0(&self) -> &[f32] {
+        &self.layers[0][0]
+    }
+
+    pub fn hrnet(&self) -> &[f32] {
+        &self.layers.last().expect("layers")[0]
+    }
+}
 
 /// One step's forward with its intermediate values (the fixture's `step1.*`).
 pub struct StepTrace {
@@ -19,14 +103,11 @@ pub struct StepTrace {
     pub v_star: Vec<[f32; 3]>,
     /// Indices of the boundary points inside the fluid's window, in order.
     pub boundary_kept: Vec<u32>,
-    /// The point sets P0 = [x*; b'], P1, P2.
-    pub sets: [Vec<[f32; 3]>; 3],
-    /// The input layer's 24 channels on P0.
-    pub h0: Vec<f32>,
-    /// The HRNet's 32 channels on P0.
-    pub hrnet: Vec<f32>,
-    /// The ASCC's 3 channels on P0.
-    pub ascc: Vec<f32>,
+    pub geometry: Geometry,
+    /// The input features `[1, v*]` of the fluid and `[1, n']` of the kept boundary.
+    pub f_fluid: Vec<f32>,
+    pub f_bound: Vec<f32>,
+    pub network: NetworkTrace,
     /// `Δx` of the fluid.
     pub correction: Vec<[f32; 3]>,
     pub x_new: Vec<[f32; 3]>,
@@ -51,7 +132,7 @@ pub fn boundary_window(x_star: &[[f32; 3]], boundary: &[[f32; 3]]) -> Vec<u32> {
         .collect()
 }
 
-fn relu(h: &[f32]) -> Vec<f32> {
+pub(crate) fn relu(h: &[f32]) -> Vec<f32> {
     h.iter().map(|&x| x.max(0.0)).collect()
 }
 
@@ -84,62 +165,43 @@ fn dense(w: &Dmcf, name: &str, x: &[f32], rows: usize, c_in: usize, c_out: usize
     )
 }
 
-/// The neighbour lists a step's convs read, one per (inputs, outputs, radius), found once.
-struct Lists {
-    cache: Vec<((usize, usize, u32, bool), Csr)>,
+/// The network on `geo` with input features `f_fluid [n, 4]` and `f_bound [m', 4]`.
+pub fn network_cpu(w: &Dmcf, geo: &Geometry, f_fluid: &[f32], f_bound: &[f32]) -> NetworkTrace {
+    network_masked_cpu(w, geo, f_fluid, f_bound, None)
 }
 
-impl Lists {
-    fn get(
-        &mut self,
-        sets: &[&[[f32; 3]]],
-        inp: usize,
-        out: usize,
-        radius: f32,
-        ignore: bool,
-    ) -> &Csr {
-        let key = (inp, out, radius.to_bits(), ignore);
-        if let Some(i) = self.cache.iter().position(|(k, _)| *k == key) {
-            return &self.cache[i].1;
+/// As [`network_cpu`], with every ReLU's on/off pattern taken from `masks`' values (where
+/// given) instead of its own input: the network is then linear in each tensor and in the
+/// features, so a difference quotient at any step is its exact derivative there, which is
+/// how the backward is checked.
+pub fn network_masked_cpu(
+    w: &Dmcf,
+    geo: &Geometry,
+    f_fluid: &[f32],
+    f_bound: &[f32],
+    masks: Option<&NetworkTrace>,
+) -> NetworkTrace {
+    let act = |layer: usize, scale: usize, x: &[f32]| -> Vec<f32> {
+        match masks {
+            None => relu(x),
+            Some(m) => {
+                let pre = &m.layers[layer][scale];
+                x.iter()
+                    .zip(pre)
+                    .map(|(&x, &p)| if p > 0.0 { x } else { 0.0 })
+                    .collect()
+            }
         }
-        let csr = neighbors_by_cells_cpu(sets[inp], sets[out], radius, ignore);
-        self.cache.push((key, csr));
-        &self.cache.last().expect("pushed").1
-    }
-}
-
-/// One step of the published network on `set`, keeping the intermediate values.
-pub fn forward_step_cpu(w: &Dmcf, set: ParticleSet<'_>) -> StepTrace {
-    let n = set.positions.len();
-    let (x_star, v_star) = advect_cpu(set.positions, set.velocities);
-    let boundary_kept = boundary_window(&x_star, set.boundary_positions);
-    let b: Vec<[f32; 3]> = boundary_kept
-        .iter()
-        .map(|&i| set.boundary_positions[i as usize])
-        .collect();
-    let normals: Vec<[f32; 3]> = boundary_kept
-        .iter()
-        .map(|&i| set.boundary_normals[i as usize])
-        .collect();
-    let p0: Vec<[f32; 3]> = x_star.iter().chain(&b).copied().collect();
-    let p1 = lattice_cpu(&p0, LATTICE_SPACINGS[0]);
-    let p2 = lattice_cpu(&p0, LATTICE_SPACINGS[1]);
-    let rows = [p0.len(), p1.len(), p2.len()];
-
-    // Set indices of `Lists`: 0..3 the scales, 3 the fluid, 4 the kept boundary.
-    const FLUID: usize = 3;
-    const BOUNDARY: usize = 4;
-    let sets: [&[[f32; 3]]; 5] = [&p0, &p1, &p2, &x_star, &b];
-    let mut lists = Lists { cache: Vec::new() };
-    let mut conv = |name: &str, inp: usize, out: usize, feat: &[f32], c_in, c_out, extent| {
+    };
+    let sets = &geo.sets;
+    let conv = |name: &str, inp: usize, out: usize, feat: &[f32], c_in, c_out, extent| {
         let opts = conv_options(c_in, c_out, extent);
-        let csr = lists.get(&sets, inp, out, opts.radius(), false);
         cconv_forward_cpu(
             &opts,
-            sets[inp],
+            &sets[inp],
             feat,
-            sets[out],
-            csr,
+            &sets[out],
+            geo.list(inp, out, opts.radius(), false),
             w.get(&format!("{name}.kernel")),
             w.get(&format!("{name}.bias")),
         )
@@ -147,39 +209,30 @@ pub fn forward_step_cpu(w: &Dmcf, set: ParticleSet<'_>) -> StepTrace {
 
     // The input layer on all of P0: fluid conv, obstacle conv, dense (fluid rows above
     // boundary rows).
-    let f_fluid: Vec<f32> = v_star
-        .iter()
-        .flat_map(|v| [1.0, v[0], v[1], v[2]])
-        .collect();
-    let f_bound: Vec<f32> = normals
-        .iter()
-        .flat_map(|n| [1.0, n[0], n[1], n[2]])
-        .collect();
     let c = INPUT_BRANCH;
-    let fluid = conv("fluid_conv", FLUID, 0, &f_fluid, 4, c, EXTENTS[0]);
-    let obstacle = conv("obs_conv", BOUNDARY, 0, &f_bound, 4, c, EXTENTS[0]);
-    let mut d = dense(w, "fluid_dense", &f_fluid, n, 4, c);
-    d.extend(dense(w, "obs_dense", &f_bound, b.len(), 4, c));
-    let h0 = concat_rows(&[&fluid, &obstacle, &d], c);
+    let fluid = conv("fluid_conv", FLUID, 0, f_fluid, 4, c, EXTENTS[0]);
+    let obstacle = conv("obs_conv", BOUNDARY, 0, f_bound, 4, c, EXTENTS[0]);
+    let mut d = dense(w, "fluid_dense", f_fluid, geo.rows(FLUID), 4, c);
+    d.extend(dense(w, "obs_dense", f_bound, geo.rows(BOUNDARY), 4, c));
+    let mut layers = vec![vec![concat_rows(&[&fluid, &obstacle, &d], c)]];
 
     // The HRNet: each output scale sums its input scales' convs in order, the same-scale
     // term with its dense and, where the widths match, the residual.
-    let mut h: Vec<Vec<f32>> = vec![h0.clone()];
     for layer in hrnet_convs() {
-        let inputs: Vec<Vec<f32>> = h.iter().map(|x| relu(x)).collect();
-        let widths: Vec<usize> = (0..h.len()).map(|l| h[l].len() / rows[l]).collect();
+        let i = layers.len() - 1;
+        let h = layers.last().expect("h0");
+        let inputs: Vec<Vec<f32>> = h.iter().enumerate().map(|(s, x)| act(i, s, x)).collect();
+        let scales = layer.iter().map(|c| c.out + 1).max().unwrap_or(0);
         let mut outputs: Vec<Vec<f32>> = Vec::new();
-        for s in 0..layer.iter().map(|c| c.out + 1).max().unwrap_or(0) {
+        for s in 0..scales {
             let mut acc: Option<Vec<f32>> = None;
             for sc in layer.iter().filter(|c| c.out == s) {
-                let ScaleConv {
-                    inp, c_in, c_out, ..
-                } = *sc;
-                let mut term = conv(&sc.name(), inp, s, &inputs[inp], c_in, c_out, sc.extent());
+                let (l, c_in, c_out) = (sc.inp, sc.c_in, sc.c_out);
+                let mut term = conv(&sc.name(), l, s, &inputs[l], c_in, c_out, sc.extent());
                 if let Some(dn) = sc.dense_name() {
-                    let y = dense(w, &dn, &inputs[inp], rows[s], c_in, c_out);
+                    let y = dense(w, &dn, &inputs[l], geo.rows(s), c_in, c_out);
                     term.iter_mut().zip(&y).for_each(|(t, y)| *t += y);
-                    if widths[s] == c_out {
+                    if h[s].len() / geo.rows(s) == c_out {
                         term.iter_mut().zip(&h[s]).for_each(|(t, r)| *t += r);
                     }
                 }
@@ -193,18 +246,40 @@ pub fn forward_step_cpu(w: &Dmcf, set: ParticleSet<'_>) -> StepTrace {
             }
             outputs.push(acc.expect("every scale has a conv"));
         }
-        h = outputs;
+        layers.push(outputs);
     }
-    let hrnet = h.swap_remove(0);
 
-    // The antisymmetric conv on P0, then the fluid rows scaled to a position correction.
+    // The antisymmetric conv on P0.
     let opts = ascc_options();
-    let csr = lists.get(&sets, 0, 0, opts.radius(), true).clone();
-    let ascc = ascc_forward_cpu(&opts, &p0, &relu(&hrnet), &csr, w.get("sym_conv0.kernel"))
+    let u = act(layers.len() - 1, 0, &layers.last().expect("u")[0]);
+    let csr = geo.list(0, 0, opts.radius(), true);
+    let ascc = ascc_forward_cpu(&opts, &sets[0], &u, csr, w.get("sym_conv0.kernel"))
         .expect("shapes validated at load")
         .output;
+    NetworkTrace { layers, ascc }
+}
+
+/// The input features: `[1, v*]` per fluid particle, `[1, n']` per kept boundary point.
+pub fn input_features(v_star: &[[f32; 3]], normals: &[[f32; 3]]) -> (Vec<f32>, Vec<f32>) {
+    let rows = |v: &[[f32; 3]]| v.iter().flat_map(|v| [1.0, v[0], v[1], v[2]]).collect();
+    (rows(v_star), rows(normals))
+}
+
+/// One step of the published network on `set`, keeping the intermediate values.
+pub fn forward_step_cpu(w: &Dmcf, set: ParticleSet<'_>) -> StepTrace {
+    let n = set.positions.len();
+    let (x_star, v_star) = advect_cpu(set.positions, set.velocities);
+    let boundary_kept = boundary_window(&x_star, set.boundary_positions);
+    let pick = |v: &[[f32; 3]]| -> Vec<[f32; 3]> {
+        boundary_kept.iter().map(|&i| v[i as usize]).collect()
+    };
+    let geometry = Geometry::new(&x_star, &pick(set.boundary_positions));
+    let (f_fluid, f_bound) = input_features(&v_star, &pick(set.boundary_normals));
+    let network = network_cpu(w, &geometry, &f_fluid, &f_bound);
+
+    // The fluid rows of the ASCC's output scaled to a position correction.
     let correction: Vec<[f32; 3]> = (0..n)
-        .map(|i| std::array::from_fn(|k| OUT_SCALE * ascc[3 * i + k]))
+        .map(|i| std::array::from_fn(|k| OUT_SCALE * network.ascc[3 * i + k]))
         .collect();
     let x_new: Vec<[f32; 3]> = x_star
         .iter()
@@ -214,92 +289,18 @@ pub fn forward_step_cpu(w: &Dmcf, set: ParticleSet<'_>) -> StepTrace {
     let v_new = x_new
         .iter()
         .zip(set.positions)
-        .map(|(x1, x0)| std::array::from_fn(|k| (x1[k] - x0[k]) / super::DT))
+        .map(|(x1, x0)| std::array::from_fn(|k| (x1[k] - x0[k]) / DT))
         .collect();
     StepTrace {
         x_star,
         v_star,
         boundary_kept,
-        sets: [p0, p1, p2],
-        h0,
-        hrnet,
-        ascc,
+        geometry,
+        f_fluid,
+        f_bound,
+        network,
         correction,
         x_new,
         v_new,
-    }
-}
-
-/// DMCF stepped by its CPU twin, its fluid mirrored into a GPU buffer for callers that
-/// read positions there: the network runs until its GPU stages exist.
-pub struct CpuSimulator<'g> {
-    gpu: &'g Gpu,
-    weights: Dmcf,
-    boundary_positions: Vec<[f32; 3]>,
-    boundary_normals: Vec<[f32; 3]>,
-    x: Vec<[f32; 3]>,
-    v: Vec<[f32; 3]>,
-    positions: GpuBuf<[f32; 4]>,
-}
-
-impl<'g> CpuSimulator<'g> {
-    pub fn new(gpu: &'g Gpu, weights: Dmcf, set: ParticleSet<'_>) -> Self {
-        let mut s = Self {
-            gpu,
-            weights,
-            boundary_positions: set.boundary_positions.to_vec(),
-            boundary_normals: set.boundary_normals.to_vec(),
-            x: Vec::new(),
-            v: Vec::new(),
-            positions: gpu.zeros("dmcf positions", 0),
-        };
-        s.set_fluid(set.positions, set.velocities);
-        s
-    }
-
-    fn upload(&mut self) {
-        let rows: Vec<[f32; 4]> = self.x.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect();
-        self.positions = self.gpu.upload("dmcf positions", &rows);
-    }
-}
-
-impl Simulate for CpuSimulator<'_> {
-    fn step(&mut self) -> Result<(), SimError> {
-        if !self.x.is_empty() {
-            let t = forward_step_cpu(
-                &self.weights,
-                ParticleSet {
-                    boundary_positions: &self.boundary_positions,
-                    boundary_normals: &self.boundary_normals,
-                    positions: &self.x,
-                    velocities: &self.v,
-                },
-            );
-            (self.x, self.v) = (t.x_new, t.v_new);
-            self.upload();
-        }
-        Ok(())
-    }
-
-    fn set_fluid(&mut self, positions: &[[f32; 3]], velocities: &[[f32; 3]]) {
-        self.x = positions.to_vec();
-        self.v = velocities.to_vec();
-        self.upload();
-    }
-
-    fn n_fluid(&self) -> usize {
-        self.x.len()
-    }
-
-    fn positions_buffer(&self) -> &GpuBuf<[f32; 4]> {
-        &self.positions
-    }
-
-    fn positions(&self) -> Vec<[f32; 3]> {
-        self.x.clone()
-    }
-
-    fn velocities(&self) -> Vec<[f32; 3]> {
-        self.v.clone()
     }
 }

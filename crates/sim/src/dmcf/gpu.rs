@@ -1,8 +1,7 @@
-//! One DMCF step on the GPU: the neighbour lists, every CConv, dense and the ASCC run
-//! there; the host advects (symplectic Euler), keeps the boundary points in the fluid's
-//! window and builds the two lattices (each O(N), exactly the CPU twin's), then applies
-//! the correction read back from the ASCC. Moving those three O(N) stages to the GPU is
-//! what is left (docs/design/dmcf.md, "Where it runs").
+//! One DMCF step on the GPU (docs/design/dmcf.md, "Where it runs"): the advection, the
+//! boundary window, the two lattices and the correction ([`super::points`]), the
+//! neighbour lists, every CConv, dense and the ASCC. The fluid's state stays resident; a
+//! step reads back only the point sets' sizes and the neighbour totals (two waits).
 
 use lf_gpu::{Gpu, GpuBuf};
 use lf_grid::{Grid, NeighborSearch, read_totals};
@@ -11,19 +10,11 @@ use lf_nn::{
     GemmEpilogue, GeometryInputs, MatView,
 };
 
-use super::cpu::boundary_window;
-use super::lattice::lattice_cpu;
-use super::{
-    DT, Dmcf, EXTENTS, INPUT_BRANCH, LATENT, LATTICE_SPACINGS, OUT_SCALE, advect_cpu, ascc_options,
-    conv_options, hrnet_convs,
-};
+use super::cpu::{BOUNDARY, FLUID};
+use super::points::{PointStages, vec3s, vec4s};
+use super::{Dmcf, EXTENTS, INPUT_BRANCH, LATENT, ascc_options, conv_options, hrnet_convs};
 use crate::SimError;
 use crate::learned::{ParticleSet, Simulate};
-
-/// Point sets: the three scales, then the fluid and the kept boundary (the input convs'
-/// inputs).
-const FLUID: usize = 3;
-const BOUNDARY: usize = 4;
 
 /// A neighbour list: (input set, output set, radius, ignore query points).
 type ListKey = (usize, usize, u32, bool);
@@ -47,11 +38,10 @@ struct Conv {
 /// The network's layers and lists, resident on the GPU between steps.
 pub struct GpuSimulator<'g> {
     gpu: &'g Gpu,
-    boundary_positions: Vec<[f32; 3]>,
-    boundary_normals: Vec<[f32; 3]>,
-    x: Vec<[f32; 3]>,
-    v: Vec<[f32; 3]>,
-    positions: GpuBuf<[f32; 4]>,
+    /// The fluid's state, resident: x is `positions_buffer()`.
+    x: GpuBuf<[f32; 4]>,
+    v: GpuBuf<[f32; 4]>,
+    points: PointStages,
     /// (set, radius) of each grid.
     grids: Vec<(usize, u32, Grid)>,
     lists: Vec<List>,
@@ -63,6 +53,30 @@ pub struct GpuSimulator<'g> {
     hrnet: Vec<Vec<(Conv, Option<Dense>)>>,
     ascc: AsccLayer,
     ascc_list: usize,
+    /// The layers' outputs, reused from step to step (`len` = the live rows).
+    h0: GpuBuf<f32>,
+    hrnet_out: Vec<Vec<GpuBuf<f32>>>,
+    ascc_out: GpuBuf<f32>,
+}
+
+/// One GPU step's intermediate values, read back (for tests against the twin).
+pub struct GpuTrace {
+    pub x_star: Vec<[f32; 3]>,
+    pub v_star: Vec<[f32; 3]>,
+    pub boundary_kept: Vec<u32>,
+    /// P0, P1, P2.
+    pub sets: [Vec<[f32; 3]>; 3],
+    /// The ASCC's 3 channels on P0.
+    pub ascc: Vec<f32>,
+}
+
+/// Makes `buf` hold `len` live elements, reallocating (×1.5) only when it is too short.
+fn live<T: bytemuck::Pod>(gpu: &Gpu, buf: &mut GpuBuf<T>, len: usize, label: &str) {
+    let cap = (buf.buffer.size() / std::mem::size_of::<T>() as u64) as usize;
+    if cap < len {
+        *buf = gpu.zeros(label, len.max(cap + cap / 2));
+    }
+    buf.len = len;
 }
 
 /// Keras' `[in, out]` dense kernel as the engine's `[out, in]`.
@@ -74,14 +88,10 @@ fn dense(gpu: &Gpu, w: &Dmcf, name: &str, c_in: usize, c_out: usize) -> Dense {
     Dense::new(gpu, &t, w.get(&format!("{name}.bias")), c_in, c_out)
 }
 
-fn vec4s(p: &[[f32; 3]]) -> Vec<[f32; 4]> {
-    p.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect()
-}
-
 /// A conv's inputs on list `list`, reading `feat`.
 fn conv_inputs<'a>(
     lists: &'a [List],
-    sets: &'a [GpuBuf<[f32; 4]>],
+    sets: &[&'a GpuBuf<[f32; 4]>; 5],
     rows: &[usize; 5],
     list: usize,
     feat: MatView<'a>,
@@ -89,9 +99,9 @@ fn conv_inputs<'a>(
     let l = &lists[list];
     let (inp, out, _, _) = l.key;
     CConvInputs {
-        inp_positions: &sets[inp],
+        inp_positions: sets[inp],
         inp_features: feat,
-        out_positions: &sets[out],
+        out_positions: sets[out],
         n_out: rows[out],
         row_splits: l.search.row_splits(),
         index: l.search.index(),
@@ -161,13 +171,21 @@ impl<'g> GpuSimulator<'g> {
         let opts = ascc_options();
         let ascc_list = list(0, 0, None, opts.radius(), true);
         let ascc = AsccLayer::new(gpu, opts, w.get("sym_conv0.kernel")).map_err(SimError::Ascc)?;
+        let points = PointStages::new(
+            gpu,
+            set.boundary_positions,
+            set.boundary_normals,
+            set.positions,
+        )?;
+        let hrnet_out = super::HRNET
+            .iter()
+            .map(|w| w.iter().map(|_| gpu.zeros("dmcf hrnet", 0)).collect())
+            .collect();
         let mut s = Self {
             gpu,
-            boundary_positions: set.boundary_positions.to_vec(),
-            boundary_normals: set.boundary_normals.to_vec(),
-            x: Vec::new(),
-            v: Vec::new(),
-            positions: gpu.zeros("dmcf positions", 0),
+            x: gpu.zeros("dmcf positions", 0),
+            v: gpu.zeros("dmcf velocities", 0),
+            points,
             grids,
             lists,
             fluid_conv,
@@ -177,43 +195,52 @@ impl<'g> GpuSimulator<'g> {
             hrnet,
             ascc,
             ascc_list,
+            h0: gpu.zeros("dmcf h0", 0),
+            hrnet_out,
+            ascc_out: gpu.zeros("dmcf ascc", 0),
         };
-        s.set_fluid(set.positions, set.velocities);
+        s.set_state(set.positions, set.velocities);
+        s.points.check(gpu)?;
         Ok(s)
     }
 
-    /// One step; returns the ASCC's output on P0 (for tests against the twin).
-    pub fn step_traced(&mut self) -> Result<Vec<f32>, SimError> {
+    /// Uploads the fluid's state and sizes the point stages for it.
+    fn set_state(&mut self, x: &[[f32; 3]], v: &[[f32; 3]]) {
+        self.x = self.gpu.upload("dmcf positions", &vec4s(x));
+        self.v = self.gpu.upload("dmcf velocities", &vec4s(v));
+        self.points.resize(self.gpu, x);
+    }
+
+    /// One step, reading back its intermediate values (for tests against the twin).
+    pub fn step_traced(&mut self) -> Result<GpuTrace, SimError> {
+        self.step_inner(true)
+            .map(|t| t.expect("a traced step returns its trace"))
+    }
+
+    /// One step: the point stages and the sizes' readback, the lists and the totals'
+    /// readback, then the network and the correction, with no wait.
+    fn step_inner(&mut self, trace: bool) -> Result<Option<GpuTrace>, SimError> {
         let gpu = self.gpu;
-        let n = self.x.len();
-        let (x_star, v_star) = advect_cpu(&self.x, &self.v);
-        let kept = boundary_window(&x_star, &self.boundary_positions);
-        let b: Vec<[f32; 3]> = kept
-            .iter()
-            .map(|&i| self.boundary_positions[i as usize])
-            .collect();
-        let p0: Vec<[f32; 3]> = x_star.iter().chain(&b).copied().collect();
-        let p1 = lattice_cpu(&p0, LATTICE_SPACINGS[0]);
-        let p2 = lattice_cpu(&p0, LATTICE_SPACINGS[1]);
-        let rows = [p0.len(), p1.len(), p2.len(), n, b.len()];
-        let sets: Vec<GpuBuf<[f32; 4]>> = [&p0, &p1, &p2, &x_star, &b]
-            .iter()
-            .map(|p| gpu.upload("dmcf points", &vec4s(p)))
-            .collect();
-        // The input features: F = [1, v*] on the fluid, [1, n'] on the kept boundary.
-        let f_fluid: Vec<f32> = v_star
-            .iter()
-            .flat_map(|v| [1.0, v[0], v[1], v[2]])
-            .collect();
-        let f_bound: Vec<f32> = kept
-            .iter()
-            .flat_map(|&i| {
-                let n = self.boundary_normals[i as usize];
-                [1.0, n[0], n[1], n[2]]
-            })
-            .collect();
-        let f_fluid = gpu.upload("dmcf fluid features", &f_fluid);
-        let f_bound = gpu.upload("dmcf boundary features", &f_bound);
+        self.points.check(gpu)?;
+        let n = self.points.n();
+        let mut enc = gpu.encoder();
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.points.record_advect(gpu, &mut pass, &self.x, &self.v);
+        }
+        self.points.record_window(gpu, &mut enc);
+        self.points.record_lattices(gpu, &mut enc);
+        let sizes = self.points.read_sizes(gpu, enc, true)?;
+        let rows = [
+            sizes.p0,
+            sizes.lattices[0],
+            sizes.lattices[1],
+            n,
+            sizes.kept,
+        ];
+        let pt = &self.points;
+        let sets = [&pt.p0, &pt.lattices[0], &pt.lattices[1], &pt.x_star, &pt.b];
+        let (f_fluid, f_bound) = (&pt.f_fluid, &pt.f_bound);
 
         // The lists: every grid, every count, one readback of the totals, every fill.
         let mut enc = gpu.encoder();
@@ -221,7 +248,7 @@ impl<'g> GpuSimulator<'g> {
             grid.record_build(
                 gpu,
                 &mut enc,
-                &sets[*set],
+                sets[*set],
                 rows[*set],
                 f32::from_bits(*radius),
             )?;
@@ -230,7 +257,7 @@ impl<'g> GpuSimulator<'g> {
             let (_, out, _, ignore) = l.key;
             let grid = &self.grids[l.grid].2;
             l.search
-                .record_count(gpu, &mut enc, grid, &sets[out], rows[out], ignore)?;
+                .record_count(gpu, &mut enc, grid, sets[out], rows[out], ignore)?;
         }
         gpu.submit(enc);
         read_totals(
@@ -252,21 +279,18 @@ impl<'g> GpuSimulator<'g> {
         let mut enc = gpu.encoder();
         for l in &mut self.lists {
             let grid = &self.grids[l.grid].2;
-            l.search.record_fill(gpu, &mut enc, grid, &sets[l.key.1])?;
+            l.search.record_fill(gpu, &mut enc, grid, sets[l.key.1])?;
         }
 
-        let h0 = gpu.zeros::<f32>("dmcf h0", rows[0] * 3 * INPUT_BRANCH);
+        live(gpu, &mut self.h0, rows[0] * 3 * INPUT_BRANCH, "dmcf h0");
         let widths: Vec<&[usize]> = super::HRNET.to_vec();
-        let outs: Vec<Vec<GpuBuf<f32>>> = widths
-            .iter()
-            .map(|w| {
-                w.iter()
-                    .enumerate()
-                    .map(|(s, &c)| gpu.zeros::<f32>("dmcf hrnet", rows[s] * c))
-                    .collect()
-            })
-            .collect();
-        let ascc_out = gpu.zeros::<f32>("dmcf ascc", rows[0] * 3);
+        for (out, w) in self.hrnet_out.iter_mut().zip(&widths) {
+            for (s, (buf, &c)) in out.iter_mut().zip(w.iter()).enumerate() {
+                live(gpu, buf, rows[s] * c, "dmcf hrnet");
+            }
+        }
+        live(gpu, &mut self.ascc_out, rows[0] * 3, "dmcf ascc");
+        let (h0, outs, ascc_out) = (&self.h0, &self.hrnet_out, &self.ascc_out);
         {
             let mut pass = enc.begin_compute_pass(&Default::default());
             for l in &mut self.lists {
@@ -275,8 +299,8 @@ impl<'g> GpuSimulator<'g> {
                 };
                 let (inp, out, _, _) = l.key;
                 let g = GeometryInputs {
-                    inp_positions: &sets[inp],
-                    out_positions: &sets[out],
+                    inp_positions: sets[inp],
+                    out_positions: sets[out],
                     n_out: rows[out],
                     row_splits: l.search.row_splits(),
                     index: l.search.index(),
@@ -293,25 +317,25 @@ impl<'g> GpuSimulator<'g> {
             // The input layer: fluid conv, obstacle conv, dense, 8 channels each.
             let c = INPUT_BRANCH;
             let w0 = 3 * c;
-            let i = inputs(&self.fluid_conv, MatView::full(&f_fluid, 4));
+            let i = inputs(&self.fluid_conv, MatView::full(f_fluid, 4));
             self.fluid_conv
                 .layer
-                .record(gpu, &mut pass, &i, MatView::slice(&h0, w0, 0), &plain);
-            let fb = MatView::full(&f_bound, 4);
+                .record(gpu, &mut pass, &i, MatView::slice(h0, w0, 0), &plain);
+            let fb = MatView::full(f_bound, 4);
             let i = inputs(&self.obs_conv, fb);
             self.obs_conv
                 .layer
-                .record(gpu, &mut pass, &i, MatView::slice(&h0, w0, c), &plain);
-            let d_out = MatView::slice(&h0, w0, 2 * c);
+                .record(gpu, &mut pass, &i, MatView::slice(h0, w0, c), &plain);
+            let d_out = MatView::slice(h0, w0, 2 * c);
             self.fluid_dense
-                .record(gpu, &mut pass, MatView::full(&f_fluid, 4), n, d_out, &plain);
-            let d_out = MatView::slice(&h0, w0, w0 * n + 2 * c);
+                .record(gpu, &mut pass, MatView::full(f_fluid, 4), n, d_out, &plain);
+            let d_out = MatView::slice(h0, w0, w0 * n + 2 * c);
             self.obs_dense
                 .record(gpu, &mut pass, fb, rows[BOUNDARY], d_out, &plain);
 
             // The HRNet: each output scale's terms added in input-scale order.
-            let mut prev: Vec<(&GpuBuf<f32>, usize)> = vec![(&h0, w0)];
-            for (li, (layer, out)) in self.hrnet.iter_mut().zip(&outs).enumerate() {
+            let mut prev: Vec<(&GpuBuf<f32>, usize)> = vec![(h0, w0)];
+            for (li, (layer, out)) in self.hrnet.iter_mut().zip(outs).enumerate() {
                 let mut started = [false; 3];
                 for (conv, dense) in layer.iter_mut() {
                     let inp = lists[conv.list].key.0;
@@ -343,7 +367,7 @@ impl<'g> GpuSimulator<'g> {
             let u = &outs[2][0];
             let l = &lists[self.ascc_list];
             let a = AsccInputs {
-                positions: &sets[0],
+                positions: sets[0],
                 n: rows[0],
                 features: MatView::full(u, LATENT),
                 relu: true,
@@ -352,52 +376,54 @@ impl<'g> GpuSimulator<'g> {
                 geometry: None,
             };
             self.ascc
-                .record(gpu, &mut pass, &a, MatView::full(&ascc_out, 3))
+                .record(gpu, &mut pass, &a, MatView::full(ascc_out, 3))
                 .map_err(SimError::Ascc)?;
+            self.points
+                .record_correct(gpu, &mut pass, &self.x, &self.v, ascc_out);
         }
         gpu.submit(enc);
-        let o = gpu.read(&ascc_out);
-        let x_new: Vec<[f32; 3]> = (0..n)
-            .map(|i| std::array::from_fn(|k| x_star[i][k] + OUT_SCALE * o[3 * i + k]))
-            .collect();
-        self.v = x_new
-            .iter()
-            .zip(&self.x)
-            .map(|(x1, x0)| std::array::from_fn(|k| (x1[k] - x0[k]) / DT))
-            .collect();
-        self.x = x_new;
-        self.positions = gpu.upload("dmcf positions", &vec4s(&self.x));
-        Ok(o)
+        if !trace {
+            return Ok(None);
+        }
+        let pt = &self.points;
+        let f = gpu.read(&pt.f_fluid);
+        Ok(Some(GpuTrace {
+            x_star: vec3s(&gpu.read(&pt.x_star)),
+            v_star: f.chunks(4).map(|f| [f[1], f[2], f[3]]).collect(),
+            boundary_kept: gpu.read(&pt.kept),
+            sets: [&pt.p0, &pt.lattices[0], &pt.lattices[1]].map(|b| vec3s(&gpu.read(b))),
+            ascc: gpu.read(&self.ascc_out),
+        }))
     }
 }
 
 impl Simulate for GpuSimulator<'_> {
     fn step(&mut self) -> Result<(), SimError> {
-        if !self.x.is_empty() {
-            self.step_traced()?;
+        if self.points.n() > 0 {
+            self.step_inner(false)?;
         }
         Ok(())
     }
 
+    /// Replaces the fluid; one past the largest storage binding makes the next steps
+    /// return `SimError::TooLarge`.
     fn set_fluid(&mut self, positions: &[[f32; 3]], velocities: &[[f32; 3]]) {
-        self.x = positions.to_vec();
-        self.v = velocities.to_vec();
-        self.positions = self.gpu.upload("dmcf positions", &vec4s(&self.x));
+        self.set_state(positions, velocities);
     }
 
     fn n_fluid(&self) -> usize {
-        self.x.len()
+        self.points.n()
     }
 
     fn positions_buffer(&self) -> &GpuBuf<[f32; 4]> {
-        &self.positions
+        &self.x
     }
 
     fn positions(&self) -> Vec<[f32; 3]> {
-        self.x.clone()
+        vec3s(&self.gpu.read(&self.x))
     }
 
     fn velocities(&self) -> Vec<[f32; 3]> {
-        self.v.clone()
+        vec3s(&self.gpu.read(&self.v))
     }
 }

@@ -6,17 +6,47 @@ use std::collections::HashSet;
 
 use super::HYSTERESIS;
 
-/// The centroid, summed in f64 and rounded once (TF's reduction order is unspecified;
-/// this is the correctly rounded mean up to the f64 sum's own error).
-pub fn centroid(points: &[[f32; 3]]) -> [f32; 3] {
-    let mut s = [0f64; 3];
-    for p in points {
-        for k in 0..3 {
-            s[k] += f64::from(p[k]);
+/// Fan-in of the reduction tree the GPU sums `P0` with (`reduce_points`/`reduce_parts` in
+/// `shaders/dmcf_points.wgsl`).
+pub const FAN: usize = 16;
+
+/// Per-axis sums, minima and maxima of `points`, reduced in the GPU's fixed order: blocks
+/// of [`FAN`] points in index order, each summed from its first element, then the blocks'
+/// results likewise, level by level until one is left (`None` for no points). The order,
+/// not the hardware, fixes the sum's bits; min and max are exact in any order.
+pub fn reduce_points(points: &[[f32; 3]]) -> Option<[[f32; 3]; 3]> {
+    let mut level: Vec<[[f32; 3]; 3]> = points.iter().map(|&p| [p, p, p]).collect();
+    if level.is_empty() {
+        return None;
+    }
+    // A tree of one level at least, as on the GPU (a block of one is that element).
+    loop {
+        level = level
+            .chunks(FAN)
+            .map(|block| {
+                let mut r = block[0];
+                for q in &block[1..] {
+                    for k in 0..3 {
+                        r[0][k] += q[0][k];
+                        r[1][k] = r[1][k].min(q[1][k]);
+                        r[2][k] = r[2][k].max(q[2][k]);
+                    }
+                }
+                r
+            })
+            .collect();
+        if level.len() == 1 {
+            return Some(level[0]);
         }
     }
-    let n = points.len().max(1) as f64;
-    s.map(|x| (x / n) as f32)
+}
+
+/// The centroid: the tree sum of [`reduce_points`] divided by the count (f32, correctly
+/// rounded), bitwise what the GPU's `lattice_setup` computes. TF's own reduction order is
+/// unspecified; on the fixture's first step this one is within an ulp of the f64 mean.
+pub fn centroid(points: &[[f32; 3]]) -> [f32; 3] {
+    let n = points.len() as f32;
+    reduce_points(points).map_or([0.0; 3], |r| r[0].map(|s| s / n))
 }
 
 /// The cell offsets of a corner list, x slowest and z fastest.

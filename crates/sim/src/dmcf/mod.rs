@@ -4,9 +4,11 @@
 //! whose pairwise corrections cancel, so the network itself cannot create momentum
 //! (docs/design/dmcf.md). The ordinary convs are the engine's CConv with DMCF's settings.
 
+pub mod backward;
 pub mod cpu;
 pub mod gpu;
 pub mod lattice;
+pub mod points;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -153,11 +155,29 @@ impl Dmcf {
             .get(name)
             .unwrap_or_else(|| panic!("DMCF weights have no tensor `{name}`"))
     }
+}
 
-    /// The metadata a DMCF model file carries (one entry, as every model file).
-    pub fn metadata(&self) -> std::collections::HashMap<String, String> {
-        std::collections::HashMap::from([(CONFIG_KEY.to_string(), self.config_json().to_string())])
-    }
+/// The settings a DMCF model file's metadata holds (the spec's constants; the network's
+/// shape is fixed).
+pub fn config_json() -> serde_json::Value {
+    // Each f32 as its shortest decimal (0.02, not 0.0199999995…), which reads back to it.
+    let d = |x: f32| -> f64 { x.to_string().parse().expect("a float's display parses") };
+    serde_json::json!({
+        ARCHITECTURE_FIELD: DMCF,
+        "network": "Liquid3d",
+        "dt": d(DT),
+        "gravity": GRAVITY.map(d),
+        "particle_radius": d(PARTICLE_RADIUS),
+        "extents": EXTENTS.map(d),
+        "lattice_spacings": LATTICE_SPACINGS.map(d),
+        "hysteresis": d(HYSTERESIS),
+        "out_scale": d(OUT_SCALE),
+    })
+}
+
+/// The metadata a DMCF model file carries (one entry, as every model file).
+pub fn metadata() -> std::collections::HashMap<String, String> {
+    std::collections::HashMap::from([(CONFIG_KEY.to_string(), config_json().to_string())])
 }
 
 /// The loader [`crate::Architectures::builtin`] registers for [`DMCF`].
@@ -186,13 +206,7 @@ impl Network for Dmcf {
     }
 
     fn config_json(&self) -> serde_json::Value {
-        serde_json::json!({
-            ARCHITECTURE_FIELD: DMCF,
-            "network": "Liquid3d",
-            "dt": DT,
-            "gravity": GRAVITY,
-            "particle_radius": PARTICLE_RADIUS,
-        })
+        config_json()
     }
 
     fn dt(&self) -> f32 {

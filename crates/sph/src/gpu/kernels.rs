@@ -1,7 +1,7 @@
 //! One pipeline per stage with its parameter slot, and the recording of a [`Stage`] on
 //! the solver's buffers.
 
-use lf_gpu::{Gpu, ParamSlot, TexelRows, Variant, dispatch, wgpu};
+use lf_gpu::{Gpu, GpuBuf, ParamSlot, TexelRows, Variant, dispatch, wgpu};
 use lf_grid::NeighborSearch;
 
 use super::Stage;
@@ -101,7 +101,7 @@ impl Kernels {
         }
     }
 
-    /// Records `stage` into `pass`.
+    /// Records `stage` into `pass`, through the method of its group.
     pub(super) fn record(
         &mut self,
         gpu: &Gpu,
@@ -111,129 +111,171 @@ impl Kernels {
         fb: &NeighborSearch,
         stage: Stage,
     ) {
+        use Solve::{Divergence, Pressure};
         match stage {
-            Stage::Densities => {
-                self.densities
-                    .record(gpu, pass, &geometry(b, ff, fb, &[b.density.binding()]))
+            Stage::Densities | Stage::Factor => self.record_density(gpu, pass, b, ff, fb, stage),
+            Stage::DivergenceInit => self.record_solve_init(gpu, pass, b, ff, fb, Divergence),
+            Stage::PressureInit => self.record_solve_init(gpu, pass, b, ff, fb, Pressure),
+            Stage::DivergencePressureAccel => {
+                self.record_pressure_accel(gpu, pass, b, ff, fb, Divergence)
             }
-            Stage::Factor => {
-                self.factor
-                    .record(gpu, pass, &geometry(b, ff, fb, &[b.factor.binding()]))
+            Stage::PressureAccel => self.record_pressure_accel(gpu, pass, b, ff, fb, Pressure),
+            Stage::DivergenceUpdate => self.record_solve_update(gpu, pass, b, ff, fb, Divergence),
+            Stage::PressureUpdate => self.record_solve_update(gpu, pass, b, ff, fb, Pressure),
+            Stage::DivergenceFinish => self.record_solve_finish(gpu, pass, b, ff, fb, Divergence),
+            Stage::PressureFinish => self.record_solve_finish(gpu, pass, b, ff, fb, Pressure),
+            Stage::NonPressure => self.record_non_pressure(gpu, pass, b, ff, fb),
+            Stage::Cfl | Stage::IntegrateVelocities | Stage::IntegratePositions => {
+                self.record_time_integration(gpu, pass, b, stage)
             }
-            Stage::DivergenceInit | Stage::PressureInit => {
-                let (kernel, p) = if stage == Stage::DivergenceInit {
-                    (&mut self.divergence_init, &b.p_rho2_v)
-                } else {
-                    (&mut self.pressure_init, &b.p_rho2)
-                };
-                let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
-                kernel.record(
-                    gpu,
-                    pass,
-                    &geometry(
-                        b,
-                        ff,
-                        fb,
-                        &[
-                            v,
-                            b.density.binding(),
-                            b.state.binding(),
-                            b.density_adv.binding(),
-                            b.factor.binding(),
-                            p.binding(),
-                        ],
-                    ),
-                );
-            }
-            Stage::DivergencePressureAccel => self.divergence_accel.record(
-                gpu,
-                pass,
-                &geometry(
-                    b,
-                    ff,
-                    fb,
-                    &[b.p_rho2_v.binding(), b.pressure_accel.binding()],
-                ),
-            ),
-            Stage::PressureAccel => self.pressure_accel.record(
-                gpu,
-                pass,
-                &geometry(b, ff, fb, &[b.p_rho2.binding(), b.pressure_accel.binding()]),
-            ),
-            Stage::DivergenceUpdate | Stage::PressureUpdate => {
-                let (kernel, p) = if stage == Stage::DivergenceUpdate {
-                    (&mut self.divergence_update, &b.p_rho2_v)
-                } else {
-                    (&mut self.pressure_update, &b.p_rho2)
-                };
-                let pa = field(gpu, pass, &mut self.field_texels, 1, &b.pressure_accel);
-                kernel.record(
-                    gpu,
-                    pass,
-                    &geometry(
-                        b,
-                        ff,
-                        fb,
-                        &[
-                            pa,
-                            b.density_adv.binding(),
-                            b.factor.binding(),
-                            b.state.binding(),
-                            p.binding(),
-                            b.error.binding(),
-                        ],
-                    ),
-                );
-            }
-            Stage::DivergenceFinish | Stage::PressureFinish => {
-                let divergence = stage == Stage::DivergenceFinish;
-                let accel = if divergence {
-                    Stage::DivergencePressureAccel
-                } else {
-                    Stage::PressureAccel
-                };
-                self.record(gpu, pass, b, ff, fb, accel);
-                let (kernel, p) = if divergence {
-                    (&mut self.divergence_finish, &b.p_rho2_v)
-                } else {
-                    (&mut self.pressure_finish, &b.p_rho2)
-                };
-                kernel.record(
-                    gpu,
-                    pass,
-                    &[
-                        b.pressure_accel.binding(),
-                        b.state.binding(),
-                        b.v.binding(),
-                        p.binding(),
-                        b.factor.binding(),
-                    ],
-                );
-            }
-            Stage::NonPressure => {
-                let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
-                self.non_pressure.record(
-                    gpu,
-                    pass,
-                    &geometry(
-                        b,
-                        ff,
-                        fb,
-                        &[v, b.density.binding(), b.state.binding(), b.accel.binding()],
-                    ),
-                )
-            }
+            Stage::ErrorSum => self.error_sum.record(gpu, pass, &b.error, &b.state),
+        }
+    }
+
+    /// `Densities`, `Factor`: neighbour sums of the positions alone, which both solves read.
+    fn record_density(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+        stage: Stage,
+    ) {
+        let (kernel, out) = match stage {
+            Stage::Densities => (&mut self.densities, &b.density),
+            _ => (&mut self.factor, &b.factor),
+        };
+        kernel.record(gpu, pass, &geometry(b, ff, fb, &[out.binding()]));
+    }
+
+    /// `*Init`: each solve's source term and warm start, from a neighbour sum of `v` (as texels).
+    fn record_solve_init(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+        solve: Solve,
+    ) {
+        let kernel = match solve {
+            Solve::Divergence => &mut self.divergence_init,
+            Solve::Pressure => &mut self.pressure_init,
+        };
+        let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
+        let own = [
+            v,
+            b.density.binding(),
+            b.state.binding(),
+            b.density_adv.binding(),
+            b.factor.binding(),
+            solve.p(b).binding(),
+        ];
+        kernel.record(gpu, pass, &geometry(b, ff, fb, &own));
+    }
+
+    /// `*PressureAccel`: the acceleration of the solve's field, which update and finish read.
+    fn record_pressure_accel(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+        solve: Solve,
+    ) {
+        let kernel = match solve {
+            Solve::Divergence => &mut self.divergence_accel,
+            Solve::Pressure => &mut self.pressure_accel,
+        };
+        let own = [solve.p(b).binding(), b.pressure_accel.binding()];
+        kernel.record(gpu, pass, &geometry(b, ff, fb, &own));
+    }
+
+    /// `*Update`: one Jacobi iteration and its error, from the accelerations (as texels).
+    fn record_solve_update(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+        solve: Solve,
+    ) {
+        let kernel = match solve {
+            Solve::Divergence => &mut self.divergence_update,
+            Solve::Pressure => &mut self.pressure_update,
+        };
+        let pa = field(gpu, pass, &mut self.field_texels, 1, &b.pressure_accel);
+        let own = [
+            pa,
+            b.density_adv.binding(),
+            b.factor.binding(),
+            b.state.binding(),
+            solve.p(b).binding(),
+            b.error.binding(),
+        ];
+        kernel.record(gpu, pass, &geometry(b, ff, fb, &own));
+    }
+
+    /// `*Finish`: `v += h·a` from the solved field, rescaled (with α) to warm-start the next.
+    fn record_solve_finish(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+        solve: Solve,
+    ) {
+        self.record_pressure_accel(gpu, pass, b, ff, fb, solve);
+        let kernel = match solve {
+            Solve::Divergence => &mut self.divergence_finish,
+            Solve::Pressure => &mut self.pressure_finish,
+        };
+        let own = [
+            b.pressure_accel.binding(),
+            b.state.binding(),
+            b.v.binding(),
+            solve.p(b).binding(),
+            b.factor.binding(),
+        ];
+        kernel.record(gpu, pass, &own);
+    }
+
+    /// `NonPressure`: gravity and the optional forces, one neighbour sum of `v` (as texels).
+    fn record_non_pressure(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        ff: &NeighborSearch,
+        fb: &NeighborSearch,
+    ) {
+        let v = field(gpu, pass, &mut self.field_texels, 0, &b.v);
+        let own = [v, b.density.binding(), b.state.binding(), b.accel.binding()];
+        self.non_pressure
+            .record(gpu, pass, &geometry(b, ff, fb, &own));
+    }
+
+    /// `Cfl`, `Integrate*`: element-wise, no lists; the CFL's h stays on the device, unread.
+    fn record_time_integration(
+        &mut self,
+        gpu: &Gpu,
+        pass: &mut wgpu::ComputePass<'_>,
+        b: &Buffers,
+        stage: Stage,
+    ) {
+        match stage {
             Stage::Cfl => {
-                self.cfl_speed.record(
-                    gpu,
-                    pass,
-                    &[
-                        b.v.binding(),
-                        b.accel.binding(),
-                        b.state.binding(),
-                        b.speed2.binding(),
-                    ],
-                );
+                let own = [
+                    b.v.binding(),
+                    b.accel.binding(),
+                    b.state.binding(),
+                    b.speed2.binding(),
+                ];
+                self.cfl_speed.record(gpu, pass, &own);
                 self.cfl_max.record(gpu, pass, &b.speed2, &b.state);
             }
             Stage::IntegrateVelocities => self.integrate_velocities.record(
@@ -241,12 +283,29 @@ impl Kernels {
                 pass,
                 &[b.accel.binding(), b.state.binding(), b.v.binding()],
             ),
-            Stage::IntegratePositions => self.integrate_positions.record(
+            _ => self.integrate_positions.record(
                 gpu,
                 pass,
                 &[b.v.binding(), b.state.binding(), b.x.binding()],
             ),
-            Stage::ErrorSum => self.error_sum.record(gpu, pass, &b.error, &b.state),
+        }
+    }
+}
+
+/// Which of the two Jacobi solves a stage belongs to: both run the same shaders, each on
+/// its own pipelines (mode `DIVERGENCE` or `PRESSURE`) and its own pressure field.
+#[derive(Clone, Copy)]
+enum Solve {
+    Divergence,
+    Pressure,
+}
+
+impl Solve {
+    /// The field the solve iterates: `p̃v` (divergence) or `p̃` (pressure).
+    fn p(self, b: &Buffers) -> &GpuBuf<f32> {
+        match self {
+            Solve::Divergence => &b.p_rho2_v,
+            Solve::Pressure => &b.p_rho2,
         }
     }
 }

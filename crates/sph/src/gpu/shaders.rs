@@ -115,7 +115,7 @@ impl Params {
             w_zero: kernel.w_zero(),
             xsph_fluid: config.xsph_fluid,
             xsph_boundary: config.xsph_boundary,
-            gravity: config.gravity.to_array(),
+            gravity: config.gravity,
             particle_radius: config.particle_radius,
             cfl_factor: cfl.factor,
             cfl_min: cfl.min_time_step,
