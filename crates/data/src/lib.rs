@@ -116,7 +116,7 @@ pub use lock::DirLock;
 pub use model_import::{
     Architecture, ImportError, ImportErrorKind, ImportedModel, SourceFormat, import_model,
 };
-pub use pointcloud::PointCloudFrame;
+pub use pointcloud::{PointCloudError, PointCloudFrame};
 pub use reader::{read_metadata, read_point_clouds};
 pub use writer::{FrameSink, RolloutWriter};
 

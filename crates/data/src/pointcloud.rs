@@ -137,10 +137,48 @@ pub fn schema() -> (&'static str, &'static str, std::borrow::Cow<'static, [u8]>)
     (SCHEMA_NAME, SCHEMA_ENCODING, s.data)
 }
 
+/// Why a point cloud could not be packed, encoded or read: names the field.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
+pub struct PointCloudError(pub String);
+
 impl PointCloud {
     /// Packs positions and named per-point columns into a cloud in frame "world" with the
     /// identity pose: `x, y, z` at offsets 0, 4, 8, then the columns in order, all FLOAT32.
     pub fn from_columns(
+        time_ns: u64,
+        positions: &[[f32; 3]],
+        columns: &[(&str, &[f32])],
+    ) -> Result<Self, PointCloudError> {
+        Self::from_columns_str(time_ns, positions, columns).map_err(PointCloudError)
+    }
+
+    /// The timestamp in nanoseconds, or an error if it is negative or not normalised.
+    pub fn time_ns(&self) -> Result<u64, PointCloudError> {
+        self.time_ns_str().map_err(PointCloudError)
+    }
+
+    /// Unpacks the cloud into positions and the other FLOAT32 columns.
+    pub fn to_frame(&self) -> Result<PointCloudFrame, PointCloudError> {
+        self.to_frame_str().map_err(PointCloudError)
+    }
+
+    /// The protobuf `foxglove.PointCloud` bytes.
+    pub fn encode(&self) -> Result<Vec<u8>, PointCloudError> {
+        self.encode_str().map_err(PointCloudError)
+    }
+
+    /// Decodes a protobuf `foxglove.PointCloud`, fields in any order; unknown fields are
+    /// skipped.
+    pub fn decode(bytes: &[u8]) -> Result<Self, PointCloudError> {
+        Self::decode_str(bytes).map_err(PointCloudError)
+    }
+}
+
+impl PointCloud {
+    /// Packs positions and named per-point columns into a cloud in frame "world" with the
+    /// identity pose: `x, y, z` at offsets 0, 4, 8, then the columns in order, all FLOAT32.
+    fn from_columns_str(
         time_ns: u64,
         positions: &[[f32; 3]],
         columns: &[(&str, &[f32])],
@@ -202,7 +240,7 @@ impl PointCloud {
     }
 
     /// The timestamp in nanoseconds, or an error if it is negative or not normalised.
-    pub fn time_ns(&self) -> Result<u64, String> {
+    fn time_ns_str(&self) -> Result<u64, String> {
         let (s, ns) = (self.timestamp_sec, self.timestamp_nsec);
         if s < 0 || !(0..1_000_000_000).contains(&ns) {
             return Err(format!(
@@ -216,7 +254,7 @@ impl PointCloud {
     }
 
     /// Unpacks the cloud into positions and the other FLOAT32 columns.
-    pub fn to_frame(&self) -> Result<PointCloudFrame, String> {
+    fn to_frame_str(&self) -> Result<PointCloudFrame, String> {
         let stride = self.point_stride as usize;
         let n = match (stride, self.data.len()) {
             (_, 0) => 0,
@@ -261,7 +299,7 @@ impl PointCloud {
             return Err("point cloud lacks one of the position fields x, y, z".into());
         };
         let positions = (0..n).map(|i| [x[i], y[i], z[i]]).collect();
-        let time_ns = self.time_ns()?;
+        let time_ns = self.time_ns_str()?;
         Ok(PointCloudFrame {
             time_s: ns_to_seconds(time_ns),
             time_ns,
@@ -274,7 +312,7 @@ impl PointCloud {
     /// proto3 does; the `timestamp` and `pose` sub-messages are always written so their
     /// presence is explicit. An error for a time the schema's Timestamp cannot hold (see
     /// [`MAX_TIME_NS`]) or a numeric type past `i32`.
-    pub fn encode(&self) -> Result<Vec<u8>, String> {
+    fn encode_str(&self) -> Result<Vec<u8>, String> {
         use foxglove::messages as fx;
         let (sec, nsec) = (self.timestamp_sec, self.timestamp_nsec);
         let timestamp = u32::try_from(sec)
@@ -317,7 +355,7 @@ impl PointCloud {
 
     /// Decodes a protobuf `foxglove.PointCloud`, fields in any order; unknown fields are
     /// skipped so newer Foxglove additions (uuid, lineage) do not break reading.
-    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+    fn decode_str(bytes: &[u8]) -> Result<Self, String> {
         let mut pc = PointCloud::default();
         for f in Decoder::new(bytes) {
             match f? {
@@ -510,10 +548,10 @@ mod tests {
     #[test]
     fn times_past_foxglove_timestamp_are_refused() {
         let err = PointCloud::from_columns(MAX_TIME_NS + 1, &[], &[]).unwrap_err();
-        assert!(err.contains("2^32 s"), "{err}");
+        assert!(err.0.contains("2^32 s"), "{err}");
         let mut pc = PointCloud::from_columns(0, &[], &[]).unwrap();
         pc.timestamp_sec = -1;
-        assert!(pc.encode().unwrap_err().contains("-1 s"));
+        assert!(pc.encode().unwrap_err().0.contains("-1 s"));
     }
 
     /// The SDK's schema: the same six files and message definitions the hand-built
@@ -589,9 +627,9 @@ mod tests {
     fn rejects_mismatched_columns_and_duplicate_names() {
         let p = [[0.0f32; 3]; 2];
         let err = PointCloud::from_columns(0, &p, &[("speed", &[1.0])]).unwrap_err();
-        assert!(err.contains("speed") && err.contains("(2)"), "{err}");
+        assert!(err.0.contains("speed") && err.0.contains("(2)"), "{err}");
         let err = PointCloud::from_columns(0, &p, &[("x", &[1.0, 2.0])]).unwrap_err();
-        assert!(err.contains("`x`"), "{err}");
+        assert!(err.0.contains("`x`"), "{err}");
     }
 
     #[test]

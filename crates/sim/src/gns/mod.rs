@@ -31,7 +31,7 @@ use std::path::Path;
 use serde_json::{Value, json};
 
 use crate::learned::{ARCHITECTURE_FIELD, Network, ParticleSet, Simulate};
-use crate::{CONFIG_KEY, SimError, WeightsError};
+use crate::{CONFIG_KEY, ConfigError, SimError, WeightsError};
 
 /// The architecture name model files give GNS.
 pub const GNS: &str = "gns";
@@ -284,43 +284,51 @@ impl GnsConfig {
 
     /// Reads a config; `convention` presets the fields it decides, which may be given
     /// too. The error names the field.
-    pub fn from_json(v: &Value) -> Result<Self, String> {
-        let field = |k: &str| v.get(k).ok_or_else(|| format!("`{k}` is missing"));
-        let num = |k: &str| -> Result<f64, String> {
+    pub fn from_json(v: &Value) -> Result<Self, ConfigError> {
+        let err = |field: &str, problem: &str| ConfigError {
+            field: field.to_string(),
+            problem: problem.to_string(),
+        };
+        let field = |k: &str| v.get(k).ok_or_else(|| err(k, "is missing"));
+        let num = |k: &str| -> Result<f64, ConfigError> {
             field(k)?
                 .as_f64()
                 .filter(|x| x.is_finite())
-                .ok_or_else(|| format!("`{k}` must be a finite number"))
+                .ok_or_else(|| err(k, "must be a finite number"))
         };
-        let count = |k: &str, default: usize| -> Result<usize, String> {
+        let count = |k: &str, default: usize| -> Result<usize, ConfigError> {
             match v.get(k) {
                 None => Ok(default),
                 Some(x) => x
                     .as_u64()
                     .filter(|&n| n > 0)
                     .map(|n| n as usize)
-                    .ok_or_else(|| format!("`{k}` must be a positive integer")),
+                    .ok_or_else(|| err(k, "must be a positive integer")),
             }
         };
-        let vec3 = |k: &str| -> Result<[f32; 3], String> {
+        let vec3 = |k: &str| -> Result<[f32; 3], ConfigError> {
             let a = field(k)?
                 .as_array()
                 .filter(|a| a.len() == 3)
-                .ok_or_else(|| format!("`{k}` must be 3 numbers"))?;
+                .ok_or_else(|| err(k, "must be 3 numbers"))?;
             let mut out = [0.0; 3];
             for (o, x) in out.iter_mut().zip(a) {
                 *o = x
                     .as_f64()
                     .filter(|x| x.is_finite())
-                    .ok_or_else(|| format!("`{k}` must be 3 finite numbers"))?
-                    as f32;
+                    .ok_or_else(|| err(k, "must be 3 finite numbers"))? as f32;
             }
             Ok(out)
         };
         let convention = match v.get("convention").map(|c| c.as_str()) {
             None | Some(Some("lagrangebench")) => Convention::LagrangeBench,
             Some(Some("deepmind")) => Convention::DeepMind,
-            _ => return Err("`convention` must be \"lagrangebench\" or \"deepmind\"".into()),
+            _ => {
+                return Err(err(
+                    "convention",
+                    "must be \"lagrangebench\" or \"deepmind\"",
+                ));
+            }
         };
         let dm = convention == Convention::DeepMind;
         let displacement = match v.get("relative_displacement").map(|c| c.as_str()) {
@@ -329,7 +337,10 @@ impl GnsConfig {
             Some(Some("receiver_minus_sender")) => Displacement::ReceiverMinusSender,
             Some(Some("sender_minus_receiver")) => Displacement::SenderMinusReceiver,
             _ => {
-                return Err("`relative_displacement` must be \"receiver_minus_sender\" or \"sender_minus_receiver\"".into());
+                return Err(err(
+                    "relative_displacement",
+                    "must be \"receiver_minus_sender\" or \"sender_minus_receiver\"",
+                ));
             }
         };
         let concat_order = match v.get("concat_order").map(|c| c.as_str()) {
@@ -337,36 +348,41 @@ impl GnsConfig {
             None => ConcatOrder::LagrangeBench,
             Some(Some("lagrangebench")) => ConcatOrder::LagrangeBench,
             Some(Some("graph_nets")) => ConcatOrder::GraphNets,
-            _ => return Err("`concat_order` must be \"lagrangebench\" or \"graph_nets\"".into()),
+            _ => {
+                return Err(err(
+                    "concat_order",
+                    "must be \"lagrangebench\" or \"graph_nets\"",
+                ));
+            }
         };
         let bounds_v = field("bounds")?
             .as_array()
             .filter(|a| a.len() == 3)
-            .ok_or("`bounds` must be 3 [lo, hi] pairs")?;
+            .ok_or_else(|| err("bounds", "must be 3 [lo, hi] pairs"))?;
         let mut bounds = [[0.0f32; 2]; 3];
         for (b, x) in bounds.iter_mut().zip(bounds_v) {
             let p = x
                 .as_array()
                 .filter(|p| p.len() == 2)
-                .ok_or("`bounds` must be 3 [lo, hi] pairs")?;
+                .ok_or_else(|| err("bounds", "must be 3 [lo, hi] pairs"))?;
             for (o, y) in b.iter_mut().zip(p) {
                 *o = y
                     .as_f64()
                     .filter(|y| y.is_finite())
-                    .ok_or("`bounds` must be finite numbers")? as f32;
+                    .ok_or_else(|| err("bounds", "must be finite numbers"))? as f32;
             }
             if b[0] >= b[1] {
-                return Err(format!("`bounds` has an empty axis {b:?}"));
+                return Err(err("bounds", &format!("has an empty axis {b:?}")));
             }
         }
         let radius = num("radius")? as f32;
         if radius <= 0.0 {
-            return Err("`radius` must be > 0".into());
+            return Err(err("radius", "must be > 0"));
         }
-        let positive3 = |k: &str| -> Result<[f32; 3], String> {
+        let positive3 = |k: &str| -> Result<[f32; 3], ConfigError> {
             let s = vec3(k)?;
             if s.iter().any(|&x| x <= 0.0) {
-                return Err(format!("`{k}` must be > 0"));
+                return Err(err(k, "must be > 0"));
             }
             Ok(s)
         };
@@ -383,7 +399,7 @@ impl GnsConfig {
         let bool_field = |k: &str| match v.get(k) {
             None => Ok(false),
             Some(Value::Bool(b)) => Ok(*b),
-            Some(_) => Err(format!("`{k}` must be true or false")),
+            Some(_) => Err(err(k, "must be true or false")),
         };
         let dt = match v.get("dt") {
             None => 1.0,
@@ -485,7 +501,7 @@ impl Gns {
             .and_then(|m| m.get(CONFIG_KEY))
             .ok_or_else(|| metadata("missing: a GNS model file carries its config".into()))?;
         let v: Value = serde_json::from_str(json).map_err(|e| metadata(e.to_string()))?;
-        let config = GnsConfig::from_json(&v).map_err(metadata)?;
+        let config = GnsConfig::from_json(&v).map_err(|e| metadata(e.to_string()))?;
         let tensors = crate::weights::read_tensors(bytes, path, config.parameter_shapes())?;
         Ok(Self { config, tensors })
     }
