@@ -2,6 +2,7 @@
 //! agrees with the authors' TensorFlow code to 1.2e-7 m): the CPU twin stage by stage at
 //! step 1 of the small scene, then its positions.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use lfluids::sim::ParticleSet;
@@ -571,4 +572,157 @@ fn gpu_step_is_deterministic_and_its_point_sets_are_the_twins() {
     let e = max_position_error(&xa, &fx.trajectory[1]);
     println!("step 1: {e:.2e} m from the fixture");
     assert!(e <= 1e-5);
+}
+
+/// The 4³ block over a floor patch of `backward_matches_difference_quotients`.
+fn block_over_floor(rng: &mut Rng) -> [Vec<[f32; 3]>; 4] {
+    let x: Vec<[f32; 3]> = (0..64)
+        .map(|i| {
+            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
+            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
+        })
+        .collect();
+    let v: Vec<[f32; 3]> = (0..64)
+        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
+        .collect();
+    let floor: Vec<[f32; 3]> = (0..21 * 21)
+        .map(|i| {
+            [
+                0.05 * (i % 21) as f32 - 0.5,
+                0.0,
+                0.05 * (i / 21) as f32 - 0.5,
+            ]
+        })
+        .collect();
+    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
+    [x, v, floor, normals]
+}
+
+/// ‖a − b‖₂ / ‖b‖₂ in f64.
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let (mut d, mut n) = (0f64, 0f64);
+    for (x, y) in a.iter().zip(b) {
+        d += (f64::from(*x) - f64::from(*y)).powi(2);
+        n += f64::from(*y).powi(2);
+    }
+    (d / n.max(f64::MIN_POSITIVE)).sqrt()
+}
+
+/// The GPU step's forward and backward (`GpuBackward`) against the twin
+/// (`backward_step_cpu`) on the twin's geometry, which is the GPU's bit for bit (checked):
+/// relative L2 ≤ 1e-4 per tensor and for ∂/∂v*. Both run the same stages in the same order,
+/// so they differ only in the order of the layers' inner sums (GEMMs, the transposed
+/// convs' neighbour order, the kernel gradients' chunked running sums) and in the
+/// geometry's sqrt/atan/division, a few ulps per term, grown by the network's depth and
+/// cancellation in the longer sums (measured on lavapipe ≤ 4.5e-6 on the block, ≤ 2.8e-5
+/// on the small scene, where a ReLU that flips between the two forwards also counts), so
+/// 1e-4 leaves room without letting a wrong term through (without the residual the block
+/// gives 0.67). Then a second simulator and backward: the same bits.
+fn gpu_backward_matches_the_twin_on(set: ParticleSet<'_>, w: &Dmcf, rng: &mut Rng, what: &str) {
+    use lfluids::sim::dmcf::backward::backward_step_cpu;
+    use lfluids::sim::dmcf::gpu_backward::GpuBackward;
+    let gpu = lf_test_support::shared_gpu();
+    let n = set.positions.len();
+    let g: Vec<[f32; 3]> = (0..n).map(|_| [rng.sym(), rng.sym(), rng.sym()]).collect();
+    let t = forward_step_cpu(w, set);
+    let cpu = backward_step_cpu(w, &t.geometry, (&t.f_fluid, &t.f_bound), &t.network, &g);
+    let mut runs = Vec::new();
+    for run in 0..2 {
+        let mut sim = GpuSimulator::new(gpu, w, set).expect("simulator");
+        let mut bwd = GpuBackward::new(gpu, w).expect("backward");
+        if run == 0 {
+            // Warm-up: pipelines and buffers; the timed pair below reuses them.
+            let tr = sim.step_traced().expect("step");
+            for k in 0..3 {
+                assert_eq!(bits(&tr.sets[k]), bits(&t.geometry.sets[k]), "P{k}");
+            }
+            bwd.backward_step(gpu, &sim, &g).expect("backward");
+            sim.set_fluid(set.positions, set.velocities);
+        }
+        let start = std::time::Instant::now();
+        sim.step().expect("step");
+        let _ = sim.positions();
+        let fwd = start.elapsed();
+        let grads = bwd.backward_step(gpu, &sim, &g).expect("backward");
+        let total = start.elapsed();
+        if run == 0 {
+            println!(
+                "{what}: forward {:.3} s, backward with readback {:.3} s (warm)",
+                fwd.as_secs_f64(),
+                (total - fwd).as_secs_f64()
+            );
+        }
+        runs.push(grads);
+    }
+    let gpu_grads = &runs[0];
+    assert_eq!(gpu_grads.params.len(), 49, "a gradient for every tensor");
+    let mut worst: BTreeMap<&str, f64> = BTreeMap::new();
+    for (name, c) in &cpu.params {
+        let e = relative_l2(&gpu_grads.params[name], c);
+        let group = if name == "sym_conv0.kernel" {
+            "ascc half kernel"
+        } else {
+            match (name.contains("conv"), name.ends_with(".bias")) {
+                (true, false) => "conv kernels",
+                (true, true) => "conv biases",
+                (false, false) => "dense kernels",
+                (false, true) => "dense biases",
+            }
+        };
+        let m = worst.entry(group).or_default();
+        *m = m.max(e);
+        assert!(e <= 1e-4, "{what}: {name}: relative L2 {e:.2e}");
+    }
+    let e = relative_l2(&flat(&gpu_grads.v_star), &flat(&cpu.v_star));
+    worst.insert("v*", e);
+    let list: Vec<String> = worst.iter().map(|(k, e)| format!("{k} {e:.1e}")).collect();
+    println!("{what}: largest relative L2 per group: {}", list.join(", "));
+    assert!(e <= 1e-4, "{what}: ∂/∂v*: relative L2 {e:.2e}");
+    let bits_of = |g: &lfluids::sim::dmcf::backward::StepGrads| {
+        let mut b: Vec<(String, Vec<u32>)> = g
+            .params
+            .iter()
+            .map(|(k, v)| (k.clone(), v.iter().map(|x| x.to_bits()).collect()))
+            .collect();
+        b.push((
+            "v*".into(),
+            flat(&g.v_star).iter().map(|x| x.to_bits()).collect(),
+        ));
+        b
+    };
+    assert!(
+        bits_of(&runs[0]) == bits_of(&runs[1]),
+        "{what}: second run's bits"
+    );
+}
+
+#[test]
+fn gpu_backward_matches_the_twin_on_a_block() {
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let w = weights(&fixture("dmcf_liquid3d.safetensors"));
+    let mut rng = Rng::new(31);
+    let [x, v, floor, normals] = block_over_floor(&mut rng);
+    let set = ParticleSet {
+        boundary_positions: &floor,
+        boundary_normals: &normals,
+        positions: &x,
+        velocities: &v,
+    };
+    gpu_backward_matches_the_twin_on(set, &w, &mut rng, "64-particle block");
+}
+
+#[test]
+#[ignore = "about 130 s on lavapipe with 2 cores (the twin's backward and the GPU's on 20,491 rows); run with --ignored"]
+fn gpu_backward_matches_the_twin_on_the_small_scene() {
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let fx = RolloutFixture::load(&fixture("dmcf_rollout_small.safetensors")).expect("fixture");
+    let w = weights(&fixture("dmcf_liquid3d.safetensors"));
+    let set = ParticleSet {
+        boundary_positions: &fx.box_positions,
+        boundary_normals: &fx.box_normals,
+        positions: &fx.fluid_positions0,
+        velocities: &fx.fluid_velocities0,
+    };
+    gpu_backward_matches_the_twin_on(set, &w, &mut Rng::new(37), "small scene, step 1");
 }

@@ -1,11 +1,13 @@
 //! Network layers of the CConv paper (Ummenhofer et al. 2020): the continuous
 //! convolution exactly as Open3D computes it, dense layers and the GEMM both share; and
 //! DMCF's antisymmetric conv (Prantl et al. 2022) built on the CConv stages; the
-//! message-passing stages of graph networks (segment sums over CSR lists, LayerNorm).
+//! message-passing stages of graph networks (segment sums over CSR lists, LayerNorm); and
+//! the element-wise stages that join layers' backward passes into a network's (`chain`).
 //! Every GPU stage has a CPU twin with the same semantics (docs/design/cconv.md).
 
 pub mod ascc;
 pub mod cconv;
+pub mod chain;
 pub mod cpu;
 pub mod dense;
 pub mod dense_backward;

@@ -5,7 +5,8 @@
 
 mod adam;
 mod average;
-pub mod chain;
+/// The backward's element-wise stages (in lf-nn, shared with the other networks' backward).
+pub use lf_nn::chain;
 pub mod dataset;
 pub mod dmcf;
 mod graph;

@@ -19,20 +19,20 @@ use crate::learned::{ParticleSet, Simulate};
 /// A neighbour list: (input set, output set, radius, ignore query points).
 type ListKey = (usize, usize, u32, bool);
 
-struct List {
-    key: ListKey,
+pub(super) struct List {
+    pub(super) key: ListKey,
     /// Index into `grids`.
     grid: usize,
-    search: NeighborSearch,
+    pub(super) search: NeighborSearch,
     /// The ordinary convs' geometry (every conv on a list has the same options but the
     /// channels); the ASCC's list has none here, its layer keeps its own.
-    geometry: Option<(CConvGeometry, CConvOptions)>,
+    pub(super) geometry: Option<(CConvGeometry, CConvOptions)>,
 }
 
 /// A conv recorded on one list, writing (or adding to) a channel slice.
-struct Conv {
+pub(super) struct Conv {
     layer: CConvLayer,
-    list: usize,
+    pub(super) list: usize,
 }
 
 /// The network's layers and lists, resident on the GPU between steps.
@@ -41,22 +41,25 @@ pub struct GpuSimulator<'g> {
     /// The fluid's state, resident: x is `positions_buffer()`.
     x: GpuBuf<[f32; 4]>,
     v: GpuBuf<[f32; 4]>,
-    points: PointStages,
+    pub(super) points: PointStages,
     /// (set, radius) of each grid.
     grids: Vec<(usize, u32, Grid)>,
-    lists: Vec<List>,
-    fluid_conv: Conv,
-    obs_conv: Conv,
+    pub(super) lists: Vec<List>,
+    pub(super) fluid_conv: Conv,
+    pub(super) obs_conv: Conv,
     fluid_dense: Dense,
     obs_dense: Dense,
     /// Per HRNet layer, per conv (in `hrnet_convs` order) the conv and its dense.
-    hrnet: Vec<Vec<(Conv, Option<Dense>)>>,
-    ascc: AsccLayer,
-    ascc_list: usize,
+    pub(super) hrnet: Vec<Vec<(Conv, Option<Dense>)>>,
+    pub(super) ascc: AsccLayer,
+    pub(super) ascc_list: usize,
     /// The layers' outputs, reused from step to step (`len` = the live rows).
-    h0: GpuBuf<f32>,
-    hrnet_out: Vec<Vec<GpuBuf<f32>>>,
+    pub(super) h0: GpuBuf<f32>,
+    pub(super) hrnet_out: Vec<Vec<GpuBuf<f32>>>,
     ascc_out: GpuBuf<f32>,
+    /// The rows of P0, P1, P2, x*, b' of the last step (what its buffers hold, for
+    /// [`super::gpu_backward`]).
+    pub(super) rows: [usize; 5],
 }
 
 /// One GPU step's intermediate values, read back (for tests against the twin).
@@ -71,7 +74,7 @@ pub struct GpuTrace {
 }
 
 /// Makes `buf` hold `len` live elements, reallocating (×1.5) only when it is too short.
-fn live<T: bytemuck::Pod>(gpu: &Gpu, buf: &mut GpuBuf<T>, len: usize, label: &str) {
+pub(super) fn live<T: bytemuck::Pod>(gpu: &Gpu, buf: &mut GpuBuf<T>, len: usize, label: &str) {
     let cap = (buf.buffer.size() / std::mem::size_of::<T>() as u64) as usize;
     if cap < len {
         *buf = gpu.zeros(label, len.max(cap + cap / 2));
@@ -198,6 +201,7 @@ impl<'g> GpuSimulator<'g> {
             h0: gpu.zeros("dmcf h0", 0),
             hrnet_out,
             ascc_out: gpu.zeros("dmcf ascc", 0),
+            rows: [0; 5],
         };
         s.set_state(set.positions, set.velocities);
         s.points.check(gpu)?;
@@ -238,6 +242,7 @@ impl<'g> GpuSimulator<'g> {
             n,
             sizes.kept,
         ];
+        self.rows = rows;
         let pt = &self.points;
         let sets = [&pt.p0, &pt.lattices[0], &pt.lattices[1], &pt.x_star, &pt.b];
         let (f_fluid, f_bound) = (&pt.f_fluid, &pt.f_bound);

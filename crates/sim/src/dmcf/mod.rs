@@ -7,6 +7,7 @@
 pub mod backward;
 pub mod cpu;
 pub mod gpu;
+pub mod gpu_backward;
 pub mod lattice;
 pub mod points;
 
