@@ -54,6 +54,7 @@ Examples (from a checkout; elsewhere set LF_HOME to one):
   lf bench --peer-python target/peers-venv/bin/python
   lf bench-sph --seconds 0.5
   lf chart --seconds 1 --out out/chart
+  lf suite --models assets/models/cconv_small.safetensors --out out/suite
   lf compare --steps 50
   lf adapters
 Each command's options: lf <command> --help";
@@ -104,6 +105,9 @@ enum Command {
     /// Speed against accuracy of DFSPH settings and networks on one scene, charted
     /// (chart.json, chart.csv, chart.svg).
     Chart(chart::Args),
+    /// Every method on the fixed scene suite until its end or failure, several seeds each
+    /// (suite.json, suite.csv, survival and front charts); resumes into --out.
+    Suite(chart::suite::Args),
     /// List the adapters wgpu can see.
     Adapters,
 }
@@ -228,6 +232,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => validate::run(adapter, a),
         Command::BenchSph(a) => validate::bench(adapter, a),
         Command::Chart(a) => chart::run(adapter, a),
+        Command::Suite(a) => chart::suite::run(adapter, a),
         Command::Adapters => list_adapters(),
     };
     match result {

@@ -24,6 +24,7 @@ use crate::validate::{PAPER_VOLUME_FACTOR, dfsph, scene_particles};
 use crate::{CliResult, open_gpu, workspace_path};
 
 mod output;
+pub(crate) mod suite;
 mod svg;
 
 use output::{table, write_outputs};

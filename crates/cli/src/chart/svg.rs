@@ -48,13 +48,13 @@ impl LogAxis {
     }
 }
 
-fn escape(s: &str) -> String {
+pub(super) fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
 }
 
-fn colour(kind: &str) -> &'static str {
+pub(super) fn colour(kind: &str) -> &'static str {
     match kind {
         "dfsph-cpu" => "#1f77b4",
         "dfsph-gpu" => "#2ca02c",

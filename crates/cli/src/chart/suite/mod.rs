@@ -1,0 +1,725 @@
+//! `lf suite`: every method on a fixed, versioned set of scenes, until each run's end or
+//! its failure.
+//!
+//! The manifest (`assets/suite/suite.json`) names the scenes, their frames, the seeds, the
+//! start jitter, the CPU and GPU DFSPH settings and the failure thresholds. For each scene
+//! a tight CPU DFSPH reference (`lf chart`'s) runs unperturbed; then each method (each
+//! DFSPH setting, each `--models` network) runs from `seeds` starts jittered by up to
+//! `jitter_m` per coordinate, frame by frame at 50 fps, until the scene's last frame or a
+//! failure: non-finite state, solver breakdown, too many particles outside the container's
+//! bounding box, mean density blown up against the reference's, or energy gained. Each
+//! finished run is written to `DIR/runs/<key>.json` at once, so a killed suite resumes;
+//! the summary (spread and worst over seeds) goes to `suite.json`, `suite.csv`, the
+//! terminal, `survival.svg`/`survival.png` and `front_<scene>.svg`. Lives under `chart` to
+//! share its candidates, reference and metric.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use glam::Vec3;
+use lf_gpu::Gpu;
+use lf_sim::reference::ContainerBox;
+use lf_sim::{Network, ParticleSet};
+use serde_json::{Value, json};
+
+use super::{
+    Candidate, DfsphRun, DfsphSetting, FPS, MAX_UNCONVERGED_STEPS, NetworkRun, REFERENCE,
+    REFERENCE_MAX_ITERATIONS, steps_per_frame,
+};
+use crate::import_model::load_network;
+use crate::validate::scene_particles;
+use crate::{CliResult, open_gpu, workspace_path};
+
+mod manifest;
+mod output;
+
+use manifest::{Manifest, Thresholds};
+
+/// Gravity along -y, as DFSPH and the networks use it, for the potential energy.
+const GRAVITY: f64 = 9.81;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The suite's manifest (scenes, frames, seeds, thresholds).
+    #[arg(long, default_value_os_t = workspace_path("assets/suite/suite.json"))]
+    manifest: PathBuf,
+    /// Network weight files (safetensors), comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    models: Vec<PathBuf>,
+    /// Methods: dfsph-cpu (each of the manifest's CPU settings), dfsph-gpu (each GPU
+    /// setting), models (each --models network); comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "dfsph-cpu,dfsph-gpu,models"
+    )]
+    methods: Vec<String>,
+    /// Only these manifest scenes (by name), comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    scenes: Vec<String>,
+    /// Cap every scene's frames at this many.
+    #[arg(long)]
+    frames_max: Option<usize>,
+    /// Seeds per method and scene (default: the manifest's).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Output directory; a rerun into it resumes.
+    #[arg(long, default_value = "out/suite")]
+    out: PathBuf,
+    /// Refuse a scene estimated (before sampling) to have more particles than this.
+    #[arg(long, default_value_t = lf_scene::DEFAULT_PARTICLES_MAX)]
+    particles_max: usize,
+}
+
+/// One method of the suite.
+#[derive(Clone)]
+enum Method {
+    Dfsph { gpu: bool, setting: DfsphSetting },
+    Model { path: PathBuf },
+}
+
+impl Method {
+    /// The method's id: in run keys, the CSV and the charts.
+    fn id(&self) -> String {
+        match self {
+            Method::Dfsph { gpu, setting } => format!(
+                "dfsph-{}-{}-{}",
+                if *gpu { "gpu" } else { "cpu" },
+                setting.dt,
+                setting.max_error
+            ),
+            Method::Model { path } => format!(
+                "model-{}",
+                path.file_stem().unwrap_or_default().to_string_lossy()
+            ),
+        }
+    }
+
+    fn kind(&self) -> &'static str {
+        match self {
+            Method::Dfsph { gpu: false, .. } => "dfsph-cpu",
+            Method::Dfsph { gpu: true, .. } => "dfsph-gpu",
+            Method::Model { .. } => "model",
+        }
+    }
+
+    fn settings(&self) -> Value {
+        match self {
+            Method::Dfsph { setting, .. } => setting.json(),
+            Method::Model { path } => json!({"model": path.display().to_string()}),
+        }
+    }
+}
+
+/// The file name of a run's record: only letters, digits, `-`, `_`, `.`.
+fn key(method: &str, scene: &str, seed: usize) -> String {
+    let clean = |s: &str| {
+        s.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect::<String>()
+    };
+    format!("{}__{}__seed{seed}", clean(method), clean(scene))
+}
+
+fn parse_methods(a: &Args, m: &Manifest) -> CliResult<Vec<Method>> {
+    let mut out = Vec::new();
+    for name in &a.methods {
+        match name.trim() {
+            "dfsph-cpu" => out.extend(m.dfsph_cpu.iter().map(|&setting| Method::Dfsph {
+                gpu: false,
+                setting,
+            })),
+            "dfsph-gpu" => out.extend(
+                m.dfsph_gpu
+                    .iter()
+                    .map(|&setting| Method::Dfsph { gpu: true, setting }),
+            ),
+            "models" => out.extend(a.models.iter().map(|p| Method::Model { path: p.clone() })),
+            other => {
+                return Err(format!(
+                    "--methods: unknown method {other:?}; expected dfsph-cpu, dfsph-gpu or models"
+                )
+                .into());
+            }
+        }
+    }
+    if a.methods.iter().any(|m| m.trim() == "models") && a.models.is_empty() {
+        eprintln!("note: --methods names models but no --models were given");
+    }
+    if out.is_empty() {
+        return Err("--methods: no method to run".into());
+    }
+    Ok(out)
+}
+
+// ---------------------------------------------------------------------------------------
+// Failure criteria
+
+/// The per-unit-mass energy of a frame: g·(y − floor) + ½|v|² summed over particles.
+fn energy(x: &[[f32; 3]], v: &[[f32; 3]], floor: f32) -> f64 {
+    x.iter()
+        .zip(v)
+        .map(|(p, v)| {
+            GRAVITY * (p[1] - floor) as f64
+                + 0.5 * v.iter().map(|c| (*c as f64).powi(2)).sum::<f64>()
+        })
+        .sum()
+}
+
+/// The mean over particles of Σ_j (1 − r²/h²)³ over fluid particles within `h` (itself
+/// included): a density up to a constant factor, which the ratio to the reference's
+/// cancels. Walls are left out, as they are the same for the run and its reference.
+fn mean_density(x: &[[f32; 3]], h: f32) -> f64 {
+    if x.is_empty() {
+        return 0.0;
+    }
+    let cell = |p: &[f32; 3]| {
+        [
+            (p[0] / h).floor() as i64,
+            (p[1] / h).floor() as i64,
+            (p[2] / h).floor() as i64,
+        ]
+    };
+    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (i, p) in x.iter().enumerate() {
+        if p.iter().all(|c| c.is_finite()) {
+            grid.entry(cell(p)).or_default().push(i as u32);
+        }
+    }
+    let h2 = h * h;
+    let mut sum = 0.0f64;
+    for p in x.iter().filter(|p| p.iter().all(|c| c.is_finite())) {
+        let c = cell(p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(js) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    for &j in js {
+                        let q = x[j as usize];
+                        let r2 = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>();
+                        if r2 < h2 {
+                            sum += (1.0 - (r2 / h2) as f64).powi(3);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    sum / x.len() as f64
+}
+
+/// A named, timed failure.
+#[derive(Clone, Debug, PartialEq)]
+struct Failure {
+    /// non-finite, solver-breakdown, outside, density, energy
+    kind: &'static str,
+    frame: usize,
+    why: String,
+}
+
+/// The reference's frames and densities, for a scene where it ran.
+struct Reference {
+    frames: Vec<Vec<[f32; 3]>>,
+    density: Vec<f64>,
+}
+
+/// What a run leaves: its record for `runs/<key>.json`.
+struct Outcome {
+    frames_survived: usize,
+    failure: Option<Failure>,
+    wall_s: f64,
+    simulated_s: f64,
+    outside_at_end: usize,
+    nearest: Vec<f64>,
+    max_density_ratio: f64,
+    max_energy_ratio: f64,
+}
+
+struct Checks<'a> {
+    container: ContainerBox,
+    thresholds: Thresholds,
+    h: f32,
+    reference: Option<&'a Reference>,
+}
+
+/// Runs `c` up to `frames` frames from `x0`/`v0`, checking each frame.
+fn run_checked(
+    c: &mut dyn Candidate,
+    frames: usize,
+    x0: &[[f32; 3]],
+    v0: &[[f32; 3]],
+    checks: &Checks,
+    mut on_frame: impl FnMut(&[[f32; 3]]),
+) -> Outcome {
+    let t = checks.thresholds;
+    let floor = checks.container.lo[1];
+    let e0 = energy(x0, v0, floor);
+    let d0 = mean_density(x0, checks.h);
+    let mut prev = x0.to_vec();
+    let mut t_last = 0.0f64;
+    let mut o = Outcome {
+        frames_survived: 0,
+        failure: None,
+        wall_s: 0.0,
+        simulated_s: 0.0,
+        outside_at_end: checks.container.count_outside(x0),
+        nearest: Vec::new(),
+        max_density_ratio: 1.0,
+        max_energy_ratio: 1.0,
+    };
+    for k in 1..=frames {
+        let t0 = Instant::now();
+        let stepped = c.advance(k);
+        c.sync();
+        o.wall_s += t0.elapsed().as_secs_f64();
+        let fail = |kind, why: String| {
+            Some(Failure {
+                kind,
+                frame: k,
+                why,
+            })
+        };
+        let x = c.positions();
+        let mut failure = stepped
+            .err()
+            .and_then(|e| fail("solver-breakdown", e.to_string()));
+        if failure.is_none()
+            && let Some(i) = x.iter().position(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            failure = fail("non-finite", format!("particle {i} is not finite"));
+        }
+        if failure.is_none() {
+            o.outside_at_end = checks.container.count_outside(&x);
+            if o.outside_at_end as f64 > t.max_outside_fraction * x.len() as f64 {
+                failure = fail(
+                    "outside",
+                    format!(
+                        "{} of {} particles outside the container's bounding box",
+                        o.outside_at_end,
+                        x.len()
+                    ),
+                );
+            }
+        }
+        if failure.is_none() {
+            let base = checks
+                .reference
+                .and_then(|r| r.density.get(k - 1).copied())
+                .unwrap_or(d0);
+            let ratio = mean_density(&x, checks.h) / base.max(1e-30);
+            o.max_density_ratio = o.max_density_ratio.max(ratio);
+            if ratio > t.max_density_ratio {
+                failure = fail(
+                    "density",
+                    format!("mean density {ratio:.3} × the reference's"),
+                );
+            }
+        }
+        // DFSPH lands on the first state at t ≥ k/fps: the velocity divides by the time
+        // actually stepped since the last frame.
+        let (t_prev, t_now) = (t_last, c.time());
+        let dt = (t_now - t_prev).max(1e-9) as f32;
+        if failure.is_none() {
+            let v: Vec<[f32; 3]> = x
+                .iter()
+                .zip(&prev)
+                .map(|(a, b)| std::array::from_fn(|i| (a[i] - b[i]) / dt))
+                .collect();
+            let e = energy(&x, &v, floor);
+            let ratio = e / e0.max(1e-30);
+            o.max_energy_ratio = o.max_energy_ratio.max(ratio);
+            if e > (1.0 + t.max_energy_gain) * e0 {
+                failure = fail(
+                    "energy",
+                    format!("kinetic + potential energy {ratio:.3} × the initial"),
+                );
+            }
+        }
+        if failure.is_some() {
+            o.failure = failure;
+            break;
+        }
+        o.frames_survived = k;
+        if let Some(r) = checks.reference.and_then(|r| r.frames.get(k - 1)) {
+            o.nearest
+                .push(lf_sim::reference::mean_nearest_distance(r, &x));
+        }
+        on_frame(&x);
+        prev = x;
+        t_last = t_now;
+    }
+    o.simulated_s = c.time();
+    o
+}
+
+/// Seeded jitter of up to `amplitude` per coordinate (splitmix64); seed 0 of a jitter 0
+/// is the scene itself.
+fn jitter(x: &[Vec3], seed: usize, amplitude: f64) -> Vec<Vec3> {
+    let mut s = 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(seed as u64 + 1);
+    let mut next = || {
+        s = s.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = s;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        let u = ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64;
+        ((2.0 * u - 1.0) * amplitude) as f32
+    };
+    x.iter()
+        .map(|p| *p + Vec3::new(next(), next(), next()))
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------
+// The command
+
+/// A scene as the suite runs it, or why it does not.
+struct SceneRun {
+    name: String,
+    file: String,
+    frames: usize,
+    note: Option<String>,
+    skipped: Option<String>,
+    fluid_particles: usize,
+}
+
+fn read_record(path: &Path) -> Option<Value> {
+    let text = std::fs::read_to_string(path).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Writes a run's record and hands back the record as read back, so that a resumed suite
+/// (which reads it) and this one summarise the same numbers to the last digit.
+fn write_record(path: &Path, v: &Value) -> CliResult<Value> {
+    let text = serde_json::to_string_pretty(v).expect("plain JSON") + "\n";
+    crate::atomic_write(path, text.as_bytes())?;
+    Ok(serde_json::from_str(&text).expect("our own JSON"))
+}
+
+fn outcome_json(
+    method: &Method,
+    scene: &str,
+    seed: usize,
+    frames: usize,
+    n: usize,
+    o: &Outcome,
+) -> Value {
+    let mean =
+        (!o.nearest.is_empty()).then(|| o.nearest.iter().sum::<f64>() / o.nearest.len() as f64);
+    json!({
+        "method": method.id(),
+        "kind": method.kind(),
+        "settings": method.settings(),
+        "scene": scene,
+        "seed": seed,
+        "frames": frames,
+        "frames_survived": o.frames_survived,
+        "failure": o.failure.as_ref().map(|f| json!({"kind": f.kind, "frame": f.frame, "why": f.why})),
+        "wall_s": o.wall_s,
+        "simulated_s": o.simulated_s,
+        "seconds_per_sim_second": if o.simulated_s > 0.0 { Some(o.wall_s / o.simulated_s) } else { None },
+        "fluid_particles": n,
+        "outside_at_end": o.outside_at_end,
+        "mean_nearest_m": mean,
+        "last_nearest_m": o.nearest.last(),
+        "max_density_ratio": o.max_density_ratio,
+        "max_energy_ratio": o.max_energy_ratio,
+    })
+}
+
+pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    if a.out.exists() && !a.out.is_dir() {
+        return Err(format!("--out {}: exists and is not a directory", a.out.display()).into());
+    }
+    let manifest = Manifest::load(&a.manifest)?;
+    let methods = parse_methods(&a, &manifest)?;
+    if let Some(unknown) = a
+        .scenes
+        .iter()
+        .find(|s| !manifest.scenes.iter().any(|e| &e.name == *s))
+    {
+        return Err(format!(
+            "--scenes: {unknown:?} is not a scene of {} ({})",
+            manifest.path.display(),
+            manifest
+                .scenes
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+        .into());
+    }
+    if a.frames_max == Some(0) || a.seeds == Some(0) {
+        return Err("--frames-max and --seeds: expected at least 1".into());
+    }
+    let seeds = a.seeds.unwrap_or(manifest.seeds);
+    let mut models: Vec<(PathBuf, Box<dyn Network>, u32)> = Vec::new();
+    for m in methods.iter() {
+        if let Method::Model { path } = m {
+            let w = load_network(path).map_err(|e| format!("--models: {e}"))?;
+            let n = steps_per_frame(path, w.dt())?;
+            models.push((path.clone(), w, n));
+        }
+    }
+    std::fs::create_dir_all(a.out.join("runs")).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let _lock = lf_data::DirLock::acquire(&a.out, "lf suite")?;
+    let gpu = open_gpu(adapter)?;
+
+    let mut scenes = Vec::new();
+    let mut records = Vec::new();
+    let mut references = Vec::new();
+    for entry in manifest
+        .scenes
+        .iter()
+        .filter(|s| a.scenes.is_empty() || a.scenes.contains(&s.name))
+    {
+        let frames = a.frames_max.map_or(entry.frames, |m| m.min(entry.frames));
+        let mut sr = SceneRun {
+            name: entry.name.clone(),
+            file: entry.file.display().to_string(),
+            frames,
+            note: entry.note.clone(),
+            skipped: None,
+            fluid_particles: 0,
+        };
+        if entry.gpu_only && gpu.is_software() {
+            sr.skipped = Some(format!(
+                "GPU only: skipped on the software adapter {}",
+                gpu.describe()
+            ));
+            eprintln!("{}: {}", sr.name, sr.skipped.as_ref().unwrap());
+            scenes.push(sr);
+            continue;
+        }
+        let scene = crate::load_scene(&entry.file, a.particles_max)
+            .map_err(|e| format!("{}: scenes {:?}: {e}", manifest.path.display(), entry.name))?;
+        if scene.has_emitters() {
+            sr.skipped = Some(
+                "emitters: the suite's runners start from frame 0's fluid and add none yet".into(),
+            );
+            eprintln!("{}: skipped ({})", sr.name, sr.skipped.as_ref().unwrap());
+            scenes.push(sr);
+            continue;
+        }
+        let particles = scene_particles(&scene)
+            .map_err(|e| format!("{}: scenes {:?}: {e}", manifest.path.display(), entry.name))?;
+        sr.fluid_particles = particles.1.len();
+        run_scene(
+            &a,
+            &manifest,
+            &methods,
+            &models,
+            &gpu,
+            &scene,
+            &particles,
+            &mut sr,
+            seeds,
+            &mut records,
+            &mut references,
+        )?;
+        scenes.push(sr);
+    }
+    let report = output::Report {
+        manifest: &manifest,
+        adapter: gpu.describe(),
+        seeds,
+        scenes: &scenes,
+        references: &references,
+        records: &records,
+    };
+    report.write(&a.out)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_scene(
+    a: &Args,
+    manifest: &Manifest,
+    methods: &[Method],
+    models: &[(PathBuf, Box<dyn Network>, u32)],
+    gpu: &Gpu,
+    scene: &lf_scene::Scene,
+    particles: &(Vec<Vec3>, Vec<Vec3>, Vec<Vec3>),
+    sr: &mut SceneRun,
+    seeds: usize,
+    records: &mut Vec<Value>,
+    references: &mut Vec<Value>,
+) -> CliResult {
+    let runs = a.out.join("runs");
+    let radius = scene.particle_radius as f32;
+    let boundary = scene.boundary();
+    let checks0 = Checks {
+        container: ContainerBox::of(&boundary.positions),
+        thresholds: manifest.thresholds,
+        h: 4.0 * radius,
+        reference: None,
+    };
+    let n = particles.1.len();
+    let to3 = |v: &[Vec3]| v.iter().map(|p| p.to_array()).collect::<Vec<_>>();
+    let x0 = to3(&particles.1);
+    let v0 = to3(&particles.2);
+    let pending: Vec<(usize, usize)> = (0..methods.len())
+        .flat_map(|m| (0..seeds).map(move |s| (m, s)))
+        .filter(|&(m, s)| {
+            let r = read_record(&runs.join(key(&methods[m].id(), &sr.name, s) + ".json"));
+            r.is_none_or(|r| r["frames"] != json!(sr.frames))
+        })
+        .collect();
+    // The reference: its record resumes like a run's, its frames only when some run needs them.
+    let ref_path = runs.join(key("reference", &sr.name, 0) + ".json");
+    let mut reference = None;
+    let ref_record = match read_record(&ref_path) {
+        Some(r) if r["frames"] == json!(sr.frames) && pending.is_empty() => r,
+        _ => {
+            let mut cfg = REFERENCE.config(radius);
+            cfg.max_iterations = REFERENCE_MAX_ITERATIONS;
+            cfg.max_iterations_v = REFERENCE_MAX_ITERATIONS;
+            let mut c = DfsphRun::new(None, cfg, particles)?;
+            let mut frames = Vec::new();
+            let o = run_checked(&mut c, sr.frames, &x0, &v0, &checks0, |x| {
+                frames.push(x.to_vec())
+            });
+            eprintln!(
+                "{} reference: {} of {} frames{}",
+                sr.name,
+                o.frames_survived,
+                sr.frames,
+                o.failure
+                    .as_ref()
+                    .map(|f| format!(", failed at frame {} ({}: {})", f.frame, f.kind, f.why))
+                    .unwrap_or_default()
+            );
+            let density = frames.iter().map(|x| mean_density(x, checks0.h)).collect();
+            let method = Method::Dfsph {
+                gpu: false,
+                setting: REFERENCE,
+            };
+            reference = Some(Reference { frames, density });
+            // A rerun recomputes the same frames; the first record (its timing) stays.
+            match read_record(&ref_path) {
+                Some(r) if r["frames"] == json!(sr.frames) => r,
+                _ => {
+                    let mut r = outcome_json(&method, &sr.name, 0, sr.frames, n, &o);
+                    r["method"] = json!("reference");
+                    r["settings"]["max_iterations"] = json!(REFERENCE_MAX_ITERATIONS);
+                    write_record(&ref_path, &r)?
+                }
+            }
+        }
+    };
+    references.push(ref_record);
+    let checks = Checks {
+        reference: reference.as_ref(),
+        ..checks0
+    };
+    for (mi, method) in methods.iter().enumerate() {
+        for seed in 0..seeds {
+            let path = runs.join(key(&method.id(), &sr.name, seed) + ".json");
+            if !pending.contains(&(mi, seed)) {
+                records.push(read_record(&path).expect("read above"));
+                continue;
+            }
+            let x = jitter(&particles.1, seed, manifest.jitter_m);
+            let xs = to3(&x);
+            let o = match method {
+                Method::Dfsph {
+                    gpu: on_gpu,
+                    setting,
+                } => {
+                    let start = (particles.0.clone(), x, particles.2.clone());
+                    let g = on_gpu.then_some(gpu);
+                    let mut c = DfsphRun::new(g, setting.config(radius), &start)?;
+                    run_checked(&mut c, sr.frames, &xs, &v0, &checks, |_| {})
+                }
+                Method::Model { path } => {
+                    let (_, net, steps) = models.iter().find(|m| &m.0 == path).expect("loaded");
+                    if let Err(e) = crate::scene_fits_model(scene, net.as_ref(), path) {
+                        return Err(format!("scene {:?}: {e}", sr.name).into());
+                    }
+                    let set = ParticleSet {
+                        boundary_positions: &boundary.positions,
+                        boundary_normals: &boundary.normals,
+                        positions: &xs,
+                        velocities: &v0,
+                    };
+                    let sim = net
+                        .simulator(gpu, set)
+                        .map_err(|e| format!("{}: {e}", path.display()))?;
+                    let mut c = NetworkRun {
+                        gpu,
+                        sim,
+                        steps: 0,
+                        steps_per_frame: *steps,
+                        dt: net.dt() as f64,
+                    };
+                    run_checked(&mut c, sr.frames, &xs, &v0, &checks, |_| {})
+                }
+            };
+            eprintln!(
+                "{} {} seed {seed}: {} of {} frames, {:.3} s per simulated s{}",
+                sr.name,
+                method.id(),
+                o.frames_survived,
+                sr.frames,
+                o.wall_s / o.simulated_s.max(1e-30),
+                o.failure
+                    .as_ref()
+                    .map(|f| format!(", failed at frame {} ({}: {})", f.frame, f.kind, f.why))
+                    .unwrap_or_default()
+            );
+            let r = outcome_json(method, &sr.name, seed, sr.frames, n, &o);
+            records.push(write_record(&path, &r)?);
+        }
+    }
+    Ok(())
+}
+
+/// The failure rule that `lf chart`'s DFSPH runner applies itself.
+pub(super) fn solver_rules() -> Value {
+    json!({"max_unconverged_steps_in_a_row": MAX_UNCONVERGED_STEPS})
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_are_file_names_and_jitter_is_seeded() {
+        assert_eq!(key("model-a b", "x/y", 2), "model-a_b__x_y__seed2");
+        let x = vec![Vec3::ZERO; 4];
+        assert_eq!(jitter(&x, 1, 1e-6), jitter(&x, 1, 1e-6));
+        assert_ne!(jitter(&x, 1, 1e-6), jitter(&x, 2, 1e-6));
+        assert!(
+            jitter(&x, 3, 1e-6)
+                .iter()
+                .all(|p| p.abs().max_element() <= 1e-6)
+        );
+        assert_eq!(jitter(&x, 0, 0.0), x);
+    }
+
+    #[test]
+    fn density_of_a_lattice_rises_when_it_is_compressed() {
+        let lattice = |s: f32| {
+            let mut x = Vec::new();
+            for i in 0..6 {
+                for j in 0..6 {
+                    for k in 0..6 {
+                        x.push([i as f32 * s, j as f32 * s, k as f32 * s]);
+                    }
+                }
+            }
+            x
+        };
+        let a = mean_density(&lattice(0.05), 0.1);
+        let b = mean_density(&lattice(0.04), 0.1);
+        assert!(b > 1.3 * a, "{a} {b}");
+    }
+}
