@@ -6,7 +6,9 @@
 # - the training sample (the paper's two-step unroll, forward and backward);
 # - the GPU DFSPH on the example scene and on 100,000 particles (issue 3's target: faster
 #   than real time at dt 0.001);
-# - every packed GPU-against-twin and Open3D-fixture test on that adapter.
+# - one step of DMCF's published network on the example scene;
+# - every packed GPU-against-twin and reference-fixture test on that adapter (CConv,
+#   DMCF, GNS, the graph and grid stages, DFSPH, the renderer).
 # QUICK=1 shrinks the sizes and lists most tests instead of running them: a dry run of
 # the plumbing on the software adapter.
 set -uo pipefail
@@ -41,10 +43,11 @@ fi
 log "$lf" adapters
 log "$lf" bench --steps "$steps" --no-containers --large "$large" --profile
 log "$lf" bench --train --steps 3 --profile
+log "$lf" bench --model "$dev/shared/fixtures/dmcf/dmcf_liquid3d.safetensors" --steps 3
 log "$lf" bench-sph --solvers gpu --seconds "$sph_seconds"
 log "$lf" bench-sph --solvers gpu --scene assets/scenes/dam_break_100k.json --seconds "$big_seconds"
 for t in "$dev"/tests/*; do
-  if [ "${QUICK:-0}" = 1 ] && [ "$(basename "$t")" != fixtures ]; then
+  if [ "${QUICK:-0}" = 1 ] && [ "$(basename "$t")" != nn_fixtures ]; then
     log "$t" --list
   else
     log "$t" --test-threads 4

@@ -8,9 +8,12 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 root=$PWD
 
-# The test binaries that compare a WGSL stage with its CPU twin or an Open3D fixture.
-tests=(cconv_gpu_vs_cpu backward_gpu gemm_dense dense_backward fixtures search sort scan
-  transpose gpu_stages rest_column_gpu graph dlf_rollout train_step loss)
+# The test binaries that compare a WGSL stage with its CPU twin or a reference fixture,
+# as <crate>_<test> (two crates have a `graph` test; the root package is `lfluids`).
+tests=(nn_cconv_gpu_vs_cpu nn_backward_gpu nn_gemm_dense nn_dense_backward nn_fixtures
+  nn_ascc nn_graph grid_search grid_sort grid_scan grid_transpose sph_gpu_stages
+  sph_rest_column_gpu train_graph lfluids_dlf_rollout lfluids_train_step lfluids_loss
+  lfluids_dmcf lfluids_gns render_twin)
 
 cargo build --release -p lf-cli
 stage=$(mktemp -d)
@@ -18,10 +21,12 @@ mkdir -p "$stage/bin" "$stage/tests" "$stage/shared/fixtures"
 cp target/release/lf "$stage/bin/"
 cargo test --release --workspace --no-run --message-format=json 2>/dev/null |
   jq -r 'select(.reason == "compiler-artifact" and .target.kind == ["test"] and .executable != null)
-         | "\(.target.name) \(.executable)"' |
-  while read -r name exe; do
+         | "\(.target.name) \(.target.src_path) \(.executable)"' |
+  while read -r name src exe; do
+    crate=lfluids
+    case "$src" in "$root"/crates/*) crate=$(echo "${src#"$root"/crates/}" | cut -d/ -f1) ;; esac
     for t in "${tests[@]}"; do
-      if [ "$name" = "$t" ]; then cp "$exe" "$stage/tests/$name"; fi
+      if [ "${crate}_$name" = "$t" ]; then cp "$exe" "$stage/tests/$t"; fi
     done
   done
 missing=()
@@ -31,7 +36,7 @@ if [ ${#missing[@]} -gt 0 ]; then
   exit 1
 fi
 strip "$stage"/bin/* "$stage"/tests/*
-cp -r "$root/../shared/fixtures/dlf" "$stage/shared/fixtures/"
+cp -r "$root/../shared/fixtures/dlf" "$root/../shared/fixtures/dmcf" "$stage/shared/fixtures/"
 # The binaries find the assets and fixtures by the paths they were built at.
 echo "$root" >"$stage/build_root"
 mkdir -p .device
