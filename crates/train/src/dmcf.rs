@@ -111,6 +111,7 @@ pub fn sample_cpu(
     weights: &[f32],
     frozen: Option<&[Frozen]>,
 ) -> SampleCpu {
+    assert_eq!(targets.len(), weights.len(), "one weight per unrolled step");
     let loss = |t: usize, pred: &[[f32; 3]], n: &[f32]| {
         let l = step_loss_cpu(pred, &targets[t], n);
         (l, step_loss_grad_cpu(pred, &targets[t], n, 1.0))
