@@ -9,7 +9,10 @@
 //!   `cargo xtask bench --train` times the training step against PyTorch + Open3D's;
 //!   `cargo xtask bench --dmcf [ARGS]` one step of DMCF's published network against its
 //!   port (`lf bench --model ../shared/fixtures/dmcf/dmcf_liquid3d.safetensors`), the
-//!   engine's figure alone when the venv cannot be made.
+//!   engine's figure alone when the venv cannot be made;
+//!   `cargo xtask bench --gns [ARGS]` one GNS step and training sample (LagrangeBench's
+//!   defaults, seeded weights, the example's 8,000-particle cube) against LagrangeBench's
+//!   jitted JAX step (`lf bench --gns`, peers/gns/.venv made by peers/gns/setup.sh).
 //! - `cargo xtask bench-sph [ARGS]`: wall seconds per simulated second of our DFSPH (CPU
 //!   and GPU solvers) on the example scene side by side with SPlisHSPlasH 2.19 from the
 //!   same venv (`lf bench-sph --peer-python ...`).
@@ -101,6 +104,16 @@ fn peers_python() -> Result<PathBuf, String> {
     Ok(python)
 }
 
+/// LagrangeBench's venv (JAX on the CPU), peers/gns/.venv, made by peers/gns/setup.sh on
+/// first use.
+fn gns_python() -> Result<PathBuf, String> {
+    let python = root().join("peers/gns/.venv/bin/python");
+    if !python.exists() {
+        run(Command::new("bash").arg(root().join("peers/gns/setup.sh")))?;
+    }
+    Ok(python)
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let (job, rest) = match args.split_first() {
@@ -126,6 +139,17 @@ fn main() -> ExitCode {
                 Err(e) => eprintln!("xtask: no peers' venv ({e}): the engine's figure only"),
             }
             run(cmd.args(rest.iter().filter(|a| *a != "--dmcf")))
+        }),
+        "bench" if rest.iter().any(|a| a == "--gns") => ensure_adapter().and_then(|_| {
+            let mut cmd = cargo();
+            cmd.args(["run", "--release", "-p", "lf-cli", "--", "bench"]);
+            match gns_python() {
+                Ok(py) => drop(cmd.arg("--gns-python").arg(py)),
+                Err(e) => {
+                    eprintln!("xtask: no LagrangeBench venv ({e}): the engine's figures only")
+                }
+            }
+            run(cmd.args(&rest))
         }),
         "bench" => ensure_adapter()
             .and_then(|_| peers_python())

@@ -8,6 +8,9 @@
 //! With `--model` a DMCF model file, DMCF's step instead: ms per step on the same example
 //! scene (`dmcf_rollout_full`'s initial state, or `--scene small`) for the engine and for
 //! the port to PyTorch + Open3D's ops (`../shared/peers/dmcf_reference.py`).
+//! With `--gns`, GNS at LagrangeBench's defaults with seeded weights ([`gns`]): one step
+//! and one training sample on the example scene's cube against LagrangeBench's jitted JAX
+//! step (`peers/gns/gns_bench.py`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -21,6 +24,8 @@ use lf_sim::{Network, NetworkConfig, ParticleSet, Simulator, Weights};
 use lf_train::{Adam, AdamConfig, Sample, SceneBoundary, TrainGraph};
 
 use crate::{CliResult, fixture, open_gpu};
+
+mod gns;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -52,6 +57,21 @@ pub struct Args {
     /// With --model: the example scene's 8,000-particle cube (`full`) or 1,000 (`small`).
     #[arg(long, default_value = "full", value_parser = ["full", "small"])]
     scene: String,
+    /// Time GNS instead (LagrangeBench's defaults, seeded weights): one step and one
+    /// training sample on the example scene's 8,000-particle cube against LagrangeBench's
+    /// jitted JAX step (peers/gns/gns_bench.py in `--gns-python`), same cores.
+    #[arg(long)]
+    gns: bool,
+    /// With --gns: the connectivity radius in metres: LagrangeBench's convention of about
+    /// 1.45 particle spacings (0.0725 at the example's 0.05 m, 19 neighbours in the bulk).
+    /// The CConv filter radius 0.1125 (57 neighbours, 400k edges) needs storage bindings
+    /// over 128 MiB, more than lavapipe's.
+    #[arg(long, default_value_t = 0.0725)]
+    gns_radius: f32,
+    /// With --gns: LagrangeBench's venv's Python (peers/gns/setup.sh makes
+    /// peers/gns/.venv, the default); without it the engine's figures only.
+    #[arg(long)]
+    gns_python: Option<PathBuf>,
 }
 
 /// The host in words: its CPU model and the cores this process may use.
@@ -276,6 +296,9 @@ fn run_train(gpu: &Gpu, w: &Weights, a: &Args) -> CliResult {
 }
 
 pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
+    if a.gns {
+        return gns::run(&open_gpu(adapter)?, &a);
+    }
     if let Some(model) = &a.model {
         return run_dmcf(&open_gpu(adapter)?, model, &a);
     }
