@@ -520,3 +520,21 @@ fn run_failing_after_the_writer_opened_keeps_an_existing_output() {
     assert_error(&run, &["rollout diverged at frame 1", "not finite"], false);
     assert_only(&out, old);
 }
+
+/// A model of one architecture where a command needs another (DMCF's where `average`
+/// reads CConv's tensors): one error naming the file and the architecture, nothing written.
+#[test]
+fn a_model_of_another_architecture_is_named() {
+    let dmcf = lf_test_support::require_shared!("fixtures/dmcf/dmcf_liquid3d.safetensors");
+    let s = Scratch::new("other-arch");
+    let out = s.path("out/avg.safetensors");
+    let run = lf(&[
+        "average".as_ref(),
+        dmcf.as_ref(),
+        dmcf.as_ref(),
+        "--out".as_ref(),
+        out.as_ref(),
+    ]);
+    assert_error(&run, &[&shown(&dmcf), "architecture `dmcf`"], true);
+    assert_no_output(&out);
+}
