@@ -25,13 +25,13 @@ fn gpu_follows_the_full_rollout_for_five_steps() {
             },
         )
         .expect("simulator");
-    for step in 1..=5 {
+    for step in 1..=5i32 {
         let t = std::time::Instant::now();
         sim.step().expect("step");
         let k = fx
             .trajectory_steps
             .iter()
-            .position(|&s| s == step as i32)
+            .position(|&s| s == step)
             .expect("kept");
         let e = max_position_error(&sim.positions(), &fx.trajectory[k]);
         println!(
