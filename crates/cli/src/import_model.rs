@@ -193,7 +193,6 @@ fn cconv_config(model: &ImportedModel) -> CliResult<NetworkConfig> {
     Ok(config)
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

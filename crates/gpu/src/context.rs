@@ -415,8 +415,7 @@ impl Gpu {
             .collect();
         let start = std::time::Instant::now();
         loop {
-            self.device
-                .poll(wgpu::PollType::wait_indefinitely())?;
+            self.device.poll(wgpu::PollType::wait_indefinitely())?;
             let pending = results
                 .iter()
                 .filter(|r| r.lock().expect("map lock").is_none())
@@ -430,10 +429,7 @@ impl Gpu {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
         for r in results {
-            r.lock()
-                .expect("map lock")
-                .take()
-                .expect("checked above")?;
+            r.lock().expect("map lock").take().expect("checked above")?;
         }
         Ok(())
     }

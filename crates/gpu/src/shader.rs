@@ -255,8 +255,8 @@ pub struct InvalidShader(pub String);
 /// allowed: the variant tests run it over every variant without a device.
 pub fn validate(wgsl: &str) -> Result<(), InvalidShader> {
     use naga::valid::{Capabilities, ShaderStages, SubgroupOperationSet, ValidationFlags};
-    let module = naga::front::wgsl::parse_str(wgsl)
-        .map_err(|e| InvalidShader(e.emit_to_string(wgsl)))?;
+    let module =
+        naga::front::wgsl::parse_str(wgsl).map_err(|e| InvalidShader(e.emit_to_string(wgsl)))?;
     naga::valid::Validator::new(ValidationFlags::all(), Capabilities::SUBGROUP)
         .subgroup_stages(ShaderStages::COMPUTE)
         .subgroup_operations(SubgroupOperationSet::all())

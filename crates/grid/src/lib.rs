@@ -30,8 +30,8 @@ mod search;
 mod transpose;
 
 pub use cpu::{
-    Csr, SortedCells, TransposedCsr, counting_sort_cpu, exclusive_scan_cpu, neighbors_by_cells_cpu, neighbors_cpu,
-    transpose_csr_cpu,
+    Csr, SortedCells, TransposedCsr, counting_sort_cpu, exclusive_scan_cpu, neighbors_by_cells_cpu,
+    neighbors_cpu, transpose_csr_cpu,
 };
 pub use grid::Grid;
 pub use scan::Scan;

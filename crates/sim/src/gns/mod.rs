@@ -369,7 +369,8 @@ impl GnsConfig {
                 *o = y
                     .as_f64()
                     .filter(|y| y.is_finite())
-                    .ok_or_else(|| err("bounds", "must be finite numbers"))? as f32;
+                    .ok_or_else(|| err("bounds", "must be finite numbers"))?
+                    as f32;
             }
             if b[0] >= b[1] {
                 return Err(err("bounds", &format!("has an empty axis {b:?}")));
