@@ -261,26 +261,7 @@ fn backward_matches_difference_quotients() {
     lf_test_support::require_shared!("fixtures/dmcf");
     let w = weights(&fixture("dmcf_liquid3d.safetensors"));
     let mut rng = lf_test_support::Rng::new(29);
-    // A 4³ block over a floor patch (inward normals up).
-    let x: Vec<[f32; 3]> = (0..64)
-        .map(|i| {
-            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
-            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
-        })
-        .collect();
-    let v: Vec<[f32; 3]> = (0..64)
-        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
-        .collect();
-    let floor: Vec<[f32; 3]> = (0..21 * 21)
-        .map(|i| {
-            [
-                0.05 * (i % 21) as f32 - 0.5,
-                0.0,
-                0.05 * (i / 21) as f32 - 0.5,
-            ]
-        })
-        .collect();
-    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
+    let [x, v, floor, normals] = lf_test_support::block_over_floor(&mut rng);
     let set = ParticleSet {
         boundary_positions: &floor,
         boundary_normals: &normals,
@@ -574,30 +555,6 @@ fn gpu_step_is_deterministic_and_its_point_sets_are_the_twins() {
     assert!(e <= 1e-5);
 }
 
-/// The 4³ block over a floor patch of `backward_matches_difference_quotients`.
-fn block_over_floor(rng: &mut Rng) -> [Vec<[f32; 3]>; 4] {
-    let x: Vec<[f32; 3]> = (0..64)
-        .map(|i| {
-            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
-            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
-        })
-        .collect();
-    let v: Vec<[f32; 3]> = (0..64)
-        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
-        .collect();
-    let floor: Vec<[f32; 3]> = (0..21 * 21)
-        .map(|i| {
-            [
-                0.05 * (i % 21) as f32 - 0.5,
-                0.0,
-                0.05 * (i / 21) as f32 - 0.5,
-            ]
-        })
-        .collect();
-    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
-    [x, v, floor, normals]
-}
-
 /// ‖a − b‖₂ / ‖b‖₂ in f64.
 fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
     assert_eq!(a.len(), b.len());
@@ -702,7 +659,7 @@ fn gpu_backward_matches_the_twin_on_a_block() {
     lf_test_support::require_shared!("fixtures/dmcf");
     let w = weights(&fixture("dmcf_liquid3d.safetensors"));
     let mut rng = Rng::new(31);
-    let [x, v, floor, normals] = block_over_floor(&mut rng);
+    let [x, v, floor, normals] = lf_test_support::block_over_floor(&mut rng);
     let set = ParticleSet {
         boundary_positions: &floor,
         boundary_normals: &normals,

@@ -154,3 +154,30 @@ macro_rules! require_shared {
         }
     };
 }
+
+/// A small scene for the networks' gradient checks: a 4³ fluid block at 5 cm spacing just
+/// above a 1 × 1 m floor patch of points 5 cm apart (normals up, into the fluid), with
+/// velocities drawn from `rng` (±0.5 m/s, falling at 1 m/s on average). Returns
+/// `[positions, velocities, floor, floor normals]`.
+pub fn block_over_floor(rng: &mut Rng) -> [Vec<[f32; 3]>; 4] {
+    let x: Vec<[f32; 3]> = (0..64)
+        .map(|i| {
+            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
+            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
+        })
+        .collect();
+    let v: Vec<[f32; 3]> = (0..64)
+        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
+        .collect();
+    let floor: Vec<[f32; 3]> = (0..21 * 21)
+        .map(|i| {
+            [
+                0.05 * (i % 21) as f32 - 0.5,
+                0.0,
+                0.05 * (i / 21) as f32 - 0.5,
+            ]
+        })
+        .collect();
+    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
+    [x, v, floor, normals]
+}

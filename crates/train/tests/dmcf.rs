@@ -60,25 +60,7 @@ fn unroll_gradient_matches_exact_quotients() {
     let path = dir.join("dmcf_liquid3d.safetensors");
     let w = Dmcf::from_bytes(&std::fs::read(&path).unwrap(), &path).unwrap();
     let mut rng = Rng::new(32);
-    let x: Vec<[f32; 3]> = (0..64)
-        .map(|i| {
-            let (a, b, c) = ((i % 4) as f32, ((i / 4) % 4) as f32, (i / 16) as f32);
-            [0.05 * a - 0.075, 0.06 + 0.05 * b, 0.05 * c - 0.075]
-        })
-        .collect();
-    let v: Vec<[f32; 3]> = (0..64)
-        .map(|_| [rng.sym() * 0.5, rng.sym() * 0.5 - 1.0, rng.sym() * 0.5])
-        .collect();
-    let floor: Vec<[f32; 3]> = (0..21 * 21)
-        .map(|i| {
-            [
-                0.05 * (i % 21) as f32 - 0.5,
-                0.0,
-                0.05 * (i / 21) as f32 - 0.5,
-            ]
-        })
-        .collect();
-    let normals = vec![[0.0, 1.0, 0.0]; floor.len()];
+    let [x, v, floor, normals] = lf_test_support::block_over_floor(&mut rng);
     let boundary = Boundary {
         positions: &floor,
         normals: &normals,
