@@ -33,20 +33,6 @@ fn add_through_relu(acc: &mut [f32], pre: &[f32], g: &[f32]) {
     }
 }
 
-/// `[out, in]` → `[in, out]` (the engine's dense gradient into Keras' layout).
-fn to_keras(w: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
-    (0..c_in)
-        .flat_map(|i| (0..c_out).map(move |o| w[o * c_in + i]))
-        .collect()
-}
-
-/// Keras' `[in, out]` as the engine's `[out, in]`.
-fn from_keras(k: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
-    (0..c_out)
-        .flat_map(|o| (0..c_in).map(move |i| k[i * c_out + o]))
-        .collect()
-}
-
 /// The dense `y = relu?(x)·K + b` backward: its parameters' gradients (stored under
 /// `name`) and, where `grad_x` is given, `grad_x += ∂/∂x` (through the ReLU when `relu`).
 #[allow(clippy::too_many_arguments)]
@@ -80,11 +66,11 @@ fn dense_backward(
     add(
         params,
         &format!("{name}.kernel"),
-        &to_keras(&d.weight, c_in, c_out),
+        &super::to_keras(&d.weight, c_in, c_out),
     );
     add(params, &format!("{name}.bias"), &d.bias);
     if let Some(gx) = grad_x {
-        let k = from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
+        let k = super::from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
         dense_grad_input_cpu(xv, gv, rows, &k, c_in, c_out, relu, gx, c_in, 0, true);
     }
 }

@@ -150,10 +150,7 @@ fn concat_rows(parts: &[&[f32]], w: usize) -> Vec<f32> {
 
 /// Keras' dense `y = x·K + b` with `K [in, out]`, through the engine's dense twin.
 fn dense(w: &Dmcf, name: &str, x: &[f32], rows: usize, c_in: usize, c_out: usize) -> Vec<f32> {
-    let k = w.get(&format!("{name}.kernel"));
-    let kt: Vec<f32> = (0..c_out)
-        .flat_map(|o| (0..c_in).map(move |i| k[i * c_out + o]))
-        .collect();
+    let kt = super::from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
     dense_cpu(
         x,
         rows,

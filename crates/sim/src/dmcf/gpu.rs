@@ -84,10 +84,7 @@ pub(super) fn live<T: bytemuck::Pod>(gpu: &Gpu, buf: &mut GpuBuf<T>, len: usize,
 
 /// Keras' `[in, out]` dense kernel as the engine's `[out, in]`.
 fn dense(gpu: &Gpu, w: &Dmcf, name: &str, c_in: usize, c_out: usize) -> Dense {
-    let k = w.get(&format!("{name}.kernel"));
-    let t: Vec<f32> = (0..c_out)
-        .flat_map(|o| (0..c_in).map(move |i| k[i * c_out + o]))
-        .collect();
+    let t = super::from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
     Dense::new(gpu, &t, w.get(&format!("{name}.bias")), c_in, c_out)
 }
 

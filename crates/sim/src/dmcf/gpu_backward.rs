@@ -33,20 +33,6 @@ use super::{
 };
 use crate::SimError;
 
-/// Keras' `[in, out]` as the engine's `[out, in]`.
-fn from_keras(k: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
-    (0..c_out)
-        .flat_map(|o| (0..c_in).map(move |i| k[i * c_out + o]))
-        .collect()
-}
-
-/// `[out, in]` → Keras' `[in, out]`.
-fn to_keras(w: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
-    (0..c_in)
-        .flat_map(|i| (0..c_out).map(move |o| w[o * c_in + i]))
-        .collect()
-}
-
 /// One HRNet term's backward: the conv's and, on the same scale, the dense's.
 struct Term {
     name: String,
@@ -90,7 +76,7 @@ impl GpuBackward {
             CConvBackward::new(gpu, conv_options(c_in, c_out, extent), k)
         };
         let dense = |name: &str, c_in, c_out| {
-            let k = from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
+            let k = super::from_keras(w.get(&format!("{name}.kernel")), c_in, c_out);
             DenseBackward::new(gpu, &k, c_in, c_out)
         };
         let hrnet = hrnet_convs()
@@ -140,13 +126,13 @@ impl GpuBackward {
         self.fluid_conv.set_kernel(gpu, kernel("fluid_conv"));
         self.obs_conv.set_kernel(gpu, kernel("obs_conv"));
         self.fluid_dense
-            .set_weight(gpu, &from_keras(kernel("fluid_dense"), 4, c));
+            .set_weight(gpu, &super::from_keras(kernel("fluid_dense"), 4, c));
         self.obs_dense
-            .set_weight(gpu, &from_keras(kernel("obs_dense"), 4, c));
+            .set_weight(gpu, &super::from_keras(kernel("obs_dense"), 4, c));
         for t in self.hrnet.iter_mut().flatten() {
             t.conv.set_kernel(gpu, kernel(&t.name));
             if let (Some(d), Some(n)) = (&mut t.dense, &t.dense_name) {
-                d.set_weight(gpu, &from_keras(kernel(n), t.c_in, t.c_out));
+                d.set_weight(gpu, &super::from_keras(kernel(n), t.c_in, t.c_out));
             }
         }
         self.ascc
@@ -411,7 +397,7 @@ impl GpuBackward {
         let mut dense = |name: &str, d: &DenseBackward| {
             let g = d.read(gpu);
             let (ci, co) = (d.in_features, d.out_features);
-            params.insert(format!("{name}.kernel"), to_keras(&g.weight, ci, co));
+            params.insert(format!("{name}.kernel"), super::to_keras(&g.weight, ci, co));
             params.insert(format!("{name}.bias"), g.bias);
         };
         dense("fluid_dense", &self.fluid_dense);

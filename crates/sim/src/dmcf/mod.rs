@@ -186,6 +186,21 @@ pub(crate) fn load(bytes: &[u8], path: &Path) -> Result<Box<dyn Network>, Weight
     Ok(Box::new(Dmcf::from_bytes(bytes, path)?))
 }
 
+/// Keras' dense kernel `[in, out]` as the engine's `[out, in]` (the dense layers' and their
+/// twins' layout).
+pub(crate) fn from_keras(k: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
+    (0..c_out)
+        .flat_map(|o| (0..c_in).map(move |i| k[i * c_out + o]))
+        .collect()
+}
+
+/// The engine's `[out, in]` (a dense gradient) in Keras' `[in, out]`.
+pub(crate) fn to_keras(w: &[f32], c_in: usize, c_out: usize) -> Vec<f32> {
+    (0..c_in)
+        .flat_map(|i| (0..c_out).map(move |o| w[o * c_in + i]))
+        .collect()
+}
+
 /// Symplectic Euler, DMCF's advection: `v* = v + fl(dt·g)`, `x* = x + fl(dt·v*)`.
 pub fn advect_cpu(x: &[[f32; 3]], v: &[[f32; 3]]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     let dv = GRAVITY.map(|g| DT * g);
