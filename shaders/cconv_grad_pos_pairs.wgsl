@@ -4,8 +4,9 @@
 // H_e[s] = f_jᵀ·W[s]·G'_i, h_e = Σ_k w_k·H_e[s_k], G'_i = G_i/ψ_i when normalising (ψ ≠ 0),
 // and β_i = (Σ_e a_e·h_e)/ψ_i only when normalising with a window (ψ_i's own gradient).
 // The derivatives are forward-mode duals (struct D) carried through the forward's
-// operations, value first as the geometry stage computes it. One invocation per output
-// point walks its list in order; no atomics. Mirrors
+// operations, value first as the geometry stage computes it. One invocation per pair
+// (`main`), then, when normalising with a window, one per output point for β in list
+// order (`beta`); no atomics. Mirrors
 // crates/nn/src/cpu/cconv_positions.rs (cconv_position_pairs_cpu).
 //!include index
 //!include cconv_interp
@@ -22,7 +23,7 @@ struct Params {
     cout: u32,
     feat_stride: u32,
     feat_offset: u32,
-    _pad0: u32,
+    n_pairs: u32,
     inv_e: f32,
     scale2: f32,
     rr: f32,
@@ -35,10 +36,15 @@ struct Params {
 @group(0) @binding(2) var<storage, read> out_pos: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(4) var<storage, read> nbr_index: array<u32>;
+// `beta` (the BETA variant) binds the pair buffer right after the lists.
+//!if BETA
+@group(0) @binding(5) var<storage, read_write> pair_grad: array<vec4<f32>>;
+//!else
 @group(0) @binding(5) var<storage, read> feat: array<f32>;
 @group(0) @binding(6) var<storage, read> kernel: array<f32>;
 @group(0) @binding(7) var<storage, read> upstream: array<f32>;
 @group(0) @binding(8) var<storage, read_write> pair_grad: array<vec4<f32>>;
+//!endif
 
 const C4PI: f32 = 1.2732394933700562;
 
@@ -165,6 +171,19 @@ fn relative(x: vec3<f32>, y: vec3<f32>) -> D3 {
               D(x.z - y.z, vec3<f32>(0.0, 0.0, 1.0)));
 }
 
+// psi_i: Σ of the row's window values (or its length), when normalising.
+fn row_psi(i: u32, y: vec3<f32>) -> f32 {
+    let begin = row_splits[i];
+    let end = row_splits[i + 1u];
+    if ((P.flags & 1u) == 0u) { return f32(end - begin); }
+    var psi = 0.0;
+    for (var nb = begin; nb < end; nb++) {
+        psi = psi + window(relative(inp_pos[nbr_index[nb]].xyz, y)).v;
+    }
+    return psi;
+}
+
+//!if !BETA
 // H[s] = Σ_c f_j[c]·(Σ_o W[s, c, o]·G'_i[o]), inner sum over o, outer over c.
 fn cell_value(s: u32, j: u32, i: u32, psi: f32, scaled: bool) -> f32 {
     var acc = 0.0;
@@ -183,30 +202,29 @@ fn cell_value(s: u32, j: u32, i: u32, psi: f32, scaled: bool) -> f32 {
     return acc;
 }
 
+// One invocation per pair (its output point by bisection of the row splits): a row's
+// pairs run in parallel, so no invocation carries a whole row's C_in·C_out work per
+// corner (long rows of wide layers came back part-written on lavapipe when one
+// invocation walked a row). v_e goes to xyz, a_e·h_e to w (for β).
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = flat_index(gid, nwg);
-    if (i >= P.n_out) { return; }
+    let nb = flat_index(gid, nwg);
+    if (nb >= P.n_pairs) { return; }
+    var lo = 0u;
+    var hi = P.n_out - 1u;
+    while (lo < hi) {
+        let mid = (lo + hi + 1u) / 2u;
+        if (row_splits[mid] <= nb) { lo = mid; } else { hi = mid - 1u; }
+    }
+    let i = lo;
     let y = out_pos[i].xyz;
-    let begin = row_splits[i];
-    let end = row_splits[i + 1u];
-    let has_window = (P.flags & 1u) != 0u;
     let normalize = (P.flags & 4u) != 0u;
     var psi = 0.0;
-    if (normalize) {
-        if (has_window) {
-            for (var nb = begin; nb < end; nb++) {
-                psi = psi + window(relative(inp_pos[nbr_index[nb]].xyz, y)).v;
-            }
-        } else {
-            psi = f32(end - begin);
-        }
-    }
+    if (normalize) { psi = row_psi(i, y); }
     let scaled = normalize && psi != 0.0;
     let kx = vec3<u32>(P.kw, P.kh, P.kd);
     let km = vec3<i32>(kx) - 1;
-    var lsum = 0.0;
-    for (var nb = begin; nb < end; nb++) {
+    {
         let j = nbr_index[nb];
         let d = relative(inp_pos[j].xyz, y);
         let a = window(d);
@@ -255,14 +273,30 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             }
         }
         let gd = (gu.x * u0.g + gu.y * u1.g) + gu.z * u2.g;
-        pair_grad[nb] = vec4<f32>(h * a.g + a.v * gd, 0.0);
-        lsum = lsum + a.v * h;
-    }
-    if (scaled && has_window) {
-        let beta = lsum / psi;
-        for (var nb = begin; nb < end; nb++) {
-            let da = window(relative(inp_pos[nbr_index[nb]].xyz, y)).g;
-            pair_grad[nb] = vec4<f32>(pair_grad[nb].xyz - beta * da, 0.0);
-        }
+        pair_grad[nb] = vec4<f32>(h * a.g + a.v * gd, a.v * h);
     }
 }
+
+//!else
+// β_i = (Σ_e a_e·h_e)/ψ_i, summed in list order, and v_e −= β_i·∇a_e: only when
+// normalising with a window (ψ_i's own gradient). One invocation per output point.
+@compute @workgroup_size(64)
+fn beta(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = flat_index(gid, nwg);
+    if (i >= P.n_out) { return; }
+    let y = out_pos[i].xyz;
+    let psi = row_psi(i, y);
+    if (psi == 0.0) { return; }
+    let begin = row_splits[i];
+    let end = row_splits[i + 1u];
+    var lsum = 0.0;
+    for (var nb = begin; nb < end; nb++) {
+        lsum = lsum + pair_grad[nb].w;
+    }
+    let beta = lsum / psi;
+    for (var nb = begin; nb < end; nb++) {
+        let da = window(relative(inp_pos[nbr_index[nb]].xyz, y)).g;
+        pair_grad[nb] = vec4<f32>(pair_grad[nb].xyz - beta * da, pair_grad[nb].w);
+    }
+}
+//!endif

@@ -1,7 +1,8 @@
 // DMCF's per-step point stages (docs/design/dmcf.md, "Where it runs"), each bitwise the
 // CPU twin of a function in crates/sim/src/dmcf/: the advection (`advect_cpu`), the
 // boundary window (`boundary_window`), the centroid and the two lattices (`lattice_cpu`,
-// `reduce_points`) and the correction. Only operations whose result is defined to the bit:
+// `reduce_points`; the sparse key table's stages are `lattice::unique_first_hashed`) and
+// the correction. Only operations whose result is defined to the bit:
 // IEEE adds, subtractions, min and max, floor, products kept apart from the adds they
 // feed (`unfused`: no fma contraction), division by integer long division (`div_rn`:
 // WGSL's `/` is accurate to 2.5 ulp only), integer atomics. Counts that only the GPU
@@ -15,7 +16,6 @@ const S_N: u32 = 0u;
 const S_KEPT: u32 = 1u;
 const S_P0: u32 = 2u;
 const S_LAT: u32 = 3u; // + lattice
-const S_EXT: u32 = 5u; // + 3·lattice + axis
 
 struct Params {
     dv: vec4<f32>,      // fl(dt·g)
@@ -28,7 +28,7 @@ struct Params {
     hyst: f32,          // the lattice's hysteresis, in cells
     out_scale: f32,
     spacing: vec4<f32>, // x, y: the two lattices' spacings; z: an experiment's shift of c.y
-    caps: vec4<u32>,    // x, y: cells of each key table; z, w: rows of each lattice buffer
+    caps: vec4<u32>,    // x, y: slots of each key table; z, w: rows of each lattice buffer
 }
 
 // A reduction tree level: blocks of FAN inputs, from `in_offset` (or the points) to
@@ -47,13 +47,9 @@ struct Part {
     hi: vec4<f32>,
 }
 
-// Where the lattices lie: the centroid, then per lattice its lowest corner cell, its
-// extent in cells and whether its key table holds it.
+// Where the lattices lie: the centroid, their anchor.
 struct Info {
     c: vec4<f32>,
-    origin: array<vec4<i32>, 2>,
-    extent: array<vec4<u32>, 2>,
-    ok: vec4<u32>,
 }
 
 struct Lattice {
@@ -265,8 +261,7 @@ fn cell_of(q: vec3<f32>, c: vec3<f32>, spacing: f32, shift: f32) -> vec3<i32> {
     return vec3<i32>(floor(div3(q - c, spacing) + vec3<f32>(shift)));
 }
 
-// One invocation: the centroid c = Σ/|P0| (the tree's sum) and each lattice's bounding box
-// of corner cells (the cells of the box's corners: a cell is monotone in its point).
+// One invocation: the centroid c = Σ/|P0| (the tree's sum).
 @compute @workgroup_size(64)
 fn lattice_setup(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     if (flat_index(gid, nwg) != 0u) { return; }
@@ -276,20 +271,6 @@ fn lattice_setup(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_wor
     // An experiment's shift of the anchor along y (spacing.z, 0 for the network).
     if (p.spacing.z != 0.0) { c.y = c.y + p.spacing.z; }
     info.c = vec4<f32>(c, 0.0);
-    for (var s = 0u; s < 2u; s++) {
-        let lo = cell_of(r.lo.xyz, c, p.spacing[s], -p.hyst);
-        let hi = cell_of(r.hi.xyz, c, p.spacing[s], p.hyst) + vec3<i32>(1);
-        let e = bitcast<vec3<u32>>(hi) - bitcast<vec3<u32>>(lo) + vec3<u32>(1u);
-        var fits = e.x <= 0xffffffffu / e.y;
-        let exy = e.x * e.y;
-        fits = fits && exy <= 0xffffffffu / e.z && exy * e.z <= p.caps[s];
-        info.origin[s] = vec4<i32>(lo, 0);
-        info.extent[s] = vec4<u32>(e, 0u);
-        info.ok[s] = select(0u, 1u, fits);
-        sizes[S_EXT + 3u * s] = e.x;
-        sizes[S_EXT + 3u * s + 1u] = e.y;
-        sizes[S_EXT + 3u * s + 2u] = e.z;
-    }
 }
 
 // The list L of spec §3: entry i < |P0| is point i's lower cell, entry |P0| + i its upper.
@@ -309,26 +290,70 @@ fn corner(o: u32) -> vec3<i32> {
     return vec3<i32>(i32((o >> 2u) & 1u), i32((o >> 1u) & 1u), i32(o & 1u));
 }
 
-fn key_of(g: vec3<i32>) -> u32 {
-    let d = bitcast<vec3<u32>>(g) - bitcast<vec3<u32>>(info.origin[lat.s].xyz);
-    let e = info.extent[lat.s];
-    return d.x + d.y * e.x + d.z * e.x * e.y;
+// The key table's hash of a corner (= lattice::key_hash): Teschner's spatial-hash primes,
+// then murmur3's finaliser. Only where a key sits depends on it, never which candidate
+// holds it.
+fn key_hash(g: vec3<i32>) -> u32 {
+    let u = bitcast<vec3<u32>>(g);
+    var h = (u.x * 73856093u) ^ (u.y * 19349663u) ^ (u.z * 83492791u);
+    h = (h ^ (h >> 16u)) * 0x85ebca6bu;
+    h = (h ^ (h >> 13u)) * 0xc2b2ae35u;
+    return h ^ (h >> 16u);
+}
+
+// The corner candidate j = 8·entry + corner stands for.
+fn candidate_key(j: u32) -> vec3<i32> {
+    return cells[j >> 3u].xyz + corner(j & 7u);
 }
 
 fn lattice_live(e: u32) -> bool {
-    return e < 2u * sizes[S_P0] && info.ok[lat.s] != 0u;
+    return e < 2u * sizes[S_P0];
 }
 
-// Candidate j = 8·entry + corner claims its corner's key: the table keeps the first
-// candidate of every key (the maximum of !j, 0 meaning none).
+// Candidate j = 8·entry + corner claims its corner's key in the sparse table (open
+// addressing, linear probing from key_hash mod the slots; a slot holds !j of a candidate,
+// 0 meaning empty): an empty slot is taken by a compare-and-swap, a slot whose candidate
+// has the same corner keeps the maximum of !j, i.e. the first candidate, whatever order
+// the atomics ran in. A slot's corner never changes once taken. The table has twice the
+// slots of the candidates, so every key finds one (a probe of all the slots at most).
 @compute @workgroup_size(64)
 fn lattice_claim(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let e = flat_index(gid, nwg);
     if (!lattice_live(e)) { return; }
     let g = cells[e].xyz;
+    let cap = p.caps[lat.s];
     for (var o = 0u; o < 8u; o++) {
-        atomicMax(&table[key_of(g + corner(o))], ~(8u * e + o));
+        let j = 8u * e + o;
+        let k = g + corner(o);
+        var h = key_hash(k) % cap;
+        var probes = 0u;
+        loop {
+            let r = atomicCompareExchangeWeak(&table[h], 0u, ~j);
+            if (r.exchanged) { break; }
+            // A weak exchange may fail on an empty slot: try the slot again.
+            if (r.old_value == 0u) { continue; }
+            if (all(candidate_key(~r.old_value) == k)) {
+                atomicMax(&table[h], ~j);
+                break;
+            }
+            probes = probes + 1u;
+            if (probes >= cap) { break; }
+            h = select(h + 1u, 0u, h + 1u == cap);
+        }
     }
+}
+
+// The slot that holds the corner k (claimed by a candidate of the same lattice's claim):
+// the same probe sequence, to the first slot whose candidate has corner k.
+fn slot_of(k: vec3<i32>) -> u32 {
+    let cap = p.caps[lat.s];
+    var h = key_hash(k) % cap;
+    for (var probes = 0u; probes < cap; probes++) {
+        let t = atomicLoad(&table[h]);
+        if (t == 0u || all(candidate_key(~t) == k)) { break; }
+        h = select(h + 1u, 0u, h + 1u == cap);
+    }
+    return h;
 }
 
 // A candidate is kept iff it is its key's first; every candidate of the upper bound
@@ -344,20 +369,9 @@ fn lattice_flag(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_work
         var f = 0u;
         if (live) {
             let j = 8u * e + o;
-            f = select(0u, 1u, atomicLoad(&table[key_of(g + corner(o))]) == ~j);
+            f = select(0u, 1u, atomicLoad(&table[slot_of(g + corner(o))]) == ~j);
         }
         lflags[8u * e + o] = f;
-    }
-}
-
-// The touched keys back to 0, so the table is clean for the next step without a clear.
-@compute @workgroup_size(64)
-fn lattice_reset(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let e = flat_index(gid, nwg);
-    if (!lattice_live(e)) { return; }
-    let g = cells[e].xyz;
-    for (var o = 0u; o < 8u; o++) {
-        atomicStore(&table[key_of(g + corner(o))], 0u);
     }
 }
 

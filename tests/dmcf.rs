@@ -333,12 +333,12 @@ fn backward_matches_difference_quotients() {
 }
 
 use lf_test_support::Rng;
+use lfluids::sim::Simulate;
 use lfluids::sim::dmcf::cpu::boundary_window;
 use lfluids::sim::dmcf::gpu::GpuSimulator;
 use lfluids::sim::dmcf::lattice::{centroid, lattice_cpu};
 use lfluids::sim::dmcf::points::{advect_gpu, divide_gpu, lattices_gpu, window_gpu};
 use lfluids::sim::dmcf::{DT, LATTICE_SPACINGS, OUT_SCALE, advect_cpu};
-use lfluids::sim::{SimError, Simulate};
 
 fn bits<const D: usize>(v: &[[f32; D]]) -> Vec<[u32; D]> {
     v.iter().map(|p| p.map(f32::to_bits)).collect()
@@ -436,18 +436,104 @@ fn gpu_point_stages_are_the_twins_on_random_inputs() {
     }
 }
 
+/// Bytes a dense key table over the box of `points` in cells of the finer lattice would
+/// take (at least: the box's extent in whole cells, 4 bytes a cell), as the lattices had
+/// before the sparse table (docs/design/dmcf.md, "Where it runs").
+fn dense_table_bytes(points: &[[f32; 3]]) -> f64 {
+    let (lo, hi) = points
+        .iter()
+        .fold(([f32::MAX; 3], [f32::MIN; 3]), |(a, z), p| {
+            (
+                std::array::from_fn(|k| a[k].min(p[k])),
+                std::array::from_fn(|k| z[k].max(p[k])),
+            )
+        });
+    let v = LATTICE_SPACINGS[0] as f64;
+    4.0 * (0..3)
+        .map(|k| ((hi[k] - lo[k]) as f64 / v).floor())
+        .product::<f64>()
+}
+
+/// Particles far off (as the full example's lost ones fly, whose box stopped its step 103
+/// when the key table was dense over it): the sparse table holds O(points), so the
+/// lattices of a box of far more cells than the largest storage binding holds are built,
+/// bit for bit the twin's, and a step with such a particle runs: its point sets the
+/// twin's, two runs the same bits, positions within 1e-5 m of the twin's step.
 #[test]
-fn gpu_lattice_past_the_binding_limit_is_refused() {
+fn gpu_lattices_of_far_off_particles_are_the_twins() {
     let gpu = lf_test_support::shared_gpu();
-    let p0 = [[0.0; 3], [1000.0, 1000.0, 1000.0]];
-    match lattices_gpu(gpu, &p0, &p0) {
-        Err(SimError::TooLarge { what, bytes, limit }) => {
-            println!("{what}: {bytes} > {limit}");
-            assert!(bytes > limit && what.contains("lattice"));
-        }
-        Err(e) => panic!("{e}"),
-        Ok(_) => panic!("a 1 km lattice of 5 cm cells was built"),
+    let limit = gpu.max_binding_bytes() as f64;
+    let mut rng = Rng::new(43);
+    let mut p0 = rng.points(500, -1.0, 1.0);
+    p0.push([-9.2, -24.8, 9.3]);
+    p0.push([1000.0, 1000.0, 1000.0]);
+    let dense = dense_table_bytes(&p0);
+    println!("lattices alone: a dense table of {dense:.2e} bytes (binding {limit:.2e})");
+    assert!(dense > limit);
+    let a = lattices_gpu(gpu, &p0, &p0).expect("lattices");
+    let b = lattices_gpu(gpu, &p0, &p0[..1]).expect("lattices, grown");
+    for k in 0..2 {
+        let twin = lattice_cpu(&p0, LATTICE_SPACINGS[k]);
+        assert_eq!(bits(&a[k]), bits(&twin), "lattice {k}");
+        assert_eq!(bits(&b[k]), bits(&twin), "lattice {k}, grown");
     }
+
+    lf_test_support::require_shared!("fixtures/dmcf");
+    let w = weights(&fixture("dmcf_liquid3d.safetensors"));
+    let [mut x, mut v, floor, normals] = lf_test_support::block_over_floor(&mut rng);
+    // One particle 150 m below the floor and 20 m off, falling and flying sideways.
+    x.push([20.0, -150.0, -20.0]);
+    v.push([4.0, -25.0, -4.0]);
+    let set = ParticleSet {
+        boundary_positions: &floor,
+        boundary_normals: &normals,
+        positions: &x,
+        velocities: &v,
+    };
+    let mut sim = GpuSimulator::new(gpu, &w, set).expect("simulator");
+    let t = sim.step_traced().expect("step");
+    let (xs, _) = advect_cpu(&x, &v);
+    let kept = boundary_window(&xs, &floor);
+    let p0: Vec<[f32; 3]> = xs
+        .iter()
+        .copied()
+        .chain(kept.iter().map(|&i| floor[i as usize]))
+        .collect();
+    assert_eq!(bits(&t.sets[0]), bits(&p0), "P0");
+    let dense = dense_table_bytes(&p0);
+    println!(
+        "a step: P0 of {} points, a dense table of {dense:.2e} bytes",
+        p0.len()
+    );
+    assert!(dense > limit);
+    for k in 0..2 {
+        let twin = lattice_cpu(&p0, LATTICE_SPACINGS[k]);
+        println!("P{}: {} points", k + 1, twin.len());
+        assert_eq!(bits(&t.sets[k + 1]), bits(&twin), "P{}", k + 1);
+    }
+    let (xt, _) = w.step_cpu(set);
+    let e = max_position_error(&sim.positions(), &xt);
+    println!("step 1: {e:.2e} m from the twin's");
+    assert!(e <= 1e-5, "{e} m");
+    sim.step().expect("step 2");
+    let mut again = GpuSimulator::new(gpu, &w, set).expect("simulator");
+    again.step().expect("step");
+    again.step().expect("step 2");
+    let finite = sim
+        .positions()
+        .iter()
+        .all(|p| p.iter().all(|c| c.is_finite()));
+    assert!(finite, "step 2: a position is not finite");
+    assert_eq!(
+        bits(&again.positions()),
+        bits(&sim.positions()),
+        "positions"
+    );
+    assert_eq!(
+        bits(&again.velocities()),
+        bits(&sim.velocities()),
+        "velocities"
+    );
 }
 
 /// `div_rn` (the GPU's correctly rounded division) against the CPU's `/`, bit for bit:

@@ -162,6 +162,13 @@ pub fn plan(a: &MethodArgs, default_model: &Path) -> CliResult<Plan> {
         let n = steps_per_frame(&p, w.dt()).map_err(|e| format!("--models: {e}"))?;
         models.push((p, w, n));
     }
+    let named: Vec<Method> = (models.iter())
+        .map(|(path, _, _)| Method::Model {
+            path: path.clone(),
+            guard: false,
+        })
+        .collect();
+    Method::check_unique(&named)?;
     Ok(Plan::Auto(AutoOptions {
         tolerance,
         models,

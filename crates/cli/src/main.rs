@@ -14,6 +14,7 @@ mod import_model;
 mod interaction;
 mod live;
 mod peer;
+mod ranks;
 mod render;
 mod rollout;
 mod shard;

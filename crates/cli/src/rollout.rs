@@ -11,7 +11,7 @@ use lf_data::{BOUNDARY_TOPIC, FLUID_TOPIC, RolloutWriter};
 use lf_gpu::{Gpu, GpuBuf};
 use lf_render::Positions;
 use lf_scene::{Fluid, REMOVAL_INTERVAL, remove_out_of_scene};
-use lf_sim::reference::ContainerBox;
+use lf_sim::reference::{ContainerBox, GRAVITY, momentum_drift};
 use lf_sim::{Network, ParticleSet};
 
 use crate::auto::{AUTO_METADATA, Plan};
@@ -317,6 +317,12 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
     // impact puts into the jets, which the walls must then stop.
     let top_speed = |v: &[[f32; 3]]| speeds(v).into_iter().fold(0.0f32, f32::max);
     let mut fastest = (top_speed(&fluid.velocities), 0u32);
+    // Momentum drift per step ([`momentum_drift`]) over the steps the fluid kept its
+    // particles, and over those that began with every particle beyond any network's reach
+    // of the walls (DMCF's coarsest window, 0.4 m): there only the network's own
+    // interactions act.
+    let mut drift = Drift::default();
+    let mut drift_free = Drift::default();
     // DLF's loop order (run_network.py): add emitted fluid, drop fallen particles every
     // REMOVAL_INTERVAL steps, then step. Frame k of the file is the state after k steps.
     for step in 0..a.frames {
@@ -333,10 +339,17 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
             sim.set_fluid(&fluid.positions, &fluid.velocities)?;
         }
         sim.step(step + 1)?;
-        fluid.positions = sim.positions();
+        let before_x = std::mem::replace(&mut fluid.positions, sim.positions());
         // The velocities the step began with, for the first leaver's speed.
         let before = std::mem::replace(&mut fluid.velocities, sim.velocities());
         let frame = step + 1;
+        if !changed && before.len() == fluid.velocities.len() {
+            let d = momentum_drift(&before, &fluid.velocities, GRAVITY, dt);
+            drift.add(d, frame);
+            if container.is_some_and(|c| c.clearance(&before_x) > FREE_CLEARANCE) {
+                drift_free.add(d, frame);
+            }
+        }
         if let Some(i) = fluid
             .positions
             .iter()
@@ -420,8 +433,48 @@ pub fn run(adapter: Option<&str>, a: Args) -> CliResult {
         "fastest particle: {:.2} m/s at frame {}",
         fastest.0, fastest.1
     );
+    if let Some(line) = drift.line() {
+        let free = match drift_free.line() {
+            Some(f) => format!("; {f} over the steps beyond {FREE_CLEARANCE} m of every wall"),
+            None => String::new(),
+        };
+        eprintln!("momentum drift beyond gravity, per particle and step: {line}{free}");
+    }
     eprintln!("wrote {}", a.out.display());
     Ok(())
+}
+
+/// Beyond this distance from every wall (m) no network's window reaches a boundary point.
+const FREE_CLEARANCE: f32 = 0.4;
+
+/// Per-step momentum drifts: their count, sum and largest (with its frame).
+#[derive(Default)]
+struct Drift {
+    steps: u32,
+    sum: f64,
+    max: (f64, u32),
+}
+
+impl Drift {
+    fn add(&mut self, d: f64, frame: u32) {
+        self.steps += 1;
+        self.sum += d;
+        if d > self.max.0 {
+            self.max = (d, frame);
+        }
+    }
+
+    fn line(&self) -> Option<String> {
+        (self.steps > 0).then(|| {
+            format!(
+                "mean {:.3e} m/s, largest {:.3e} at frame {} ({} steps)",
+                self.sum / self.steps as f64,
+                self.max.0,
+                self.max.1,
+                self.steps
+            )
+        })
+    }
 }
 
 /// The stepper of `method` on `scene` from `fluid`: a network (`net`, one step a frame,

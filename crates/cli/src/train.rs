@@ -105,6 +105,12 @@ pub struct TrainArgs {
     /// checkpoint. Default 1 (every step 1/N).
     #[arg(long)]
     pub(crate) step_decay: Option<f32>,
+    /// Beyond the paper: the gradient also flows through each unrolled step's neighbour
+    /// geometry (the relative positions its convolutions saw), not only through the
+    /// correction and the integrator; kept in the checkpoint (`false` turns it off on
+    /// resume). Default off (the paper's frozen geometry).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true")]
+    pub(crate) through_positions: Option<bool>,
     /// Write the checkpoint every k iterations (and at the end).
     #[arg(long, default_value_t = 10)]
     pub(crate) checkpoint_every: u64,
@@ -225,13 +231,18 @@ pub(crate) fn splits(data: &Path) -> CliResult<(Vec<Scene>, Vec<Scene>)> {
 }
 
 pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
+    crate::ranks::run(|group| train_ranked(adapter, a, group))
+}
+
+/// `lf train` on this process alone, or as one of `group`'s ranks (`crate::ranks`).
+fn train_ranked(adapter: Option<&str>, a: TrainArgs, group: crate::ranks::Group) -> CliResult {
     if a.batch == Some(0) {
         return Err("--batch: must be at least 1".into());
     }
     match a.arch.as_str() {
         lf_sim::CCONV => {}
-        lf_sim::gns::GNS => return crate::train_gns::train(adapter, a),
-        lf_sim::dmcf::DMCF => return crate::train_dmcf::train(adapter, a),
+        lf_sim::gns::GNS => return crate::train_gns::train(adapter, a, group),
+        lf_sim::dmcf::DMCF => return crate::train_dmcf::train(adapter, a, group),
         other => {
             return Err(format!(
                 "--arch: `{other}` is not an architecture lf train trains ({}, {}, {})",
@@ -297,9 +308,12 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         valid.extend(v);
     }
     let metrics = crate::live::Topic::Json(lf_train::run::METRICS_TOPIC);
-    crate::live::start(&a.live, &[metrics])?;
-    let gpu = open_gpu(adapter)?;
-    let dir = RunDir::open(&a.out)?;
+    // One live server per run: rank 0's (the others would take the same port).
+    if group.as_ref().is_none_or(|g| g.rank() == 0) {
+        crate::live::start(&a.live, &[metrics])?;
+    }
+    let gpu = crate::ranks::open_gpu(adapter, group.as_deref())?;
+    let dir = RunDir::open_in(&a.out, group)?;
     let init = || init.unwrap_or_else(|| init_weights(&config, a.seed));
     let (mut trainer, resumed) = dir.resume_or_start(&gpu, &config, init, a.batch(), a.seed)?;
     if resumed {
@@ -360,6 +374,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         &mut trainer.step_decay,
         "the unroll's step decay",
     );
+    adopt(
+        a.through_positions,
+        &mut trainer.through_positions,
+        "gradients through the unrolled steps' geometry",
+    );
     let windows: usize = train
         .iter()
         .map(|s| s.unroll_windows(trainer.unroll as usize))
@@ -394,7 +413,11 @@ pub(crate) fn drive(
     dir: &RunDir,
     a: &TrainArgs,
 ) -> CliResult {
-    let bar = ProgressBar::new(a.iterations);
+    // Ranks other than 0 of a split run draw no bar and write nothing.
+    let bar = match dir.writes() {
+        true => ProgressBar::new(a.iterations),
+        false => ProgressBar::hidden(),
+    };
     bar.set_position(trainer.iteration());
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} it  loss {msg}  {elapsed} eta {eta}")
@@ -420,11 +443,13 @@ pub(crate) fn drive(
         }
     })?;
     bar.finish();
-    eprintln!(
-        "wrote {} and {}",
-        model.display(),
-        dir.checkpoint().display()
-    );
+    if dir.writes() {
+        eprintln!(
+            "wrote {} and {}",
+            model.display(),
+            dir.checkpoint().display()
+        );
+    }
     Ok(())
 }
 

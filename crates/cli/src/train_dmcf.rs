@@ -10,8 +10,8 @@ use lf_sim::dmcf::{DMCF, Dmcf};
 use lf_train::dmcf_trainer::{DmcfTrainer, JITTER, PAPER_ITERATIONS};
 use lf_train::run::{RunDir, trim_log};
 
+use crate::CliResult;
 use crate::train::{TrainArgs, drive, splits};
-use crate::{CliResult, open_gpu};
 
 /// The flags of the other architectures, which DMCF has no use for. `--schedule-iterations`
 /// (DMCF's LR and window schedules scaled to that many iterations) and `--noise-position`
@@ -26,6 +26,7 @@ fn refuse_other_flags(a: &TrainArgs) -> CliResult {
         (a.wall_weight.is_some(), "--wall-weight"),
         (a.unroll.is_some(), "--unroll"),
         (a.step_decay.is_some(), "--step-decay"),
+        (a.through_positions.is_some(), "--through-positions"),
         (a.pushforward.is_some(), "--pushforward"),
     ];
     if let Some((_, f)) = given.iter().find(|(on, _)| *on) {
@@ -69,7 +70,8 @@ fn init_from(path: &Path) -> CliResult<Dmcf> {
     Ok(Dmcf::from_bytes(&bytes, path).map_err(|e| format!("--init: {e}"))?)
 }
 
-pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
+/// `lf train --arch dmcf`, alone or as one of `group`'s ranks (`crate::ranks`).
+pub fn train(adapter: Option<&str>, a: TrainArgs, group: crate::ranks::Group) -> CliResult {
     refuse_other_flags(&a)?;
     if let Some(s) = a.noise_position
         && !(s.is_finite() && s >= 0.0)
@@ -96,10 +98,21 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         (false, None) => Some(lf_train::init_dmcf(a.seed)),
     };
     let metrics = crate::live::Topic::Json(lf_train::run::METRICS_TOPIC);
-    crate::live::start(&a.live, &[metrics])?;
-    let gpu = open_gpu(adapter)?;
-    let dir = RunDir::open(&a.out)?;
-    let mut trainer = match fresh {
+    if group.as_ref().is_none_or(|g| g.rank() == 0) {
+        crate::live::start(&a.live, &[metrics])?;
+    }
+    let gpu = crate::ranks::open_gpu(adapter, group.as_deref())?;
+    let dir = RunDir::open_in(&a.out, group)?;
+    // What each rank was asked for; in a split run every rank then takes rank 0's trainer
+    // (its flags applied below).
+    let asked = serde_json::json!({
+        "batch": a.batch(), "seed": a.seed, "resume": resume,
+        "init": a.init.as_ref().map(|p| p.display().to_string()),
+        "schedule_iterations": a.schedule_iterations, "jitter": a.noise_position,
+        "lr": a.gns.lr,
+    });
+    let mine = match fresh {
+        _ if !dir.writes() => None,
         Some(dmcf) => {
             let _ = std::fs::remove_file(dir.log());
             let mut t = DmcfTrainer::new(&gpu, dmcf, a.batch(), a.seed)?;
@@ -108,7 +121,7 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
             if let Some(lr) = a.gns.lr {
                 t.schedule.base_lr = lr;
             }
-            t
+            Some(t)
         }
         None => {
             let mut t = DmcfTrainer::load(&gpu, &ckpt)?;
@@ -132,9 +145,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
                 eprintln!("input position jitter σ {s} m (was {})", t.jitter);
                 t.jitter = s;
             }
-            t
+            Some(t)
         }
     };
+    let load = |b: &[u8]| DmcfTrainer::from_checkpoint_bytes(&gpu, b, &ckpt);
+    let mut trainer = dir.share(&asked, mine, load)?;
     let long = trainer.windows.long.max(trainer.windows.short);
     let windows: usize = train.iter().map(|s| s.unroll_windows(long)).sum();
     if windows == 0 {

@@ -6,8 +6,8 @@ use lf_sim::gns::{Gns, GnsConfig};
 use lf_train::gns::{GnsTrainer, MAX_PUSHFORWARD, dataset_statistics, windows};
 use lf_train::run::{RunDir, trim_log};
 
+use crate::CliResult;
 use crate::train::{TrainArgs, drive, splits};
-use crate::{CliResult, open_gpu};
 
 /// The flags of `--arch gns` (each refused with another architecture).
 #[derive(clap::Args, Default)]
@@ -90,6 +90,7 @@ fn refuse_cconv_flags(a: &TrainArgs) -> CliResult {
         (a.wall_weight.is_some(), "--wall-weight"),
         (a.unroll.is_some(), "--unroll"),
         (a.step_decay.is_some(), "--step-decay"),
+        (a.through_positions.is_some(), "--through-positions"),
     ];
     match given.iter().find(|(on, _)| *on) {
         Some((_, f)) => Err(format!("{f}: a cconv flag; --arch gns does not take it").into()),
@@ -132,7 +133,8 @@ fn config(a: &TrainArgs, stats: [[f32; 3]; 4], bounds: [[f32; 2]; 3]) -> CliResu
     Ok(c)
 }
 
-pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
+/// `lf train --arch gns`, alone or as one of `group`'s ranks (`crate::ranks`).
+pub fn train(adapter: Option<&str>, a: TrainArgs, group: crate::ranks::Group) -> CliResult {
     refuse_cconv_flags(&a)?;
     if let Some(k) = a.pushforward
         && k > MAX_PUSHFORWARD
@@ -198,13 +200,21 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
         .into());
     }
     let metrics = crate::live::Topic::Json(lf_train::run::METRICS_TOPIC);
-    crate::live::start(&a.live, &[metrics])?;
-    let gpu = open_gpu(adapter)?;
-    let dir = RunDir::open(&a.out)?;
-    let mut trainer = match fresh {
+    if group.as_ref().is_none_or(|g| g.rank() == 0) {
+        crate::live::start(&a.live, &[metrics])?;
+    }
+    let gpu = crate::ranks::open_gpu(adapter, group.as_deref())?;
+    let dir = RunDir::open_in(&a.out, group)?;
+    // What each rank was asked for; in a split run every rank then takes rank 0's trainer.
+    let asked = serde_json::json!({
+        "network": fresh.as_ref().map(|g| g.config.to_json()),
+        "batch": a.batch(), "seed": a.seed, "resume": resume,
+    });
+    let mine = match fresh {
+        _ if !dir.writes() => None,
         Some(gns) => {
             let _ = std::fs::remove_file(dir.log());
-            GnsTrainer::new(&gpu, gns, a.batch(), a.seed)
+            Some(GnsTrainer::new(&gpu, gns, a.batch(), a.seed))
         }
         None => {
             let t = GnsTrainer::load(&gpu, &ckpt, None)?;
@@ -216,9 +226,11 @@ pub fn train(adapter: Option<&str>, a: TrainArgs) -> CliResult {
                     a.gns.given().join(", ")
                 );
             }
-            t
+            Some(t)
         }
     };
+    let load = |b: &[u8]| GnsTrainer::from_checkpoint_bytes(&gpu, b, &ckpt, None);
+    let mut trainer = dir.share(&asked, mine, load)?;
     let s = &mut trainer.schedule;
     if !resume {
         s.start = a.gns.lr.unwrap_or(s.start);

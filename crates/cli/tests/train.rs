@@ -388,6 +388,19 @@ fn step_decayed_training_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Gradients through the unrolled steps' geometry (issue 32, item 5): a change of the
+/// model, kept in the checkpoint (the resumed half is given no flag); a CConv flag, so
+/// GNS refuses it by name.
+#[test]
+fn training_through_positions_resumes_exactly() {
+    option_resumes_exactly(
+        "through",
+        &["--through-positions"],
+        &["--through-positions", "--arch", "gns"],
+        "--through-positions",
+    );
+}
+
 /// An unroll of three steps, every step in the loss; scenes too short for an unroll of
 /// eight (11 frames have 3 windows of 9) still train, and none of 8 frames is refused.
 #[test]

@@ -26,6 +26,18 @@ impl<T: Pod> GpuBuf<T> {
         (self.len * std::mem::size_of::<T>()) as u64
     }
 
+    /// The same buffer seen as elements of `U` (a handle, no copy): e.g. `[f32; 4]` rows
+    /// as the floats a stage over flat matrices reads.
+    pub fn cast<U: Pod>(&self) -> GpuBuf<U> {
+        let bytes = self.len * std::mem::size_of::<T>();
+        assert_eq!(
+            bytes % std::mem::size_of::<U>(),
+            0,
+            "a cast that splits an element"
+        );
+        GpuBuf::wrap(self.buffer.clone(), bytes / std::mem::size_of::<U>())
+    }
+
     pub fn binding(&self) -> wgpu::BindingResource<'_> {
         self.buffer.as_entire_binding()
     }

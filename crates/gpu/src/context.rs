@@ -163,6 +163,13 @@ pub fn list_adapters() -> Vec<String> {
 impl Gpu {
     /// Opens the adapter `choice` names. Prefers discrete over integrated GPUs.
     pub fn new(choice: &AdapterChoice) -> Result<Self, GpuError> {
+        Self::new_nth(choice, 0)
+    }
+
+    /// [`Self::new`], taking the `nth` (modulo their count) of the matching adapters of
+    /// the best kind present: rank r of a multi-GPU node opens GPU r mod count, never a
+    /// software adapter beside them.
+    pub fn new_nth(choice: &AdapterChoice, nth: usize) -> Result<Self, GpuError> {
         let (instance, backends) = instance();
         let adapters = pollster::block_on(instance.enumerate_adapters(backends));
         let rank = |a: &wgpu::Adapter| match a.get_info().device_type {
@@ -174,17 +181,30 @@ impl Gpu {
         };
         let mut sorted: Vec<&wgpu::Adapter> = adapters.iter().collect();
         sorted.sort_by_key(|a| rank(a));
-        let pick = sorted.iter().copied().find(|a| {
-            let info = a.get_info();
-            match choice {
-                AdapterChoice::Auto => {
-                    is_gpu(info.device_type) || info.device_type == wgpu::DeviceType::Cpu
+        let matching: Vec<&wgpu::Adapter> = sorted
+            .iter()
+            .copied()
+            .filter(|a| {
+                let info = a.get_info();
+                match choice {
+                    AdapterChoice::Auto => {
+                        is_gpu(info.device_type) || info.device_type == wgpu::DeviceType::Cpu
+                    }
+                    AdapterChoice::Gpu => is_gpu(info.device_type),
+                    AdapterChoice::Software => info.device_type == wgpu::DeviceType::Cpu,
+                    AdapterChoice::Named(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
                 }
-                AdapterChoice::Gpu => is_gpu(info.device_type),
-                AdapterChoice::Software => info.device_type == wgpu::DeviceType::Cpu,
-                AdapterChoice::Named(n) => info.name.to_lowercase().contains(&n.to_lowercase()),
-            }
-        });
+            })
+            .collect();
+        let best: Vec<&wgpu::Adapter> = match matching.first() {
+            Some(first) => matching
+                .iter()
+                .copied()
+                .filter(|a| rank(a) == rank(first))
+                .collect(),
+            None => Vec::new(),
+        };
+        let pick = (!best.is_empty()).then(|| best[nth % best.len()]);
         let Some(adapter) = pick else {
             return Err(GpuError::NoAdapter {
                 wanted: choice.clone(),

@@ -714,3 +714,43 @@ fn empty_neighbourhoods_are_zero() {
         }
     }
 }
+
+/// A stage reused on lists of other sizes gives the bits of a fresh one: nothing of an
+/// earlier call's buffers leaks into the next (the training graph reuses one per conv).
+#[test]
+fn gpu_reuse_across_sizes() {
+    let gpu = lf_test_support::shared_gpu();
+    let opts = CConvOptions::dlf(5, 4);
+    let (large, small) = (
+        case(&opts, 31, 400, 300, 0.4),
+        case(&opts, 32, 200, 150, 0.4),
+    );
+    for own in [true, false] {
+        let mut fresh = CConvPositionGrad::new(gpu, opts.clone(), &small.kernel);
+        let want = run_gpu(gpu, &mut fresh, &small, &small.inp_feat, false, own);
+        let mut reused = CConvPositionGrad::new(gpu, opts.clone(), &large.kernel);
+        run_gpu(gpu, &mut reused, &large, &large.inp_feat, false, own);
+        reused.set_kernel(gpu, &small.kernel);
+        let got = run_gpu(gpu, &mut reused, &small, &small.inp_feat, false, own);
+        assert_eq!(bits(&got), bits(&want), "own transpose {own}");
+    }
+}
+
+/// Wide layers on dense points (about 50 pairs a row), up to the paper's conv1 (96 → 64),
+/// against the twin. One invocation per row failed these on lavapipe (0.3–0.7 of the
+/// largest entry off for C_in·C_out from about 190 up: long rows came back part-written),
+/// where the narrow cases above passed.
+#[test]
+fn gpu_matches_twin_network_layers() {
+    let gpu = lf_test_support::shared_gpu();
+    for (cin, cout) in [(24, 16), (16, 16), (16, 3), (64, 2), (2, 64), (96, 64)] {
+        let opts = CConvOptions::dlf(cin, cout);
+        let c = case(&opts, 41, 300, 300, 0.4);
+        let want = grads32(&c);
+        let mut stage = CConvPositionGrad::new(gpu, opts, &c.kernel);
+        let got = run_gpu(gpu, &mut stage, &c, &c.inp_feat, false, true);
+        let e = gpu_vs_twin(&got, &want);
+        eprintln!("{cin} → {cout}: {e:e}");
+        assert!(e <= GPU_TOL, "{cin} → {cout}: {e:e}");
+    }
+}

@@ -30,8 +30,8 @@ pub enum SimError {
     Grid(lf_grid::GridError),
     Search(lf_grid::SearchError),
     /// A per-particle or per-pair buffer that would exceed the adapter's largest storage
-    /// binding. (The CConv columns and DMCF's per-list geometry are chunked; DMCF's
-    /// lattice key table and ASCC list are not yet.)
+    /// binding. (The CConv columns and DMCF's per-list geometry are chunked and DMCF's
+    /// lattice key table is sparse; DMCF's ASCC list is not yet chunked.)
     TooLarge {
         what: &'static str,
         bytes: u64,

@@ -170,6 +170,14 @@ impl ContainerBox {
         })
     }
 
+    /// The smallest distance of any of `x` to a face (negative for a particle outside;
+    /// infinite for no particles).
+    pub fn clearance(&self, x: &[[f32; 3]]) -> f32 {
+        x.iter()
+            .flat_map(|p| (0..3).flat_map(move |a| [p[a] - self.lo[a], self.hi[a] - p[a]]))
+            .fold(f32::INFINITY, f32::min)
+    }
+
     /// Particles beyond each face: x−, x+, y−, y+, z−, z+ (one particle may count twice).
     pub fn crossed_faces(&self, x: &[[f32; 3]]) -> [usize; 6] {
         let mut c = [0; 6];
@@ -180,6 +188,62 @@ impl ContainerBox {
             }
         }
         c
+    }
+}
+
+/// The gravity every simulator of the engine applies (the networks' configs, DFSPH's).
+pub const GRAVITY: [f32; 3] = [0.0, -9.81, 0.0];
+
+/// The fluid's momentum change over one step beyond gravity's, per particle, with unit
+/// masses: `‖Σ_i (v'_i − v_i) − N·g·dt‖ / N` (m/s), in f64. What the step's interactions
+/// added: walls push the fluid, and a network whose correction is not antisymmetric
+/// (CConv) adds momentum between fluid particles too, where DMCF's cannot: away from the
+/// walls its drift is rounding (issue 29, item 4).
+pub fn momentum_drift(before: &[[f32; 3]], after: &[[f32; 3]], gravity: [f32; 3], dt: f64) -> f64 {
+    assert_eq!(
+        before.len(),
+        after.len(),
+        "the same particles before and after"
+    );
+    if before.is_empty() {
+        return 0.0;
+    }
+    let n = before.len() as f64;
+    let d: [f64; 3] = std::array::from_fn(|a| {
+        let change: f64 = (before.iter().zip(after))
+            .map(|(b, q)| q[a] as f64 - b[a] as f64)
+            .sum();
+        change - n * gravity[a] as f64 * dt
+    });
+    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() / n
+}
+
+#[cfg(test)]
+mod momentum_tests {
+    use super::*;
+
+    #[test]
+    fn gravity_alone_drifts_nothing_and_a_push_is_measured() {
+        let v = vec![[0.5, -1.0, 0.25]; 4];
+        let dt = 0.02;
+        let fallen: Vec<[f32; 3]> = (v.iter())
+            .map(|p| std::array::from_fn(|a| p[a] + GRAVITY[a] * dt as f32))
+            .collect();
+        assert!(momentum_drift(&v, &fallen, GRAVITY, dt) < 1e-6);
+        // Equal and opposite pushes conserve momentum; one push does not.
+        let mut pair = fallen.clone();
+        pair[0][0] += 0.3;
+        pair[1][0] -= 0.3;
+        assert!(momentum_drift(&v, &pair, GRAVITY, dt) < 1e-6);
+        pair[2][2] += 0.4;
+        let d = momentum_drift(&v, &pair, GRAVITY, dt);
+        assert!((d - 0.1).abs() < 1e-6, "{d}");
+        let b = ContainerBox {
+            lo: [0.0; 3],
+            hi: [1.0; 3],
+        };
+        assert_eq!(b.clearance(&[[0.5, 0.25, 0.9]]), 0.100000024);
+        assert!(b.clearance(&[[1.5, 0.5, 0.5]]) < 0.0);
     }
 }
 

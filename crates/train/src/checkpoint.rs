@@ -29,6 +29,17 @@ pub fn write(
     state: &[u64],
     metadata: HashMap<String, String>,
 ) -> Result<(), TrainError> {
+    let bytes = serialize(params, adam, state, metadata)?;
+    Ok(lf_data::atomic::write(path, &bytes)?)
+}
+
+/// The bytes [`write`] writes (a data-parallel run sends them from rank 0 to the others).
+pub fn serialize(
+    params: &[(String, Vec<usize>, &[f32])],
+    adam: &AdamState,
+    state: &[u64],
+    metadata: HashMap<String, String>,
+) -> Result<Vec<u8>, TrainError> {
     let mut views: Vec<(String, TensorView<'_>)> = params
         .iter()
         .map(|(n, s, d)| f32s(n, s.clone(), d))
@@ -42,8 +53,7 @@ pub fn write(
     )
     .expect("shape matches data");
     views.push((STATE.to_string(), sv));
-    let bytes = safetensors::serialize(views, Some(metadata)).map_err(TrainError::Serialize)?;
-    Ok(lf_data::atomic::write(path, &bytes)?)
+    safetensors::serialize(views, Some(metadata)).map_err(TrainError::Serialize)
 }
 
 /// What [`read_state`] gives: the Adam moments `m`, `v` and the state words.

@@ -48,6 +48,7 @@ use lf_sim::{Network, ParticleSet, SimError, Simulate};
 
 use crate::dataset::{Scene, rotate_y};
 use crate::dmcf::{Boundary, step_loss_cpu, step_loss_grad_cpu};
+use crate::parallel::Collective;
 use crate::run::Learner;
 use crate::{
     Adam, AdamConfig, AdamState, IterationStats, LrSchedule, Sample, SplitMix64, TrainError,
@@ -402,14 +403,39 @@ impl<'g> DmcfTrainer<'g> {
     /// The batch's loss and mean gradient (flat, in [`parameter_shapes`] order) for this
     /// iteration's window; a non-finite loss or gradient stops before any update.
     pub fn batch_gradient(&mut self, scenes: &[Scene]) -> Result<(f32, Vec<f32>), TrainError> {
+        self.batch_gradient_in(scenes, None)
+    }
+
+    /// [`Self::batch_gradient`]; with a group, sample `b` is rank `b mod K`'s and the
+    /// ranks gather the per-sample gradients (each followed by its loss) before the sum,
+    /// which is then the plain one's, in the same order.
+    fn batch_gradient_in(
+        &mut self,
+        scenes: &[Scene],
+        group: Option<&dyn Collective>,
+    ) -> Result<(f32, Vec<f32>), TrainError> {
         let weights = self.windows.weights(self.iteration);
         let samples = self.draw(scenes, weights.len())?;
         let shapes = parameter_shapes();
         let mut sum = vec![0.0f32; flatten(&self.dmcf).len()];
         let mut loss = 0.0f32;
         let b = 1.0 / self.batch as f32;
-        for (si, k, s) in &samples {
+        let mut own = Vec::new();
+        for (i, (si, k, s)) in samples.iter().enumerate() {
+            if let Some(g) = group
+                && i % g.size() != g.rank()
+            {
+                continue;
+            }
             let r = self.sample_gradient(s, &weights)?;
+            if group.is_some() {
+                for (name, shape) in &shapes {
+                    let len: usize = shape.iter().product();
+                    own.extend(r.grads[name].iter().take(len));
+                }
+                own.push(r.loss);
+                continue;
+            }
             if !r.loss.is_finite() {
                 return Err(TrainError::NonFinite {
                     iteration: self.iteration,
@@ -428,6 +454,27 @@ impl<'g> DmcfTrainer<'g> {
                 off += len;
             }
         }
+        if let Some(g) = group {
+            let (n, k) = (sum.len(), g.size());
+            let (width, per) = (n + 1, self.batch.div_ceil(k));
+            // Ranks with fewer samples pad, so that every rank sends the same length.
+            own.resize(per * width, 0.0);
+            let all = g.all_gather_f32(&own);
+            for (i, (si, frame, _)) in samples.iter().enumerate() {
+                let at = ((i % k) * per + i / k) * width;
+                let v = &all[at..at + width];
+                if !v[n].is_finite() {
+                    return Err(TrainError::NonFinite {
+                        iteration: self.iteration,
+                        scene: scenes[*si].path.display().to_string(),
+                        frame: *frame,
+                        loss: v[n],
+                    });
+                }
+                loss += v[n] * b;
+                sum.iter_mut().zip(&v[..n]).for_each(|(s, g)| *s += g);
+            }
+        }
         sum.iter_mut().for_each(|g| *g *= b);
         if sum.iter().any(|g| !g.is_finite()) {
             return Err(TrainError::NonFinite {
@@ -442,7 +489,25 @@ impl<'g> DmcfTrainer<'g> {
 
     /// One iteration: [`Self::batch_gradient`], then one Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
-        let (loss, g) = self.batch_gradient(scenes)?;
+        self.step_in(scenes, None)
+    }
+
+    /// [`Self::step`] with the batch split over `group`'s ranks (`crate::parallel`): the
+    /// same bytes as [`Self::step`] for any number of ranks.
+    pub fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        self.step_in(scenes, Some(group))
+    }
+
+    fn step_in(
+        &mut self,
+        scenes: &[Scene],
+        group: Option<&dyn Collective>,
+    ) -> Result<IterationStats, TrainError> {
+        let (loss, g) = self.batch_gradient_in(scenes, group)?;
         self.gpu.write(&self.grads, &g);
         let lr = self.schedule.lr(self.iteration);
         self.adam.step(self.gpu, &self.params, &self.grads, lr);
@@ -478,6 +543,11 @@ impl<'g> DmcfTrainer<'g> {
 
     /// Writes the checkpoint atomically.
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
+        Ok(lf_data::atomic::write(path, &self.checkpoint_bytes()?)?)
+    }
+
+    /// The checkpoint file's bytes.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
         let adam = self.adam.state(self.gpu);
         let state = self.state_words(adam.step);
         let params: Vec<(String, Vec<usize>, &[f32])> = parameter_shapes()
@@ -487,22 +557,31 @@ impl<'g> DmcfTrainer<'g> {
                 (n, sh, d)
             })
             .collect();
-        crate::checkpoint::write(path, &params, &adam, &state, lf_sim::dmcf::metadata())
+        crate::checkpoint::serialize(&params, &adam, &state, lf_sim::dmcf::metadata())
     }
 
     /// Resumes from a DMCF checkpoint.
     pub fn load(gpu: &'g Gpu, path: &Path) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(TrainError::io(path))?;
-        let arch = lf_sim::learned::architecture_of(&bytes, path)?;
+        Self::from_checkpoint_bytes(gpu, &bytes, path)
+    }
+
+    /// [`Self::load`] of a checkpoint's bytes (`path` names it in errors).
+    pub fn from_checkpoint_bytes(
+        gpu: &'g Gpu,
+        bytes: &[u8],
+        path: &Path,
+    ) -> Result<Self, TrainError> {
+        let arch = lf_sim::learned::architecture_of(bytes, path)?;
         if arch != DMCF {
             return Err(TrainError::invalid(
                 path,
                 format!("checkpoint of a `{arch}` network, this run trains `{DMCF}`"),
             ));
         }
-        let dmcf = Dmcf::from_bytes(&bytes, path)?;
+        let dmcf = Dmcf::from_bytes(bytes, path)?;
         let n = flatten(&dmcf).len();
-        let (m, v, s) = crate::checkpoint::read_state(&bytes, path, n, &[STATE_WORDS])?;
+        let (m, v, s) = crate::checkpoint::read_state(bytes, path, n, &[STATE_WORDS])?;
         let bad = |what: String| TrainError::Tensor {
             path: path.to_owned(),
             name: crate::checkpoint::STATE.into(),
@@ -569,5 +648,30 @@ impl Learner for DmcfTrainer<'_> {
 
     fn model_bytes(&self) -> Vec<u8> {
         self.dmcf.to_bytes()
+    }
+
+    fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        DmcfTrainer::step_split(self, scenes, group)
+    }
+
+    fn agreement(&self) -> Result<serde_json::Value, TrainError> {
+        Ok(serde_json::json!({
+            "network": lf_sim::dmcf::DMCF,
+            "batch": self.batch,
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "schedule_iterations": self.schedule_iterations,
+            "jitter": self.jitter,
+            "rotate": self.rotate,
+            "checkpoint_sha256": crate::parallel::sha256_hex(&self.checkpoint_bytes()?),
+        }))
+    }
+
+    fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
+        DmcfTrainer::checkpoint_bytes(self)
     }
 }

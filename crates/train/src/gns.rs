@@ -28,6 +28,7 @@ use lf_sim::reference::ContainerBox;
 use lf_sim::{Network, Simulate};
 
 use crate::dataset::Scene;
+use crate::parallel::Collective;
 use crate::run::Learner;
 use crate::schedule::ExponentialDecay;
 use crate::{Adam, AdamConfig, AdamState, IterationStats, SplitMix64, TrainError};
@@ -256,7 +257,26 @@ impl<'g> GnsTrainer<'g> {
 
     /// One iteration: [`Self::batch_gradient`], then one Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
-        let (loss, sum) = self.batch_gradient(scenes)?;
+        self.step_in(scenes, None)
+    }
+
+    /// [`Self::step`] with the batch split over `group`'s ranks (`crate::parallel`). The
+    /// per-sample gradients are summed in batch order on the CPU as in [`Self::step`], so
+    /// any number of ranks gives the plain step's bytes.
+    pub fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        self.step_in(scenes, Some(group))
+    }
+
+    fn step_in(
+        &mut self,
+        scenes: &[Scene],
+        group: Option<&dyn Collective>,
+    ) -> Result<IterationStats, TrainError> {
+        let (loss, sum) = self.batch_gradient_in(scenes, group)?;
         self.gpu.write(&self.grads, &sum);
         let lr = self.schedule.lr(self.iteration);
         self.adam.step(self.gpu, &self.params, &self.grads, lr);
@@ -275,6 +295,16 @@ impl<'g> GnsTrainer<'g> {
     /// ([`noised_target`]), its loss's gradient on the GPU; a non-finite loss or gradient
     /// stops before any update.
     pub fn batch_gradient(&mut self, scenes: &[Scene]) -> Result<(f32, Vec<f32>), TrainError> {
+        self.batch_gradient_in(scenes, None)
+    }
+
+    /// [`Self::batch_gradient`]; with a group, sample `b` is rank `b mod K`'s and the
+    /// ranks gather the per-sample gradients (each followed by its loss) before the sum.
+    fn batch_gradient_in(
+        &mut self,
+        scenes: &[Scene],
+        group: Option<&dyn Collective>,
+    ) -> Result<(f32, Vec<f32>), TrainError> {
         self.schedule.check().map_err(TrainError::Setting)?;
         let c = self.gns.config.clone();
         let h = c.history;
@@ -290,7 +320,9 @@ impl<'g> GnsTrainer<'g> {
         let shapes = c.parameter_shapes();
         let mut sum = vec![0.0f32; flatten(&self.gns).len()];
         let mut loss = 0.0f32;
-        for _ in 0..self.batch {
+        let (mut own, mut origin) = (Vec::new(), Vec::new());
+        let weight = 1.0 / self.batch as f32;
+        for b in 0..self.batch {
             let mut pick = (self.rng.next_u64() % total as u64) as usize;
             let scene = scenes
                 .iter()
@@ -302,15 +334,24 @@ impl<'g> GnsTrainer<'g> {
                     hit
                 })
                 .expect("pick < total");
-            let mut state = self.window(scene, pick)?;
+            origin.push((scene, pick));
             let target = &scene.positions[pick + h + 1];
+            if let Some(g) = group
+                && b % g.size() != g.rank()
+            {
+                // Another rank's sample: only its noise's draws (their count is the
+                // window's shape's, not its values', so no pushforward is needed).
+                let mut frames = scene.positions[pick..=pick + h].to_vec();
+                noised_target(&mut frames, target, c.noise_std, &mut self.rng);
+                continue;
+            }
+            let mut state = self.window(scene, pick)?;
             let nf = target.len();
             let target_acc: Vec<[f32; 3]> =
                 noised_target(&mut state.frames, target, c.noise_std, &mut self.rng)
                     .into_iter()
                     .map(|acc| std::array::from_fn(|a| (acc[a] - am[a]) / as_[a]))
                     .collect();
-            let weight = 1.0 / self.batch as f32;
             let mut l = 0.0f32;
             let gns = self.gns.in_container(&scene.box_positions)?;
             let mut sim = GpuSimulator::from_state(self.gpu, &gns, &state);
@@ -325,6 +366,14 @@ impl<'g> GnsTrainer<'g> {
                 }
                 g
             })?;
+            if group.is_some() {
+                for (name, shape) in &shapes {
+                    let len: usize = shape.iter().product();
+                    own.extend(grads[name].iter().take(len));
+                }
+                own.push(l);
+                continue;
+            }
             if !l.is_finite() {
                 return Err(TrainError::NonFinite {
                     iteration: self.iteration,
@@ -344,6 +393,27 @@ impl<'g> GnsTrainer<'g> {
                 off += len;
             }
         }
+        if let Some(g) = group {
+            let (n, k) = (sum.len(), g.size());
+            let (width, per) = (n + 1, self.batch.div_ceil(k));
+            // Ranks with fewer samples pad, so that every rank sends the same length.
+            own.resize(per * width, 0.0);
+            let all = g.all_gather_f32(&own);
+            for (b, (scene, frame)) in origin.iter().enumerate() {
+                let at = ((b % k) * per + b / k) * width;
+                let v = &all[at..at + width];
+                if !v[n].is_finite() {
+                    return Err(TrainError::NonFinite {
+                        iteration: self.iteration,
+                        scene: scene.path.display().to_string(),
+                        frame: *frame,
+                        loss: v[n],
+                    });
+                }
+                loss += v[n] * weight;
+                sum.iter_mut().zip(&v[..n]).for_each(|(s, g)| *s += g);
+            }
+        }
         if sum.iter().any(|g| !g.is_finite()) {
             return Err(TrainError::NonFinite {
                 iteration: self.iteration,
@@ -357,6 +427,11 @@ impl<'g> GnsTrainer<'g> {
 
     /// Writes the checkpoint atomically.
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
+        Ok(lf_data::atomic::write(path, &self.checkpoint_bytes()?)?)
+    }
+
+    /// The checkpoint file's bytes.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
         let adam = self.adam.state(self.gpu);
         let s = &self.schedule;
         let state = [
@@ -379,13 +454,23 @@ impl<'g> GnsTrainer<'g> {
                 (n, sh, d)
             })
             .collect();
-        crate::checkpoint::write(path, &params, &adam, &state, self.gns.metadata())
+        crate::checkpoint::serialize(&params, &adam, &state, self.gns.metadata())
     }
 
     /// Resumes from a checkpoint; its config must be `expect` (when given).
     pub fn load(gpu: &'g Gpu, path: &Path, expect: Option<&GnsConfig>) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(TrainError::io(path))?;
-        let gns = Gns::from_bytes(&bytes, path)?;
+        Self::from_checkpoint_bytes(gpu, &bytes, path, expect)
+    }
+
+    /// [`Self::load`] of a checkpoint's bytes (`path` names it in errors).
+    pub fn from_checkpoint_bytes(
+        gpu: &'g Gpu,
+        bytes: &[u8],
+        path: &Path,
+        expect: Option<&GnsConfig>,
+    ) -> Result<Self, TrainError> {
+        let gns = Gns::from_bytes(bytes, path)?;
         if let Some(want) = expect
             && *want != gns.config
         {
@@ -398,7 +483,7 @@ impl<'g> GnsTrainer<'g> {
                 ),
             ));
         }
-        let (m, v, s) = crate::checkpoint::read_state(&bytes, path, flatten(&gns).len(), &[10])?;
+        let (m, v, s) = crate::checkpoint::read_state(bytes, path, flatten(&gns).len(), &[10])?;
         let bad = |what: String| TrainError::Tensor {
             path: path.to_owned(),
             name: crate::checkpoint::STATE.into(),
@@ -454,5 +539,30 @@ impl Learner for GnsTrainer<'_> {
 
     fn model_bytes(&self) -> Vec<u8> {
         self.gns.to_bytes()
+    }
+
+    fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        GnsTrainer::step_split(self, scenes, group)
+    }
+
+    fn agreement(&self) -> Result<serde_json::Value, TrainError> {
+        let s = &self.schedule;
+        Ok(serde_json::json!({
+            "network": self.gns.config.to_json(),
+            "batch": self.batch,
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "pushforward": self.pushforward,
+            "lr": [s.start, s.end, s.rate, s.steps],
+            "checkpoint_sha256": crate::parallel::sha256_hex(&self.checkpoint_bytes()?),
+        }))
+    }
+
+    fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
+        GnsTrainer::checkpoint_bytes(self)
     }
 }

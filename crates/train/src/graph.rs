@@ -9,13 +9,23 @@
 //! Order of the sums, fixed so that the same inputs give the same bits: per sample the last
 //! step's gradient, then each earlier step's down to step 1's, added to the running total
 //! sample after sample.
+//!
+//! The paper holds each step's neighbour geometry fixed in the backward: step k's
+//! positions reach the loss through the correction and the integrator, not through the
+//! relative positions its successor's convolutions saw. With
+//! [`TrainGraph::set_through_positions`] (issue 32, item 5) every later step's convs also
+//! give `∂L/∂x*` through their geometry ([`CConvPositionGrad`], both ends of every fluid
+//! conv, the query end of the obstacle conv), added to that step's input state gradient
+//! before the unroll's arithmetic carries it back: the exact gradient of the unrolled
+//! loss, neighbour lists and counts held fixed (`tests/graph.rs` checks it against the f64
+//! differentiable rollout, `lf_train::diff`).
 
 use crate::loss::{StepLoss, StepLossInputs, combine_steps_loss, step_upstream, step_weights};
 use lf_gpu::{Gpu, GpuBuf, wgpu};
 use lf_grid::{Grid, NeighborSearch, read_totals};
 use lf_nn::{
-    CConvBackward, CConvBackwardInputs, CConvGeometry, DenseBackward, DenseBackwardInputs,
-    GeometryInputs, MatView,
+    CConvBackward, CConvBackwardInputs, CConvGeometry, CConvPositionGrad, DenseBackward,
+    DenseBackwardInputs, GeometryInputs, MatView, PositionGradInputs,
 };
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
 use lf_sim::{LayerInputs, NetworkConfig, NetworkLayers, SimError, Weights, conv_options};
@@ -236,6 +246,47 @@ pub struct TrainGraph<'g> {
     /// The unroll's step decay γ (`crate::loss::step_weights`; 1, every step 1/N, by
     /// default).
     pub step_decay: f32,
+    /// Gradients through the later steps' neighbour geometry (off, the paper's, by
+    /// default): [`TrainGraph::set_through_positions`].
+    positions: Option<PositionTerms>,
+}
+
+/// The position-gradient stages of every conv (the obstacle conv, the first fluid conv,
+/// then layers 1…), kernels resident, and their sum `∂L/∂x*` of one step, `[n, 3]`.
+struct PositionTerms {
+    obstacle: CConvPositionGrad,
+    fluid: CConvPositionGrad,
+    layers: Vec<CConvPositionGrad>,
+    sum: GpuBuf<f32>,
+}
+
+impl PositionTerms {
+    fn new(gpu: &Gpu, weights: &Weights) -> Self {
+        let cfg = &weights.config;
+        let ch = &cfg.layer_channels;
+        let stage = |name: &str, cin, cout| {
+            let k = weights.get(&format!("{name}.kernel"));
+            CConvPositionGrad::new(gpu, conv_options(cfg, cin, cout), k)
+        };
+        Self {
+            obstacle: stage("conv0_obstacle", 3, ch[0]),
+            fluid: stage("conv0_fluid", 4, ch[0]),
+            layers: (1..ch.len())
+                .map(|i| stage(&format!("conv{i}"), NetworkLayers::inputs(cfg, i), ch[i]))
+                .collect(),
+            sum: gpu.zeros("train dx* geometry", 3),
+        }
+    }
+
+    fn set_weights(&mut self, gpu: &Gpu, weights: &Weights) {
+        self.obstacle
+            .set_kernel(gpu, weights.get("conv0_obstacle.kernel"));
+        self.fluid
+            .set_kernel(gpu, weights.get("conv0_fluid.kernel"));
+        for (i, l) in self.layers.iter_mut().enumerate() {
+            l.set_kernel(gpu, weights.get(&format!("conv{}.kernel", i + 1)));
+        }
+    }
 }
 
 impl<'g> TrainGraph<'g> {
@@ -279,8 +330,22 @@ impl<'g> TrainGraph<'g> {
             profile: Vec::new(),
             wall_weight: 0.0,
             step_decay: 1.0,
+            positions: None,
             config,
         }
+    }
+
+    /// With `on`, the backward also takes every step after the first through its
+    /// convolutions' relative positions (module comment); `weights` are the graph's
+    /// current ones (the new stages' kernels). Off, the paper's frozen geometry: the
+    /// same bits as before.
+    pub fn set_through_positions(&mut self, on: bool, weights: &Weights) {
+        assert_eq!(weights.config, self.config, "weights of another network");
+        self.positions = on.then(|| PositionTerms::new(self.gpu, weights));
+    }
+
+    pub fn through_positions(&self) -> bool {
+        self.positions.is_some()
     }
 
     /// Uploads new weights (after an optimiser step) into every layer, forward and backward.
@@ -302,6 +367,9 @@ impl<'g> TrainGraph<'g> {
                 .set_kernel(gpu, weights.get(&format!("conv{}.kernel", i + 1)));
             l.dense_bwd
                 .set_weight(gpu, weights.get(&format!("dense{}.weight", i + 1)));
+        }
+        if let Some(p) = &mut self.positions {
+            p.set_weights(gpu, weights);
         }
     }
 
@@ -503,6 +571,7 @@ impl<'g> TrainGraph<'g> {
 
         self.backward(boundary, last, first)?;
         for k in (0..last).rev() {
+            self.position_terms(boundary, k + 1);
             let bufs = self.bufs.as_ref().expect("sized");
             let mut enc = gpu.encoder();
             self.ops.unroll(
@@ -764,6 +833,107 @@ impl<'g> TrainGraph<'g> {
         gpu.submit(enc);
         ops.submitted();
         Ok(())
+    }
+
+    /// When training through positions, adds step `k`'s (k > 0) `∂L/∂x*_k` through its
+    /// convs' geometry into its input state's gradients, right after its backward left
+    /// every conv's upstream in `bufs` and its feature backwards the inverted lists:
+    /// `x*_k = x_{k−1} + dt·(v*_k + v_{k−1})/2` carries it into `∂L/∂x_{k−1}` whole
+    /// (`dx_state`) and into `∂L/∂v_{k−1}` through `dx_out` (`grad_unroll.wgsl`).
+    fn position_terms(&mut self, boundary: &SceneBoundary, k: usize) {
+        let Some(p) = &mut self.positions else {
+            return;
+        };
+        debug_assert!(k > 0, "step 1's x* depends on the sample alone");
+        let gpu = self.gpu;
+        let n = self.n;
+        let st = &self.steps[k];
+        let bufs = self.bufs.as_ref().expect("sized");
+        if p.sum.len < 3 * n {
+            p.sum = gpu.zeros("train dx* geometry", 3 * n);
+        }
+        let mut enc = gpu.encoder();
+        let fluid = |features, relu, upstream, transposed| PositionGradInputs {
+            inp_positions: &st.x_star,
+            inp_features: features,
+            n_in: n,
+            relu,
+            out_positions: &st.x_star,
+            n_out: n,
+            row_splits: st.ff.row_splits(),
+            index: st.ff.index(),
+            n_pairs: st.ff.total() as usize,
+            upstream,
+            transposed: Some(transposed),
+        };
+        // The obstacle conv's feature backward is skipped (constant normals), so this
+        // stage inverts its lists itself.
+        p.obstacle.record(
+            gpu,
+            &mut enc,
+            &PositionGradInputs {
+                inp_positions: &boundary.positions,
+                inp_features: MatView::full(&boundary.normals, 3),
+                n_in: boundary.n,
+                relu: false,
+                out_positions: &st.x_star,
+                n_out: n,
+                row_splits: st.bf.row_splits(),
+                index: st.bf.index(),
+                n_pairs: st.bf.total() as usize,
+                upstream: &bufs.d_obstacle,
+                transposed: None,
+            },
+        );
+        p.fluid.record(
+            gpu,
+            &mut enc,
+            &fluid(
+                MatView::full(&st.feat0, 4),
+                false,
+                &bufs.d_fluid,
+                &self.conv0_fluid.0.transpose,
+            ),
+        );
+        for (i, (pos, l)) in p.layers.iter_mut().zip(&self.layers).enumerate() {
+            pos.record(
+                gpu,
+                &mut enc,
+                &fluid(
+                    MatView::full(&st.h[i], l.cin),
+                    true,
+                    &bufs.dh[i + 1],
+                    &l.conv_bwd.transpose,
+                ),
+            );
+        }
+        // Σ over the convs (the obstacle's query end, both ends of every fluid conv) of
+        // their `[n, 4]` rows' xyz, in that order, then into both state gradients.
+        let rows = Block {
+            rows: n,
+            width: 3,
+            src_stride: 4,
+            src_off: 0,
+            dst_stride: 3,
+            dst_off: 0,
+        };
+        let mut terms = vec![p.obstacle.grad_out_positions.cast::<f32>()];
+        for s in std::iter::once(&p.fluid).chain(&p.layers) {
+            terms.push(s.grad_inp_positions.cast());
+            terms.push(s.grad_out_positions.cast());
+        }
+        for (j, t) in terms.iter().enumerate() {
+            self.ops.axpy(gpu, &mut enc, &rows, 1.0, t, &p.sum, j > 0);
+        }
+        let flat = Block::flat(3 * n, 0);
+        for dst in [&bufs.dx_state, &bufs.dx_out] {
+            self.ops.axpy(gpu, &mut enc, &flat, 1.0, &p.sum, dst, true);
+        }
+        gpu.submit(enc);
+        self.ops.submitted();
+        lap(&mut self.laps, gpu, &mut gpu.encoder(), || {
+            format!("step {} backward: positions", k + 1)
+        });
     }
 
     /// Whether the flat gradient holds only finite values (blocking).

@@ -19,6 +19,7 @@ mod init;
 pub mod loss;
 pub mod metrics;
 mod noise;
+pub mod parallel;
 pub mod run;
 mod sample;
 mod schedule;

@@ -9,9 +9,14 @@
 //! DIR/model.safetensors       the final weights
 //! DIR/.lf.lock                held while a run is in the directory
 //! ```
+//!
+//! A data-parallel run ([`RunDir::open_in`], `crate::parallel`) has one directory for all
+//! its ranks: rank 0 locks it, resumes from it and writes it; the others get rank 0's
+//! checkpoint bytes at the start and write nothing.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::time::Instant;
 
 use lf_data::DirLock;
@@ -20,12 +25,14 @@ use lf_sim::{Network, NetworkConfig, Weights};
 
 use crate::dataset::Scene;
 use crate::metrics::{SequenceScore, WindowErrors, pool, sequence_rollout, window_errors};
+use crate::parallel::{Collective, Timed};
 use crate::{IterationStats, TrainError, Trainer};
 
-/// A run directory, locked for this process.
+/// A run directory, locked for this process (or, in a data-parallel run, for rank 0).
 pub struct RunDir {
     pub path: PathBuf,
-    _lock: DirLock,
+    _lock: Option<DirLock>,
+    group: Option<Rc<dyn Collective>>,
 }
 
 impl RunDir {
@@ -40,8 +47,37 @@ impl RunDir {
         let lock = DirLock::acquire(path, "lf train")?;
         Ok(Self {
             path: path.to_owned(),
-            _lock: lock,
+            _lock: Some(lock),
+            group: None,
         })
+    }
+
+    /// [`Self::open`] for a run whose batches `group`'s ranks share (`None`: this process
+    /// alone): rank 0 opens and locks it, the others only name it.
+    pub fn open_in(path: &Path, group: Option<Rc<dyn Collective>>) -> Result<Self, TrainError> {
+        let Some(group) = group else {
+            return Self::open(path);
+        };
+        let mut dir = match group.rank() {
+            0 => Self::open(path)?,
+            _ => Self {
+                path: path.to_owned(),
+                _lock: None,
+                group: None,
+            },
+        };
+        dir.group = Some(group);
+        Ok(dir)
+    }
+
+    /// The ranks the run's batches are split over, if any.
+    pub fn group(&self) -> Option<&dyn Collective> {
+        self.group.as_deref()
+    }
+
+    /// Whether this process writes the directory (all but ranks other than 0).
+    pub fn writes(&self) -> bool {
+        self.group().is_none_or(|g| g.rank() == 0)
     }
 
     pub fn checkpoint(&self) -> PathBuf {
@@ -63,14 +99,58 @@ impl RunDir {
         seed: u64,
     ) -> Result<(Trainer<'g>, bool), TrainError> {
         let ckpt = self.checkpoint();
-        if ckpt.exists() {
+        let (t, resumed) = if !self.writes() {
+            // Replaced by rank 0's below; nothing of this rank's own is read.
+            (None, false)
+        } else if ckpt.exists() {
             let t = Trainer::load(gpu, &ckpt, Some(config))?;
             trim_log(&self.log(), t.iteration)?;
-            Ok((t, true))
+            (Some(t), true)
         } else {
             let _ = std::fs::remove_file(self.log());
-            Ok((Trainer::new(gpu, init(), batch, seed), false))
+            (Some(Trainer::new(gpu, init(), batch, seed)), false)
+        };
+        let asked = serde_json::json!({"network": config.to_json(), "batch": batch, "seed": seed});
+        let resumed = self.share_flag(resumed);
+        let t = self.share(&asked, t, |b| {
+            Trainer::from_checkpoint_bytes(gpu, b, &ckpt, Some(config))
+        })?;
+        Ok((t, resumed))
+    }
+
+    /// Every rank's copy of rank 0's `trainer` (which rank 0 passes; the others, which
+    /// write nothing, pass None): its checkpoint bytes, sent to every rank and read back
+    /// with `load`. First the ranks' own `asked` (the network, batch and seed each was
+    /// given) must agree, since rank 0's alone are used. Outside a split run: `trainer`.
+    pub fn share<T: Learner>(
+        &self,
+        asked: &serde_json::Value,
+        trainer: Option<T>,
+        load: impl FnOnce(&[u8]) -> Result<T, TrainError>,
+    ) -> Result<T, TrainError> {
+        let Some(group) = self.group() else {
+            return Ok(trainer.expect("this process writes"));
+        };
+        crate::parallel::agree(group, asked, &[])?;
+        let mut bytes = match &trainer {
+            Some(t) => t.checkpoint_bytes()?,
+            None => Vec::new(),
+        };
+        group.broadcast(&mut bytes);
+        match trainer {
+            Some(t) => Ok(t),
+            None => load(&bytes),
         }
+    }
+
+    /// Rank 0's `flag` on every rank (whether it resumed, for the words each prints).
+    pub fn share_flag(&self, flag: bool) -> bool {
+        let Some(group) = self.group() else {
+            return flag;
+        };
+        let mut b = vec![flag as u8];
+        group.broadcast(&mut b);
+        b == [1]
     }
 }
 
@@ -136,6 +216,30 @@ pub trait Learner {
     fn network(&self) -> &dyn Network;
     /// The model file of the current weights.
     fn model_bytes(&self) -> Vec<u8>;
+    /// [`Self::step`] with the batch split over `group`'s ranks, giving the same bytes for
+    /// any number of ranks (`crate::parallel`). The learners without it refuse.
+    fn step_split(
+        &mut self,
+        _scenes: &[Scene],
+        _group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        Err(TrainError::Setting(
+            "this trainer has no data-parallel (MPI) step".into(),
+        ))
+    }
+    /// What every rank of a split run must agree on: the network, its weights and
+    /// optimiser state, and the settings, as one JSON object of named fields.
+    fn agreement(&self) -> Result<serde_json::Value, TrainError> {
+        Err(TrainError::Setting(
+            "this trainer has no data-parallel (MPI) step".into(),
+        ))
+    }
+    /// The checkpoint's bytes (compared across ranks after steps).
+    fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
+        Err(TrainError::Setting(
+            "this trainer has no data-parallel (MPI) step".into(),
+        ))
+    }
 }
 
 impl Learner for Trainer<'_> {
@@ -158,10 +262,46 @@ impl Learner for Trainer<'_> {
     fn model_bytes(&self) -> Vec<u8> {
         self.weights.to_bytes()
     }
+
+    fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        Trainer::step_split(self, scenes, group)
+    }
+
+    fn agreement(&self) -> Result<serde_json::Value, TrainError> {
+        // The checkpoint holds the weights, the optimiser and every setting; the named
+        // ones go in the clear, so that a difference names its flag.
+        Ok(serde_json::json!({
+            "network": self.weights.config.to_json(),
+            "batch": self.batch,
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "schedule_iterations": self.schedule_iterations,
+            "noise_position": self.noise.position,
+            "noise_velocity": self.noise.velocity,
+            "impact_share": self.impact_share,
+            "pushforward": self.pushforward,
+            "wall_weight": self.wall_weight,
+            "unroll": self.unroll,
+            "step_decay": self.step_decay,
+            "checkpoint_sha256": crate::parallel::sha256_hex(&self.checkpoint_bytes()?),
+        }))
+    }
+
+    fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
+        Trainer::checkpoint_bytes(self)
+    }
 }
 
 /// Trains `trainer` on `train` to `cadence.iterations`, validating on `valid`, logging
 /// and checkpointing into `dir`; writes the final model. Resumes where the trainer is.
+/// With the directory's group ([`RunDir::open_in`]), every batch is split over its ranks
+/// ([`Learner::step_split`]), which first agree on the model, settings and data; only
+/// rank 0 validates and writes, and the log gains each step's seconds and the seconds
+/// spent communicating.
 pub fn run(
     gpu: &Gpu,
     trainer: &mut dyn Learner,
@@ -172,6 +312,22 @@ pub fn run(
     on: &mut dyn FnMut(Event<'_>),
 ) -> Result<PathBuf, TrainError> {
     let (ckpt, log_path) = (dir.checkpoint(), dir.log());
+    let group = dir.group();
+    if let Some(g) = group {
+        let mut agreed = trainer.agreement()?;
+        agreed["iterations"] = cadence.iterations.into();
+        agreed["checkpoint_every"] = cadence.checkpoint_every.into();
+        crate::parallel::agree(g, &agreed, train)?;
+    }
+    if !dir.writes() {
+        return follow(
+            gpu,
+            trainer,
+            train,
+            group.expect("a follower has a group"),
+            cadence,
+        );
+    }
     let mut log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -179,12 +335,27 @@ pub fn run(
         .map_err(TrainError::io(&log_path))?;
     let t0 = Instant::now();
     while trainer.iteration() < cadence.iterations {
-        let s = trainer.step(train)?;
+        let t_step = Instant::now();
+        let (s, comm) = match group {
+            Some(g) => {
+                let timed = Timed::new(g);
+                (
+                    trainer.step_split(train, &timed)?,
+                    Some(timed.seconds.get()),
+                )
+            }
+            None => (trainer.step(train)?, None),
+        };
         on(Event::Iteration(&s));
         let mut line = serde_json::json!({
             "iteration": s.iteration, "loss": s.loss, "lr": s.lr,
             "seconds": t0.elapsed().as_secs_f64(),
         });
+        if let (Some(g), Some(comm)) = (group, comm) {
+            line["ranks"] = g.size().into();
+            line["step_seconds"] = t_step.elapsed().as_secs_f64().into();
+            line["comm_seconds"] = comm.into();
+        }
         let last = s.iteration == cadence.iterations;
         if !valid.is_empty() && (s.iteration % cadence.validate_every == 0 || last) {
             let (j, words) = validate(gpu, trainer.network(), valid, cadence)?;
@@ -197,6 +368,10 @@ pub fn run(
         writeln!(log, "{line}").map_err(TrainError::io(&log_path))?;
         on(Event::Logged(&line));
         if s.iteration % cadence.checkpoint_every == 0 || last {
+            if let Some(g) = group {
+                let state = trainer.checkpoint_bytes()?;
+                crate::parallel::check_same_state(g, &state, &gpu.describe(), s.iteration)?;
+            }
             log.flush().map_err(TrainError::io(&log_path))?;
             trainer.save(&ckpt)?;
             write_metrics_mcap(&log_path, &dir.path.join("metrics.mcap"))?;
@@ -206,6 +381,25 @@ pub fn run(
     let model = dir.path.join("model.safetensors");
     lf_data::atomic::write(&model, &trainer.model_bytes())?;
     Ok(model)
+}
+
+/// A rank other than 0 of a split run: the same steps and the same checks at the
+/// checkpoints as rank 0, nothing written. Returns the model's path (rank 0's).
+fn follow(
+    gpu: &Gpu,
+    trainer: &mut dyn Learner,
+    train: &[Scene],
+    group: &dyn Collective,
+    cadence: Cadence,
+) -> Result<PathBuf, TrainError> {
+    while trainer.iteration() < cadence.iterations {
+        let s = trainer.step_split(train, group)?;
+        if s.iteration % cadence.checkpoint_every == 0 || s.iteration == cadence.iterations {
+            let state = trainer.checkpoint_bytes()?;
+            crate::parallel::check_same_state(group, &state, &gpu.describe(), s.iteration)?;
+        }
+    }
+    Ok(PathBuf::new())
 }
 
 /// The validation line: the n+1/n+2 errors (and the sequence rollouts) over `valid`.

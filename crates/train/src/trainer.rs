@@ -26,6 +26,7 @@ use crate::{
 };
 
 use crate::checkpoint::STATE;
+use crate::parallel::Collective;
 
 /// What an impact CDF was computed for: the scenes' paths and the unroll's steps.
 type ImpactKey = (Vec<String>, u32);
@@ -103,6 +104,10 @@ pub enum TrainError {
         #[source]
         source: SimError,
     },
+    /// The ranks of a data-parallel run disagree (on the model, the settings, the data,
+    /// or the weights after a step): the words name the rank and the field or file.
+    #[error("{0}")]
+    Ranks(String),
     /// The dataset layer (reading a scene, the lock, an atomic write, the MCAP log).
     #[error(transparent)]
     Data(#[from] lf_data::Error),
@@ -176,6 +181,10 @@ pub struct Trainer<'g> {
     /// steps weigh 1, each later one γ times the one before. 1 (every step 1/N) by
     /// default.
     pub step_decay: f32,
+    /// Train through the unrolled steps' neighbour geometry
+    /// ([`TrainGraph::set_through_positions`]; off, the paper's frozen geometry, by
+    /// default).
+    pub through_positions: bool,
     rng: SplitMix64,
     /// The windows' cumulative impact, for the scene set and unroll it was computed on.
     impact_cdf: Option<(ImpactKey, Vec<f64>)>,
@@ -262,6 +271,7 @@ impl<'g> Trainer<'g> {
             wall_weight: 0.0,
             unroll: 2,
             step_decay: 1.0,
+            through_positions: false,
             rng,
             impact_cdf: None,
         }
@@ -335,6 +345,25 @@ impl<'g> Trainer<'g> {
     /// ([`Self::window_sample`]) and noised when those are on; the summed gradient; one
     /// Adam step.
     pub fn step(&mut self, scenes: &[Scene]) -> Result<IterationStats, TrainError> {
+        self.step_in(scenes, None)
+    }
+
+    /// [`Self::step`] with the batch split over `group`'s ranks (`crate::parallel`): the
+    /// same draws on every rank, the gradient of sample `b` on rank `b mod K` alone, the
+    /// per-sample gradients gathered and summed in batch order, the same Adam step.
+    pub fn step_split(
+        &mut self,
+        scenes: &[Scene],
+        group: &dyn Collective,
+    ) -> Result<IterationStats, TrainError> {
+        self.step_in(scenes, Some(group))
+    }
+
+    fn step_in(
+        &mut self,
+        scenes: &[Scene],
+        group: Option<&dyn Collective>,
+    ) -> Result<IterationStats, TrainError> {
         if !(self.step_decay > 0.0 && self.step_decay <= 1.0) {
             return Err(TrainError::Setting(format!(
                 "a step decay of {}, not in (0, 1]",
@@ -360,7 +389,14 @@ impl<'g> Trainer<'g> {
         let weight = 1.0 / self.batch as f32;
         self.graph.wall_weight = self.wall_weight;
         self.graph.step_decay = self.step_decay;
+        if self.graph.through_positions() != self.through_positions {
+            self.graph
+                .set_through_positions(self.through_positions, &self.weights);
+        }
         let mut loss = 0.0f32;
+        // Split: this rank's per-sample gradients, each followed by its loss; every
+        // sample's scene and frame (for the errors).
+        let (mut own, mut origin) = (Vec::new(), Vec::new());
         for b in 0..self.batch {
             let mut pick = self.draw(scenes, total);
             let scene = scenes.iter().find(|s| {
@@ -372,6 +408,16 @@ impl<'g> Trainer<'g> {
             });
             let scene = scene.expect("pick < total");
             let angle = (self.rng.next_f64() * std::f64::consts::TAU) as f32;
+            origin.push((scene, pick));
+            if let Some(g) = group
+                && b % g.size() != g.rank()
+            {
+                // Another rank's sample: only its noise's draws, to keep the generator
+                // in step (the count is the particles', whatever the positions).
+                self.noise
+                    .apply(&mut scene.sample(pick, steps), &mut self.rng);
+                continue;
+            }
             let mut sample = self.window_sample(scene, pick, angle).map_err(|source| {
                 TrainError::Pushforward {
                     scene: scene.path.clone(),
@@ -386,7 +432,14 @@ impl<'g> Trainer<'g> {
                 &sample.box_positions,
                 &sample.box_normals,
             )?;
-            let l = self.graph.accumulate(&boundary, &sample, weight, b == 0)?;
+            let l = self
+                .graph
+                .accumulate(&boundary, &sample, weight, b == 0 || group.is_some())?;
+            if group.is_some() {
+                own.extend(self.gpu.read(self.graph.grads()));
+                own.push(l.loss);
+                continue;
+            }
             if !l.loss.is_finite() {
                 return Err(TrainError::NonFinite {
                     iteration: self.iteration,
@@ -396,6 +449,9 @@ impl<'g> Trainer<'g> {
                 });
             }
             loss += l.loss * weight;
+        }
+        if let Some(g) = group {
+            loss = self.combine(g, own, &origin, weight)?;
         }
         if !self.graph.grads_finite() {
             return Err(TrainError::NonFinite {
@@ -418,10 +474,49 @@ impl<'g> Trainer<'g> {
         })
     }
 
+    /// Gathers every rank's per-sample gradients (`own`: this rank's, sample `b` is rank
+    /// `b mod K`'s `b / K`-th) and writes their sum, in batch order, as the batch's
+    /// gradient; returns the batch's loss. The same additions for any K.
+    fn combine(
+        &mut self,
+        group: &dyn Collective,
+        mut own: Vec<f32>,
+        origin: &[(&Scene, usize)],
+        weight: f32,
+    ) -> Result<f32, TrainError> {
+        let (n, k) = (self.graph.n_params(), group.size());
+        let (width, per) = (n + 1, self.batch.div_ceil(k));
+        // Ranks with fewer samples pad, so that every rank sends the same length.
+        own.resize(per * width, 0.0);
+        let all = group.all_gather_f32(&own);
+        let (mut sum, mut loss) = (vec![0.0f32; n], 0.0f32);
+        for (b, (scene, frame)) in origin.iter().enumerate() {
+            let at = ((b % k) * per + b / k) * width;
+            let v = &all[at..at + width];
+            if !v[n].is_finite() {
+                return Err(TrainError::NonFinite {
+                    iteration: self.iteration,
+                    scene: scene.path.display().to_string(),
+                    frame: *frame,
+                    loss: v[n],
+                });
+            }
+            loss += v[n] * weight;
+            sum.iter_mut().zip(&v[..n]).for_each(|(s, g)| *s += g);
+        }
+        self.gpu.write(self.graph.grads(), &sum);
+        Ok(loss)
+    }
+
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<(), TrainError> {
+        Ok(lf_data::atomic::write(path, &self.checkpoint_bytes()?)?)
+    }
+
+    /// The checkpoint file's bytes.
+    pub fn checkpoint_bytes(&self) -> Result<Vec<u8>, TrainError> {
         let adam = self.adam.state(self.gpu);
-        let state: [u64; 13] = [
+        let state: [u64; 14] = [
             self.iteration,
             adam.step,
             self.rng.state(),
@@ -435,6 +530,7 @@ impl<'g> Trainer<'g> {
             (self.wall_weight as f64).to_bits(),
             self.unroll as u64,
             (self.step_decay as f64).to_bits(),
+            self.through_positions as u64,
         ];
         let shapes = self.weights.config.parameter_shapes();
         let params: Vec<(String, Vec<usize>, &[f32])> = shapes
@@ -444,7 +540,7 @@ impl<'g> Trainer<'g> {
                 (n, sh, d)
             })
             .collect();
-        crate::checkpoint::write(path, &params, &adam, &state, self.weights.metadata())
+        crate::checkpoint::serialize(&params, &adam, &state, self.weights.metadata())
     }
 
     /// Resumes from a checkpoint; its network must be `expect` (when given).
@@ -454,7 +550,17 @@ impl<'g> Trainer<'g> {
         expect: Option<&NetworkConfig>,
     ) -> Result<Self, TrainError> {
         let bytes = std::fs::read(path).map_err(TrainError::io(path))?;
-        let config = Weights::described_config(&bytes, path)?;
+        Self::from_checkpoint_bytes(gpu, &bytes, path, expect)
+    }
+
+    /// [`Self::load`] of a checkpoint's bytes (`path` names it in errors).
+    pub fn from_checkpoint_bytes(
+        gpu: &'g Gpu,
+        bytes: &[u8],
+        path: &Path,
+        expect: Option<&NetworkConfig>,
+    ) -> Result<Self, TrainError> {
+        let config = Weights::described_config(bytes, path)?;
         if let Some(want) = expect
             && *want != config
         {
@@ -467,13 +573,13 @@ impl<'g> Trainer<'g> {
                 ),
             ));
         }
-        let weights = Weights::from_bytes(&bytes, path, &config)?;
-        // Older checkpoints' states have 5, 6, 8, 9, 10, 11 or 12 entries.
+        let weights = Weights::from_bytes(bytes, path, &config)?;
+        // Older checkpoints' states have 5, 6, 8, 9, 10, 11, 12 or 13 entries.
         let (m, v, s) = crate::checkpoint::read_state(
-            &bytes,
+            bytes,
             path,
             flatten(&weights).len(),
-            &[13, 12, 11, 10, 9, 8, 6, 5],
+            &[14, 13, 12, 11, 10, 9, 8, 6, 5],
         )?;
         let state = AdamState { step: s[1], m, v };
         let mut t = Self::restore(
@@ -544,6 +650,17 @@ impl<'g> Trainer<'g> {
                 format!("step decay {} is not in (0, 1]", t.step_decay),
             ));
         }
+        t.through_positions = match s.get(13).copied().unwrap_or(0) {
+            0 => false,
+            1 => true,
+            b => {
+                return Err(TrainError::tensor(
+                    path,
+                    STATE,
+                    format!("through-positions flag {b}, not 0 or 1"),
+                ));
+            }
+        };
         Ok(t)
     }
 }

@@ -4,6 +4,9 @@
 //! f64 CPU twin, against central differences of the same f64 rollout (its neighbour lists
 //! rebuilt at every perturbed state, as a rollout does); a dropped term fails the check.
 
+mod common;
+
+use common::diff::{Check, f32_boundary, rel_max, report, worst};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::diff::{
     Boundary, CConvStepCpu, DiffError, DifferentiableStep, DroppedTerm, RolloutGrads, State,
@@ -172,14 +175,6 @@ impl Steps {
     }
 }
 
-/// One tensor's comparison: max |analytic − numeric| / max |numeric| over its checked
-/// entries.
-struct Check {
-    name: String,
-    err: f64,
-    scale: f64,
-}
-
 /// Central differences (steps `h`) of every initial position, velocity, boundary point and
 /// normal (only the fields named in `fields_only`, if given), and of the `per_tensor`
 /// largest-gradient and `per_tensor` random entries of each weight tensor, against `g`.
@@ -282,22 +277,6 @@ fn grads(
         .1
 }
 
-fn worst(checks: &[Check]) -> &Check {
-    checks
-        .iter()
-        .max_by(|a, b| a.err.total_cmp(&b.err))
-        .expect("checks")
-}
-
-fn report(what: &str, checks: &[Check]) {
-    for c in checks {
-        eprintln!(
-            "{what}: {:<22} err {:.2e} (scale {:.2e})",
-            c.name, c.err, c.scale
-        );
-    }
-}
-
 /// The f64 twin's gradient of a 10-step rollout against central differences with
 /// h = 1e-7: every tensor within 1e-6 (see the bound's reasoning in cconv.md,
 /// "Differentiable rollouts").
@@ -378,13 +357,6 @@ fn bad_input_is_refused() {
     );
 }
 
-/// `max |a − b| / max |b|` of one tensor.
-fn rel_max(a: impl Iterator<Item = f64> + Clone, b: impl Iterator<Item = f64> + Clone) -> f64 {
-    let scale = b.clone().map(f64::abs).fold(0.0, f64::max);
-    let diff = a.zip(b).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-    diff / scale.max(1e-300)
-}
-
 /// Every tensor of an f32 rollout gradient against the f64 twin's.
 fn compare_f32(
     what: &str,
@@ -434,15 +406,7 @@ fn f32_state(s: &State<f64>) -> State<f32> {
     }
 }
 
-fn f32_boundary(b: &Boundary<f64>) -> Boundary<f32> {
-    let c = |v: &Vec<[f64; 3]>| v.iter().map(|p| p.map(|x| x as f32)).collect();
-    Boundary {
-        points: c(&b.points),
-        normals: c(&b.normals),
-    }
-}
-
-fn f32_grads<S: DifferentiableStep<T = f32>>(
+fn f32_grads<S: DifferentiableStep<T = f32, State = State<f32>>>(
     step: &mut S,
     b: &Boundary<f32>,
     s0: &State<f32>,

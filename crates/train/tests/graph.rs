@@ -1,7 +1,8 @@
 //! The training graph: the chain's GPU stages against their twins; the CPU twin's
 //! gradient against finite differences of the function it differentiates (the loss of the
 //! paper's two-step unroll and of a three-step one, the neighbour geometry frozen, as the
-//! paper's op); the GPU graph against the twin, over both unrolls; batches; determinism.
+//! paper's op); the GPU graph against the twin, over both unrolls; batches; determinism;
+//! and the graph trained through the geometry against the f64 differentiable rollout.
 
 mod common;
 
@@ -403,4 +404,150 @@ fn options_match_twin(
     eprintln!("{opts:?}:");
     check_against_twin(&graph, &got, &grads_from_traces_cpu(w, s, traces, opts), w);
     got
+}
+
+/// Training through positions (issue 32, item 5): the GPU graph's gradient of the unrolled
+/// loss, with the later steps' neighbour geometry differentiated, against the f64
+/// differentiable rollout (`lf_train::diff::CConvStepCpu`, which differentiates every
+/// position term) of the same loss (each step's importance weights from the GPU's own
+/// neighbour counts, held fixed as in the graph). The frozen graph (the paper's) misses
+/// those terms and fails the same bound.
+#[test]
+fn through_positions_matches_the_differentiable_rollout() {
+    use lf_train::diff::{Boundary, CConvStepCpu, DifferentiableStep, State, rollout_gradient};
+    use lf_train::loss::{counts_from_row_splits, loss_weights_cpu, step_weights};
+    let gpu = gpu();
+    let w = init_weights(&small_config(), 21);
+    for (steps, seed) in [(2, 5), (3, 9)] {
+        let s = unroll_sample(3, seed, steps);
+        let n = s.n_fluid();
+        let boundary =
+            SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
+        let mut graph = TrainGraph::new(&gpu, &w);
+        let frozen_loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+        let frozen = graph.read_grads();
+        graph.set_through_positions(true, &w);
+        let loss = graph.accumulate(&boundary, &s, 1.0, true).unwrap();
+        assert_eq!(
+            loss, frozen_loss,
+            "the forward does not depend on the option"
+        );
+        let through = graph.read_grads();
+        assert_eq!(
+            graph.accumulate(&boundary, &s, 1.0, true).unwrap(),
+            loss,
+            "deterministic loss"
+        );
+        assert_eq!(graph.read_grads(), through, "deterministic gradient");
+
+        // The paper's loss in f64: L = 128 · Σ_k γ_k · mean_i w_ki · (‖x_k − gt_k‖² + ε)^¼.
+        let importance: Vec<Vec<f32>> = (0..steps)
+            .map(|k| {
+                let t = graph.trace(k);
+                loss_weights_cpu(
+                    &counts_from_row_splits(&t.ff.row_splits),
+                    &counts_from_row_splits(&t.bf.row_splits),
+                    0.0,
+                )
+            })
+            .collect();
+        let gamma = step_weights(steps, 1.0);
+        let mut twin = CConvStepCpu::<f64>::new(&w).expect("paper's options");
+        let b = Boundary::<f64>::of(&s.box_positions, &s.box_normals);
+        let init = State::<f64>::of(&s.x0, &s.v0);
+        let (l64, g64) = rollout_gradient(&mut twin, &b, &init, steps, |k, st| {
+            let k = k.checked_sub(1)?;
+            let scale = 128.0 * gamma[k] as f64 / n as f64;
+            let mut g = State::zeros(n);
+            let mut l = 0.0;
+            for i in 0..n {
+                let d: [f64; 3] = std::array::from_fn(|a| st.x[i][a] - s.targets[k][i][a] as f64);
+                let r = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + 1e-9;
+                let wi = scale * importance[k][i] as f64;
+                l += wi * r.powf(0.25);
+                for a in 0..3 {
+                    g.x[i][a] = wi * 0.5 * d[a] / r.powf(0.75);
+                }
+            }
+            Some((l, g))
+        })
+        .expect("rollout gradient");
+        let lerr = (loss.loss as f64 - l64).abs() / l64;
+        eprintln!(
+            "{steps} steps: loss GPU {} f64 {l64} (rel {lerr:.2e})",
+            loss.loss
+        );
+        assert!(lerr < 1e-5, "loss: {lerr:.2e}");
+        let names = twin.parameters();
+        let worst = |grads: &[Vec<f32>]| {
+            w.config
+                .parameter_shapes()
+                .iter()
+                .zip(grads)
+                .map(|((name, _), g)| {
+                    let j = names.iter().position(|(m, _)| m == name).expect("a tensor");
+                    let want: Vec<f32> = g64.weights[j].iter().map(|&v| v as f32).collect();
+                    (rel_l2(g, &want), name.clone())
+                })
+                .fold((0.0, String::new()), |a, b| if b.0 > a.0 { b } else { a })
+        };
+        let (e, name) = worst(&through);
+        let (ef, fname) = worst(&frozen);
+        eprintln!("{steps} steps: through positions {name} {e:.2e}; frozen {fname} {ef:.2e}");
+        // f32 rounding: the graph against the f64 twin of the same function (the frozen
+        // graph's own check against its f32 twin allows the same).
+        assert!(e <= 1e-4, "through positions, {name}: {e:.3e}");
+        assert!(
+            ef > 10.0 * 1e-4,
+            "the frozen graph is as close ({fname}: {ef:.3e}): the test cannot fail"
+        );
+    }
+}
+
+/// A graph that trained through positions on a larger sample first gives the same bits as
+/// a fresh one: nothing of an earlier sample's buffers leaks into the next.
+#[test]
+fn through_positions_is_independent_of_earlier_samples() {
+    let gpu = gpu();
+    let w = init_weights(&small_config(), 21);
+    let (small, mut large) = (unroll_sample(3, 5, 3), unroll_sample(4, 6, 3));
+    // Another boundary too (each scene has its own).
+    let keep = |v: &[[f32; 3]]| -> Vec<[f32; 3]> { v.iter().step_by(2).copied().collect() };
+    large.box_positions = keep(&large.box_positions);
+    large.box_normals = keep(&large.box_normals);
+    let run = |samples: &[&lf_train::Sample]| {
+        let mut graph = TrainGraph::new(&gpu, &w);
+        graph.set_through_positions(true, &w);
+        // Batches of two: the first sample writes the gradient, the second adds to it.
+        let mut last = Vec::new();
+        for pair in samples.chunks(2) {
+            for (i, s) in pair.iter().enumerate() {
+                let b =
+                    SceneBoundary::new(&gpu, &w.config, &s.box_positions, &s.box_normals).unwrap();
+                graph.accumulate(&b, s, 0.5, i == 0).unwrap();
+            }
+            last = graph.read_grads();
+        }
+        last
+    };
+    assert_eq!(
+        run(&[&large, &small, &small, &large]),
+        run(&[&small, &large])
+    );
+    assert_eq!(
+        run(&[&small, &large, &large, &small]),
+        run(&[&large, &small])
+    );
+    // New weights reach the position stages as they reach a fresh graph.
+    let w1 = init_weights(&small_config(), 22);
+    let b = SceneBoundary::new(&gpu, &w.config, &small.box_positions, &small.box_normals).unwrap();
+    let mut updated = TrainGraph::new(&gpu, &w);
+    updated.set_through_positions(true, &w);
+    updated.accumulate(&b, &small, 1.0, true).unwrap();
+    updated.set_weights(&w1);
+    updated.accumulate(&b, &small, 1.0, true).unwrap();
+    let mut fresh = TrainGraph::new(&gpu, &w1);
+    fresh.set_through_positions(true, &w1);
+    fresh.accumulate(&b, &small, 1.0, true).unwrap();
+    assert_eq!(updated.read_grads(), fresh.read_grads(), "set_weights");
 }

@@ -186,6 +186,27 @@ fn unroll_windows_score_every_step_and_resume() {
     let scenes = [scene];
     let back = resumes_exactly(&gpu, &mut t, &scenes, "unroll");
     assert_eq!(back.unroll, 3);
+    assert!(
+        !back.through_positions,
+        "the paper's frozen geometry by default"
+    );
+    // Training through the geometry is kept in the checkpoint and resumes exactly, and it
+    // changes the step (the positions' terms reach the weights).
+    let twins = || {
+        let mut t = Trainer::new(&gpu, init_weights(&config(), 8), 2, 12);
+        t.unroll = 3;
+        t
+    };
+    let (mut frozen, mut through) = (twins(), twins());
+    through.through_positions = true;
+    frozen.step(&scenes).unwrap();
+    through.step(&scenes).unwrap();
+    assert_ne!(
+        through.weights, frozen.weights,
+        "the option changes nothing"
+    );
+    let back = resumes_exactly(&gpu, &mut through, &scenes, "through-positions");
+    assert!(back.through_positions);
     // An unroll outside 2..=8 is refused before any work.
     t.unroll = 9;
     let err = t.step(&scenes).unwrap_err().to_string();

@@ -5,6 +5,7 @@
 //! method with the same simulator budget, and the initial and final designs are
 //! simulated by DFSPH (`lf_sph`) to check that the design holds in the true simulator.
 
+mod cup;
 mod obstacle;
 mod optimize;
 mod output;
@@ -35,6 +36,10 @@ pub struct Args {
     /// Also run the cross-entropy method with the same simulator budget.
     #[arg(long)]
     pub cem: bool,
+    /// Step the learned simulator on the GPU (`lf_train::diff::CConvStepGpu`, the adapter
+    /// from LF_ADAPTER or the first one) instead of its CPU twin; DFSPH stays on the CPU.
+    #[arg(long)]
+    pub gpu: bool,
 }
 
 pub fn run(a: Args) -> CliResult {
@@ -49,14 +54,24 @@ pub fn run(a: Args) -> CliResult {
     if iterations == 0 {
         return Err("--iterations: expected at least 1".into());
     }
+    // The adapter lives as long as the process (the GPU step borrows it).
+    let gpu: Option<&'static lf_gpu::Gpu> = if a.gpu {
+        Some(Box::leak(Box::new(crate::open_gpu(None)?)))
+    } else {
+        None
+    };
     println!(
-        "adapter: none (the CPU twin of the differentiable CConv step, f32); task `{}` ({}), {} steps, {} parameters",
+        "{}; task `{}` ({}), {} steps, {} parameters",
+        match gpu {
+            Some(_) => "simulator: the GPU differentiable CConv step (f32, on the adapter above)",
+            None => "adapter: none (the CPU twin of the differentiable CConv step, f32)",
+        },
         task.task_name(),
         task.file.display(),
         task.common.steps,
         task.init.len()
     );
-    let mut problem = Problem::new(task)?;
+    let mut problem = Problem::with_gpu(task, gpu)?;
     let init = problem.task.init.clone();
     println!(
         "{} fluid particles, {} boundary points, model {}",
@@ -90,8 +105,8 @@ pub fn run(a: Args) -> CliResult {
     let best = result.best_params.clone();
     let final_loss = result.best_loss;
     println!("DFSPH check (lf_sph, the paper's settings) of the initial and the final design …");
-    let d_init = problem.dfsph_loss(&init);
-    let d_final = problem.dfsph_loss(&best);
+    let (d_init, frac_d_init) = problem.dfsph_eval(&init);
+    let (d_final, frac_d_final) = problem.dfsph_eval(&best);
     let found = final_loss < initial_loss && d_final < d_init;
     let mut summary = json!({
         "task": problem.task.task_name(),
@@ -109,6 +124,24 @@ pub fn run(a: Args) -> CliResult {
         "forward_rollout_s": t_forward,
         "gradient_iteration_s": result.seconds_per_gradient,
     });
+    if matches!(problem.task.kind, task::Kind::Contain { .. }) {
+        // The fraction of the fluid outside the target after the rollout, beside the loss.
+        let (_, frac_init) = problem.learned_eval(&init)?;
+        let (_, frac_final) = problem.learned_eval(&best)?;
+        summary["initial"]["learned_fraction_outside"] = json!(frac_init);
+        summary["initial"]["dfsph_fraction_outside"] = json!(frac_d_init);
+        summary["final"]["learned_fraction_outside"] = json!(frac_final);
+        summary["final"]["dfsph_fraction_outside"] = json!(frac_d_final);
+        let pct = |f: Option<f32>| format!("{:.1}%", 100.0 * f.unwrap_or(f32::NAN));
+        println!(
+            "fraction of the fluid outside the target after {:.2} s (learned, DFSPH): initial {}, {}; final {}, {}",
+            k as f32 * problem.dt,
+            pct(frac_init),
+            pct(frac_d_init),
+            pct(frac_final),
+            pct(frac_d_final)
+        );
+    }
     if let task::Kind::Identify(t) = &problem.task.kind {
         let truth = [t.true_velocity, t.true_offset].concat();
         let err = best
@@ -142,12 +175,13 @@ pub fn run(a: Args) -> CliResult {
         100.0 * (d_final - d_init) / d_init
     );
     if let Some(c) = &cem_result {
-        let d_cem = problem.dfsph_loss(&c.best_params);
+        let (d_cem, frac_cem) = problem.dfsph_eval(&c.best_params);
         summary["cem"] = json!({
             "rollouts": c.records.len(),
             "best_params": c.best_params,
             "learned_loss": c.best_loss,
             "dfsph_loss": d_cem,
+            "dfsph_fraction_outside": frac_cem,
         });
         println!(
             "after {iterations} gradient iterations = {:.0} forward steps: Adam {final_loss:.5}, CEM ({} rollouts = {} forward steps) {:.5}; DFSPH: Adam {d_final:.5}, CEM {d_cem:.5}",

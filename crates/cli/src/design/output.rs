@@ -14,7 +14,7 @@ use serde_json::{Value, json};
 
 use super::obstacle::container_mesh;
 use super::optimize::Record;
-use super::problem::Problem;
+use super::problem::{Obstacle, Problem};
 use super::task::{Kind, fluid_max};
 use crate::{CliResult, atomic_write};
 
@@ -57,12 +57,23 @@ pub fn write_all(
     let (translation, velocity) = match &problem.task.kind {
         Kind::Identify(_) => ([best[3], best[4], best[5]], [best[0], best[1], best[2]]),
         Kind::Direct { field, .. } => {
-            let o = s.obstacle.as_ref().expect("an obstacle");
+            let Some(Obstacle::Heightfield(o)) = s.obstacle.as_ref() else {
+                unreachable!("direct samples a heightfield")
+            };
             objs.push((
                 "obstacle.obj",
                 field
                     .mesh(o)
                     .to_obj("lf design: the best obstacle (heightfield)"),
+            ));
+            walls.push(json!({"path": "obstacle.obj", "translation": [0.0, 0.0, 0.0]}));
+            ([0.0; 3], f.velocity)
+        }
+        Kind::Contain { cup, .. } => {
+            objs.push((
+                "obstacle.obj",
+                cup.mesh(best)
+                    .to_obj("lf design: the best cup (a revolved profile, open at the top)"),
             ));
             walls.push(json!({"path": "obstacle.obj", "translation": [0.0, 0.0, 0.0]}));
             ([0.0; 3], f.velocity)
@@ -106,12 +117,12 @@ pub fn write_all(
         let sc = problem.scene(&rec.params);
         match &sc.obstacle {
             Some(o) => {
-                let col = |c: usize| o.normals.iter().map(|n| n[c]).collect::<Vec<_>>();
+                let col = |c: usize| o.normals().iter().map(|n| n[c]).collect::<Vec<_>>();
                 let (nx, ny, nz) = (col(0), col(1), col(2));
                 m.write_frame(
                     &format!("/design/{}/obstacle", rec.method),
                     i as f64,
-                    &o.points,
+                    o.points(),
                     &[("nx", &nx), ("ny", &ny), ("nz", &nz)],
                 )?;
             }

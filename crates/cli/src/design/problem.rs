@@ -3,17 +3,23 @@
 //! same loss under DFSPH (`lf_sph`) for the check in the true simulator.
 
 use glam::Vec3;
+use lf_gpu::Gpu;
 use lf_sim::Weights;
 use lf_sph::{DfsphConfig, Solver};
-use lf_train::diff::{Boundary, CConvStepCpu, State, rollout_forward, rollout_gradient};
+use lf_train::diff::{
+    Boundary, CConvStepCpu, CConvStepGpu, DiffError, DifferentiableStep, RolloutGrads, State,
+    StepGrads, rollout_forward, rollout_gradient,
+};
 
+use super::cup::{CupSamples, cylinder_sdf, softplus};
 use super::obstacle::{HeightSamples, boundary_spacing, container_points};
 use super::task::{Kind, Task};
 use crate::CliResult;
 
 pub struct Problem {
     pub task: Task,
-    step: CConvStepCpu<f32>,
+    /// The simulator (`None` only while `loss_and_grad` holds it).
+    step: Option<Step>,
     container: (Vec<[f32; 3]>, Vec<[f32; 3]>),
     /// The block's lattice before any offset.
     pub fluid: Vec<[f32; 3]>,
@@ -28,12 +34,82 @@ pub struct Problem {
 pub struct Scene {
     pub init: State<f32>,
     pub boundary: Boundary<f32>,
-    pub obstacle: Option<HeightSamples>,
+    pub obstacle: Option<Obstacle>,
+}
+
+/// A parametrised obstacle's sampled boundary: *direct*'s heightfield, *contain*'s cup.
+pub enum Obstacle {
+    Heightfield(HeightSamples),
+    Cup(CupSamples),
+}
+
+impl Obstacle {
+    pub fn points(&self) -> &[[f32; 3]] {
+        match self {
+            Obstacle::Heightfield(s) => &s.points,
+            Obstacle::Cup(s) => &s.points,
+        }
+    }
+    pub fn normals(&self) -> &[[f32; 3]] {
+        match self {
+            Obstacle::Heightfield(s) => &s.normals,
+            Obstacle::Cup(s) => &s.normals,
+        }
+    }
+}
+
+/// *contain*'s loss softness: the smooth `max(d, 0)` of a particle's signed distance to
+/// the target is `τ ln(1 + e^{d/τ})` with τ = this × the particle radius.
+pub const CONTAIN_SOFTNESS: f64 = 0.5;
+
+/// The learned simulator's step: the CPU twin (f32) or the GPU step
+/// (`lf_train::diff::CConvStepGpu`, `lf design --gpu`), the same network behind one trait.
+pub enum Step {
+    Cpu(CConvStepCpu<f32>),
+    Gpu(Box<CConvStepGpu<'static>>),
+}
+
+impl DifferentiableStep for Step {
+    type T = f32;
+    type State = State<f32>;
+    fn parameters(&self) -> Vec<(String, usize)> {
+        match self {
+            Step::Cpu(s) => s.parameters(),
+            Step::Gpu(s) => s.parameters(),
+        }
+    }
+    fn forward(
+        &mut self,
+        boundary: &Boundary<f32>,
+        state: &State<f32>,
+    ) -> Result<State<f32>, DiffError> {
+        match self {
+            Step::Cpu(s) => s.forward(boundary, state),
+            Step::Gpu(s) => s.forward(boundary, state),
+        }
+    }
+    fn backward(
+        &mut self,
+        boundary: &Boundary<f32>,
+        state: &State<f32>,
+        grad_out: &State<f32>,
+    ) -> Result<StepGrads<f32, State<f32>>, DiffError> {
+        match self {
+            Step::Cpu(s) => s.backward(boundary, state, grad_out),
+            Step::Gpu(s) => s.backward(boundary, state, grad_out),
+        }
+    }
 }
 
 impl Problem {
-    /// Loads the model and makes the observed state (*identify*).
+    /// Loads the model and makes the observed state (*identify*); the CPU twin steps.
+    #[cfg(test)]
     pub fn new(task: Task) -> CliResult<Self> {
+        Self::with_gpu(task, None)
+    }
+
+    /// [`Self::new`] with the GPU step on `gpu` when given.
+    pub fn with_gpu(task: Task, gpu: Option<&'static Gpu>) -> CliResult<Self> {
         let w = Weights::load_described(&task.common.model)
             .map_err(|e| format!("{}: field `model`: {e}", task.file.display()))?;
         if (w.config.particle_radius - task.radius).abs() > 1e-6 {
@@ -45,8 +121,11 @@ impl Problem {
             )
             .into());
         }
-        let step = CConvStepCpu::<f32>::new(&w)
-            .map_err(|e| format!("{}: field `model`: {e}", task.file.display()))?;
+        let model_err = |e: DiffError| format!("{}: field `model`: {e}", task.file.display());
+        let step = match gpu {
+            None => Step::Cpu(CConvStepCpu::<f32>::new(&w).map_err(model_err)?),
+            Some(g) => Step::Gpu(Box::new(CConvStepGpu::new(g, &w).map_err(model_err)?)),
+        };
         let r = task.radius;
         let spacing = boundary_spacing(r);
         let c = &task.common.container;
@@ -68,7 +147,7 @@ impl Problem {
         let dt = w.config.dt;
         let mut p = Problem {
             task,
-            step,
+            step: Some(step),
             container,
             fluid,
             observed: vec![],
@@ -109,14 +188,22 @@ impl Problem {
                 (
                     self.fluid.clone(),
                     vec![f.velocity; self.fluid.len()],
-                    Some(s),
+                    Some(Obstacle::Heightfield(s)),
+                )
+            }
+            Kind::Contain { cup, .. } => {
+                let s = cup.sample(p, self.spacing);
+                (
+                    self.fluid.clone(),
+                    vec![f.velocity; self.fluid.len()],
+                    Some(Obstacle::Cup(s)),
                 )
             }
         };
         let (mut bp, mut bn) = self.container.clone();
         if let Some(s) = &obstacle {
-            bp.extend_from_slice(&s.points);
-            bn.extend_from_slice(&s.normals);
+            bp.extend_from_slice(s.points());
+            bn.extend_from_slice(s.normals());
         }
         Scene {
             init: State { x, v },
@@ -167,7 +254,44 @@ impl Problem {
                 let g = [(dx / len / n) as f32, 0.0, (dz / len / n) as f32];
                 Some((len as f32, vec![g; x.len()]))
             }
+            Kind::Contain { spec, cup } => {
+                // The last `loss_steps` states (default: the final one).
+                let window = spec.loss_steps;
+                if k + window <= self.task.common.steps {
+                    return None;
+                }
+                let n = n * window as f64;
+                // The mean smooth distance (m) outside the target cylinder.
+                let tau = CONTAIN_SOFTNESS * self.task.radius as f64;
+                let (c, y0) = (cup.center.map(|v| v as f64), cup.heights[0] as f64);
+                let (rad, y1) = (spec.target.radius as f64, y0 + spec.target.height as f64);
+                let mut l = 0.0f64;
+                let g = x
+                    .iter()
+                    .map(|q| {
+                        let (d, dd) = cylinder_sdf(q.map(|v| v as f64), c, rad, y0, y1);
+                        let (s, ds) = softplus(d, tau);
+                        l += s / n;
+                        dd.map(|v| (v * ds / n) as f32)
+                    })
+                    .collect();
+                Some((l as f32, g))
+            }
         }
+    }
+
+    /// *contain*: the fraction of the particles of `x` outside the target volume.
+    pub fn fraction_outside(&self, x: &[[f32; 3]]) -> Option<f32> {
+        let Kind::Contain { spec, cup } = &self.task.kind else {
+            return None;
+        };
+        let (c, y0) = (cup.center.map(|v| v as f64), cup.heights[0] as f64);
+        let (rad, y1) = (spec.target.radius as f64, y0 + spec.target.height as f64);
+        let out = x
+            .iter()
+            .filter(|q| cylinder_sdf(q.map(|v| v as f64), c, rad, y0, y1).0 > 0.0)
+            .count();
+        Some(out as f32 / x.len().max(1) as f32)
     }
 
     /// The task's loss of a rollout's positions (`xs[k]` = state k's).
@@ -182,7 +306,7 @@ impl Problem {
     pub fn rollout(&mut self, p: &[f32]) -> CliResult<Vec<State<f32>>> {
         let s = self.scene(p);
         Ok(rollout_forward(
-            &mut self.step,
+            self.step.as_mut().expect("the step"),
             &s.boundary,
             &s.init,
             self.task.common.steps,
@@ -203,7 +327,9 @@ impl Problem {
     pub fn loss_and_grad(&mut self, p: &[f32]) -> CliResult<(f32, Vec<f32>)> {
         let s = self.scene(p);
         let k_last = self.task.common.steps;
-        let (l, g) = {
+        // The step is taken out for the call (the loss's closure borrows `self`).
+        let mut step = self.step.take().expect("the step");
+        let r = {
             let this = &*self;
             let mut seed = |k: usize, st: &State<f32>| {
                 this.loss_term(k, &st.x).map(|(l, g)| {
@@ -216,10 +342,16 @@ impl Problem {
                     )
                 })
             };
-            // The closure borrows `self` immutably; the step is cloned out for the call.
-            let mut step = this.step.clone();
-            rollout_gradient(&mut step, &s.boundary, &s.init, k_last, &mut seed)?
+            let decay = this.task.common.gradient_decay;
+            if decay == 1.0 {
+                rollout_gradient(&mut step, &s.boundary, &s.init, k_last, &mut seed)
+                    .map_err(crate::CliError::from)
+            } else {
+                decayed_gradient(&mut step, &s.boundary, &s.init, k_last, decay, &mut seed)
+            }
         };
+        self.step = Some(step);
+        let (l, g) = r?;
         let grad = match &self.task.kind {
             Kind::Identify(_) => {
                 let mut gp = vec![0f32; 6];
@@ -233,8 +365,21 @@ impl Problem {
             }
             Kind::Direct { field, .. } => {
                 let nc = self.container.0.len();
-                let obstacle = s.obstacle.as_ref().expect("an obstacle");
-                obstacle.pullback(field.g, &g.boundary_points[nc..], &g.boundary_normals[nc..])
+                let Some(Obstacle::Heightfield(o)) = s.obstacle.as_ref() else {
+                    unreachable!("direct samples a heightfield")
+                };
+                o.pullback(field.g, &g.boundary_points[nc..], &g.boundary_normals[nc..])
+            }
+            Kind::Contain { cup, .. } => {
+                let nc = self.container.0.len();
+                let Some(Obstacle::Cup(o)) = s.obstacle.as_ref() else {
+                    unreachable!("contain samples a cup")
+                };
+                o.pullback(
+                    cup.joints(),
+                    &g.boundary_points[nc..],
+                    &g.boundary_normals[nc..],
+                )
             }
         };
         Ok((l, grad))
@@ -268,8 +413,83 @@ impl Problem {
         out
     }
 
-    /// The task's loss under DFSPH at `p`.
-    pub fn dfsph_loss(&self, p: &[f32]) -> f32 {
-        self.loss_of(&self.dfsph_states(p))
+    /// The task's loss under DFSPH at `p`, and (*contain*) the fraction of the fluid
+    /// outside the target at the end.
+    pub fn dfsph_eval(&self, p: &[f32]) -> (f32, Option<f32>) {
+        let xs = self.dfsph_states(p);
+        let last = xs.last().expect("K + 1 states");
+        (self.loss_of(&xs), self.fraction_outside(last))
     }
+
+    /// The learned simulator's loss at `p`, and (*contain*) the fraction outside.
+    pub fn learned_eval(&mut self, p: &[f32]) -> CliResult<(f32, Option<f32>)> {
+        let xs: Vec<_> = self.rollout(p)?.into_iter().map(|s| s.x).collect();
+        let last = xs.last().expect("K + 1 states");
+        Ok((self.loss_of(&xs), self.fraction_outside(last)))
+    }
+}
+
+/// [`rollout_gradient`] with the adjoint damped by `decay` (0 < γ < 1) at every step
+/// back: `ḡ_k = seed_k + γ·J_kᵀ ḡ_{k+1}`, so a loss term at step j reaches the boundary
+/// of step k < j with weight `γ^{j−k−1}` (an exponentially truncated backpropagation
+/// through time; γ = 1 is the exact gradient). The steps' backward as in
+/// `lf_train::diff::rollout_backward` (each recomputes its forward from its checkpoint).
+pub(super) fn decayed_gradient<S, F>(
+    step: &mut S,
+    boundary: &Boundary<f32>,
+    init: &State<f32>,
+    steps: usize,
+    decay: f32,
+    mut objective: F,
+) -> CliResult<(f32, RolloutGrads<f32>)>
+where
+    S: DifferentiableStep<T = f32, State = State<f32>>,
+    F: FnMut(usize, &State<f32>) -> Option<(f32, State<f32>)>,
+{
+    let states = rollout_forward(step, boundary, init, steps)?;
+    let mut loss = 0f32;
+    let seeds: Vec<Option<State<f32>>> = states
+        .iter()
+        .enumerate()
+        .map(|(k, st)| {
+            objective(k, st).map(|(l, g)| {
+                loss += l;
+                g
+            })
+        })
+        .collect();
+    let n = init.n();
+    let m = boundary.points.len();
+    let mut g = seeds[steps].clone().unwrap_or_else(|| State::zeros(n));
+    let (mut bp, mut bn) = (vec![[0f32; 3]; m], vec![[0f32; 3]; m]);
+    for k in (0..steps).rev() {
+        let sg = step.backward(boundary, &states[k], &g)?;
+        for (a, b) in bp.iter_mut().zip(&sg.boundary_points) {
+            (0..3).for_each(|c| a[c] += b[c]);
+        }
+        for (a, b) in bn.iter_mut().zip(&sg.boundary_normals) {
+            (0..3).for_each(|c| a[c] += b[c]);
+        }
+        g = sg.state;
+        for q in g.x.iter_mut().chain(g.v.iter_mut()) {
+            q.iter_mut().for_each(|c| *c *= decay);
+        }
+        if let Some(sd) = &seeds[k] {
+            for (a, b) in g.x.iter_mut().zip(&sd.x) {
+                (0..3).for_each(|c| a[c] += b[c]);
+            }
+            for (a, b) in g.v.iter_mut().zip(&sd.v) {
+                (0..3).for_each(|c| a[c] += b[c]);
+            }
+        }
+    }
+    Ok((
+        loss,
+        RolloutGrads {
+            initial: g,
+            boundary_points: bp,
+            boundary_normals: bn,
+            weights: vec![],
+        },
+    ))
 }

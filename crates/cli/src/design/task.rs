@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use serde_json::Value;
 
+use super::cup::Cup;
 use super::obstacle::Heightfield;
 use crate::CliResult;
 
@@ -33,6 +34,14 @@ pub struct Common {
     pub cem_elites: usize,
     #[serde(default)]
     pub name: Option<String>,
+    /// The gradient's damping per step back (0 < γ ≤ 1; 1, the default, is the exact
+    /// gradient): `ḡ_k = seed_k + γ·J_kᵀ ḡ_{k+1}` (docs/design.md, "Optimisers").
+    #[serde(default = "default_decay")]
+    pub gradient_decay: f32,
+}
+
+fn default_decay() -> f32 {
+    1.0
 }
 
 fn default_iterations() -> usize {
@@ -112,10 +121,46 @@ pub struct HeightfieldSpec {
     pub heights: Vec<Vec<f32>>,
 }
 
+/// *contain*: a cup (a revolved profile) and the target volume the fluid should end in.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Contain {
+    pub cup: CupSpec,
+    pub target: TargetSpec,
+    /// The loss averages the last `loss_steps` states (default 1: the final state).
+    #[serde(default = "default_loss_steps")]
+    pub loss_steps: usize,
+}
+
+fn default_loss_steps() -> usize {
+    1
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CupSpec {
+    /// The axis (x, z).
+    pub center: [f32; 2],
+    /// The joints' heights above the container's floor, strictly increasing, the first 0
+    /// (the cup stands on the floor, which is its bottom).
+    pub heights: Vec<f32>,
+    /// The joints' radii (the parameters' initial values).
+    pub radii: Vec<f32>,
+}
+
+/// A vertical cylinder on the cup's axis, from the floor to `height` above it.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSpec {
+    pub radius: f32,
+    pub height: f32,
+}
+
 #[derive(Clone, Debug)]
 pub enum Kind {
     Identify(Identify),
     Direct { spec: Direct, field: Heightfield },
+    Contain { spec: Contain, cup: Cup },
 }
 
 /// A checked design file.
@@ -136,7 +181,7 @@ pub struct Task {
 }
 
 /// The tasks this build implements, for the unknown-task error.
-pub const TASKS: &str = "identify, direct";
+pub const TASKS: &str = "identify, direct, contain";
 
 fn err(file: &Path, field: &str, msg: impl std::fmt::Display) -> crate::CliError {
     format!("{}: field `{field}`: {msg}", file.display()).into()
@@ -180,14 +225,7 @@ impl Task {
                 .ok_or_else(|| err(file, name, format!("missing: the `{name}` task's settings")))
         };
         let section = match task.as_str() {
-            "identify" | "direct" => sub(obj, &task)?,
-            "contain" => {
-                return Err(err(
-                    file,
-                    "task",
-                    format!("`contain` is not implemented yet; expected one of {TASKS}"),
-                ));
-            }
+            "identify" | "direct" | "contain" => sub(obj, &task)?,
             other => {
                 return Err(err(
                     file,
@@ -279,6 +317,7 @@ impl Task {
                     .to_vec();
                 (Kind::Identify(t), init, lo, hi, names)
             }
+            "contain" => contain(file, &common, section, r)?,
             _ => {
                 let t: Direct = serde_json::from_value(section)
                     .map_err(|e| format!("{}: field `direct`: {e}", file.display()))?;
@@ -395,6 +434,7 @@ impl Task {
         match self.kind {
             Kind::Identify(_) => "identify",
             Kind::Direct { .. } => "direct",
+            Kind::Contain { .. } => "contain",
         }
     }
 
@@ -404,6 +444,161 @@ impl Task {
             *v = v.clamp(self.lo[k], self.hi[k]);
         }
     }
+}
+
+type Parsed = (Kind, Vec<f32>, Vec<f32>, Vec<f32>, Vec<String>);
+
+/// The *contain* section: the cup's profile and its feasible radii, and the target.
+fn contain(file: &Path, common: &Common, section: Value, r: f32) -> CliResult<Parsed> {
+    let t: Contain = serde_json::from_value(section)
+        .map_err(|e| format!("{}: field `contain`: {e}", file.display()))?;
+    let c = &common.container;
+    let cs = &t.cup;
+    let j = cs.heights.len();
+    if !(2..=9).contains(&j) {
+        return Err(err(
+            file,
+            "contain.cup.heights",
+            format!("{j} joints; expected 2 to 9"),
+        ));
+    }
+    if cs.radii.len() != j {
+        return Err(err(
+            file,
+            "contain.cup.radii",
+            format!(
+                "{} radii for {j} heights; expected one per joint",
+                cs.radii.len()
+            ),
+        ));
+    }
+    finite3(file, "contain.cup.center", &cs.center)?;
+    for (k, h) in cs.heights.iter().enumerate() {
+        let name = format!("contain.cup.heights[{k}]");
+        if !h.is_finite() {
+            return Err(err(file, &name, format!("{h} is not finite")));
+        }
+        if k == 0 && *h != 0.0 {
+            return Err(err(
+                file,
+                &name,
+                format!("{h}; expected 0 (the cup stands on the floor, which is its bottom)"),
+            ));
+        }
+        if k > 0 && *h <= cs.heights[k - 1] {
+            return Err(err(
+                file,
+                &name,
+                format!(
+                    "{h} m is not above heights[{}] ({} m): the profile would fold back and intersect itself (expected strictly increasing heights)",
+                    k - 1,
+                    cs.heights[k - 1]
+                ),
+            ));
+        }
+    }
+    let floor = c.min[1];
+    let rim = floor + cs.heights[j - 1];
+    if rim > c.max[1] - 2.0 * r {
+        return Err(err(
+            file,
+            &format!("contain.cup.heights[{}]", j - 1),
+            format!(
+                "{} m puts the cup through the container's top (at most {:.4} m above the floor)",
+                cs.heights[j - 1],
+                c.max[1] - 2.0 * r - floor
+            ),
+        ));
+    }
+    // The block is poured into the cup from above: the rim stays two radii below it.
+    if rim > common.fluid.min[1] - 2.0 * r {
+        return Err(err(
+            file,
+            &format!("contain.cup.heights[{}]", j - 1),
+            format!(
+                "{} m puts the cup's rim through the fluid block (the block is poured from above: at most {:.4} m above the floor)",
+                cs.heights[j - 1],
+                common.fluid.min[1] - 2.0 * r - floor
+            ),
+        ));
+    }
+    // Radii: at least two particle radii; the widest ring two radii inside the walls.
+    let lo = 2.0 * r;
+    let hi = [
+        cs.center[0] - c.min[0],
+        c.max[0] - cs.center[0],
+        cs.center[1] - c.min[2],
+        c.max[2] - cs.center[1],
+    ]
+    .into_iter()
+    .fold(f32::INFINITY, f32::min)
+        - 2.0 * r;
+    if hi < lo {
+        return Err(err(
+            file,
+            "contain.cup.center",
+            format!(
+                "{:?} leaves no room for a cup of radius {lo} m inside the container's walls",
+                cs.center
+            ),
+        ));
+    }
+    for (k, v) in cs.radii.iter().enumerate() {
+        let name = format!("contain.cup.radii[{k}]");
+        if !v.is_finite() {
+            return Err(err(file, &name, format!("{v} is not finite")));
+        }
+        if *v < lo {
+            let why = if *v <= 0.0 {
+                "a joint's radius must be positive (a negative one puts the profile through the axis)"
+            } else {
+                "narrower than a particle diameter"
+            };
+            return Err(err(
+                file,
+                &name,
+                format!("{v} m: {why} (allowed [{lo:.4}, {hi:.4}])"),
+            ));
+        }
+        if *v > hi {
+            return Err(err(
+                file,
+                &name,
+                format!(
+                    "{v} m puts the cup through the container's walls (allowed [{lo:.4}, {hi:.4}])"
+                ),
+            ));
+        }
+    }
+    if t.loss_steps == 0 || t.loss_steps > common.steps {
+        return Err(err(
+            file,
+            "contain.loss_steps",
+            format!("{}; expected 1 to `steps` ({})", t.loss_steps, common.steps),
+        ));
+    }
+    let tg = &t.target;
+    for (name, v) in [
+        ("contain.target.radius", tg.radius),
+        ("contain.target.height", tg.height),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(err(file, name, format!("{v}; expected a positive length")));
+        }
+    }
+    let cup = Cup {
+        center: cs.center,
+        heights: cs.heights.iter().map(|h| floor + h).collect(),
+    };
+    let init = cs.radii.clone();
+    let names = (0..j).map(|k| format!("r{k}")).collect();
+    Ok((
+        Kind::Contain { spec: t, cup },
+        init,
+        vec![lo; j],
+        vec![hi; j],
+        names,
+    ))
 }
 
 /// The block's last lattice point per axis.
@@ -477,6 +672,13 @@ fn check_common(file: &Path, c: &Common, r: f32) -> CliResult {
     }
     if !(c.learning_rate.is_finite() && c.learning_rate > 0.0) {
         return Err(err(file, "learning_rate", "expected a positive number"));
+    }
+    if !(c.gradient_decay > 0.0 && c.gradient_decay <= 1.0) {
+        return Err(err(
+            file,
+            "gradient_decay",
+            format!("{}; expected 0 < γ ≤ 1", c.gradient_decay),
+        ));
     }
     if !(c.cem_sigma.is_finite() && c.cem_sigma > 0.0) {
         return Err(err(file, "cem_sigma", "expected a positive number"));

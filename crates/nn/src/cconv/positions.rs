@@ -7,8 +7,8 @@
 //!
 //! 1. the inverted lists ([`CsrTranspose`], ascending i per input j), unless the caller
 //!    brings them (e.g. the feature backward's, [`super::CConvBackward::transpose`]);
-//! 2. `cconv_grad_pos_pairs.wgsl`: per output point, for each pair of its list in order,
-//!    `v_e = ∂L/∂d_e` into a per-pair buffer;
+//! 2. `cconv_grad_pos_pairs.wgsl`: per pair, `v_e = ∂L/∂d_e` into a per-pair buffer
+//!    (`main`), then, normalising with a window, ψ's term per output point (`beta`);
 //! 3. `cconv_grad_pos_gather.wgsl`: `∂L/∂y_i = −Σ v_e` over the forward row and
 //!    `∂L/∂x_j = Σ v_e` over the inverted row, sequential sums in list order.
 //!
@@ -26,6 +26,17 @@ use crate::cpu::PositionGrads;
 const PAIRS: Shader = lf_gpu::shader!("cconv_grad_pos_pairs");
 const GATHER: Shader = lf_gpu::shader!("cconv_grad_pos_gather");
 
+/// The pairs stage (`main`) or ψ's term (`beta`, which binds only the lists and pairs).
+fn pairs(beta: bool) -> lf_gpu::Variant {
+    PAIRS.variant().define("BETA", beta)
+}
+
+/// Both variants of the pairs stage, composed and checked by naga.
+#[test]
+fn pairs_variants_validate() {
+    lf_gpu::check_variants(&[pairs(false), pairs(true)]).unwrap();
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
 struct PairParams {
@@ -40,7 +51,7 @@ struct PairParams {
     cout: u32,
     feat_stride: u32,
     feat_offset: u32,
-    _pad0: u32,
+    n_pairs: u32,
     inv_e: f32,
     scale2: f32,
     rr: f32,
@@ -88,8 +99,10 @@ pub struct CConvPositionGrad {
     /// The inverted lists of the last call where this stage made them.
     pub transpose: CsrTranspose,
     kernel: GpuBuf<f32>,
-    pipes: [wgpu::ComputePipeline; 2],
+    /// `main` and `beta` of the pairs stage, the gather.
+    pipes: [wgpu::ComputePipeline; 3],
     pair_slot: ParamSlot<PairParams>,
+    beta_slot: ParamSlot<PairParams>,
     gather_slots: [ParamSlot<GatherParams>; 2],
 }
 
@@ -113,8 +126,13 @@ impl CConvPositionGrad {
             pair_grad: gpu.zeros("cconv.pos.pair_grad", 1),
             transpose: CsrTranspose::new(gpu),
             kernel: gpu.upload("cconv.pos.kernel", kernel),
-            pipes: [gpu.pipeline(&PAIRS, "main"), gpu.pipeline(&GATHER, "main")],
+            pipes: [
+                gpu.pipeline(&pairs(false), "main"),
+                gpu.pipeline(&pairs(true), "beta"),
+                gpu.pipeline(&GATHER, "main"),
+            ],
             pair_slot: ParamSlot::new(gpu, "cconv.pos.pairs", PairParams::zeroed()),
+            beta_slot: ParamSlot::new(gpu, "cconv.pos.beta", PairParams::zeroed()),
             gather_slots: [
                 ParamSlot::new(gpu, "cconv.pos.gather", GatherParams::zeroed()),
                 ParamSlot::new(gpu, "cconv.pos.gather", GatherParams::zeroed()),
@@ -200,7 +218,7 @@ impl CConvPositionGrad {
             cout: cout as u32,
             feat_stride: fv.stride,
             feat_offset: fv.offset,
-            _pad0: 0,
+            n_pairs: inp.n_pairs as u32,
             inv_e: ex.inv_e,
             scale2: ex.scale2,
             rr: ex.rr,
@@ -208,7 +226,7 @@ impl CConvPositionGrad {
             offset: [o.offset[0], o.offset[1], o.offset[2], 0.0],
         };
         let mut pass = encoder.begin_compute_pass(&Default::default());
-        if n_out > 0 {
+        if n_out > 0 && inp.n_pairs > 0 {
             self.pair_slot.set(gpu, pp);
             let pipe = &self.pipes[0];
             let b = self.pair_slot.bind(
@@ -225,9 +243,25 @@ impl CConvPositionGrad {
                     self.pair_grad.binding(),
                 ],
             );
-            dispatch(&mut pass, pipe, b, n_out as u32);
+            dispatch(&mut pass, pipe, b, inp.n_pairs as u32);
+            if o.normalize && o.window.is_some() {
+                self.beta_slot.set(gpu, pp);
+                let pipe = &self.pipes[1];
+                let b = self.beta_slot.bind(
+                    gpu,
+                    pipe,
+                    &[
+                        inp.inp_positions.binding(),
+                        inp.out_positions.binding(),
+                        inp.row_splits.binding(),
+                        inp.index.binding(),
+                        self.pair_grad.binding(),
+                    ],
+                );
+                dispatch(&mut pass, pipe, b, n_out as u32);
+            }
         }
-        let pipe = &self.pipes[1];
+        let pipe = &self.pipes[2];
         let [slot_out, slot_inp] = &mut self.gather_slots;
         let stages = [
             (

@@ -7,18 +7,21 @@
 //! sizes buffer, which is the one readback ([`PointStages::read_sizes`]).
 //!
 //! The lattices are unique-first, as `tf.unique`: each of the 16·|P0| candidates (spec §3's
-//! order) takes its corner's key in a dense table over the corners' box by `atomicMax` of
-//! its complemented index, so a key holds its first candidate whatever the order the
-//! atomics ran in; a candidate is kept iff it holds its key; the flags are scanned and the
-//! kept nodes compacted in candidate order. The table is sized from the previous step (or
-//! the fluid's box); when a step's box outgrows it the lattices run again once, into a
-//! larger table, and past the largest storage binding the step is refused.
+//! order) claims its corner in a sparse key table (open addressing on the corner's integer
+//! coordinates, [`super::lattice::unique_first_hashed`] its twin): a compare-and-swap takes
+//! an empty slot, and a slot of the same corner keeps the `atomicMax` of the complemented
+//! candidate index, so a key holds its first candidate whatever the order the atomics ran
+//! in; a candidate is kept iff it holds its key; the flags are scanned and the kept nodes
+//! compacted in candidate order. The table has twice the slots of the candidates (128
+//! bytes a point of P0's upper bound), however far apart the points lie, and is cleared
+//! before each lattice. The lattices' buffers are sized from the fluid's box; when a
+//! step's lattice outgrows its buffer the lattices run again once, into a larger one.
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, Shader, dispatch, wgpu};
 use lf_grid::Scan;
 
-use super::lattice::FAN;
+use super::lattice::{FAN, table_slots};
 use super::{DT, EXTENTS, GRAVITY, HYSTERESIS, LATTICE_SPACINGS, OUT_SCALE};
 use crate::SimError;
 
@@ -29,8 +32,7 @@ const S_N: usize = 0;
 const S_KEPT: usize = 1;
 const S_P0: usize = 2;
 const S_LAT: usize = 3;
-const S_EXT: usize = 5;
-const SIZES: usize = 12;
+const SIZES: usize = 5;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable, PartialEq)]
@@ -202,7 +204,7 @@ pub struct PointStages {
 
 impl PointStages {
     /// The stages for the boundary `(positions, normals)` and `fluid` (its positions size
-    /// the first key tables; a step that outgrows them grows them).
+    /// the first lattice buffers; a step that outgrows them grows them).
     pub fn new(
         gpu: &Gpu,
         boundary: &[[f32; 3]],
@@ -252,7 +254,7 @@ impl PointStages {
             wscan: Scan::new(gpu),
             x_reduce: Reduction::new(gpu, 0, S_N),
             p0_reduce: Reduction::new(gpu, m, S_P0),
-            info: gpu.zeros("dmcf lattice info", 24),
+            info: gpu.zeros("dmcf lattice info", 4),
             lattice_uniforms: [0u32, 1].map(|s| gpu.uniform("dmcf lattice", &[s, 0, 0, 0])),
             cells: [empty_cells(gpu), empty_cells(gpu)],
             tables: [gpu.zeros("dmcf keys", 1), gpu.zeros("dmcf keys", 1)],
@@ -269,7 +271,8 @@ impl PointStages {
         self.n
     }
 
-    /// Sizes the fluid's buffers for `fluid` (N rows) and grows the key tables to its box.
+    /// Sizes the fluid's buffers and the key tables for `fluid` (N rows), and the first
+    /// lattice buffers for its box.
     /// A fluid whose buffers would pass the largest storage binding is kept out: its steps
     /// are refused ([`Self::check`]) until a fluid that fits is set.
     pub fn resize(&mut self, gpu: &Gpu, fluid: &[[f32; 3]]) {
@@ -291,17 +294,20 @@ impl PointStages {
             self.p0 = gpu.zeros("dmcf P0", upper);
             self.x_reduce = Reduction::new(gpu, n, S_N);
             self.p0_reduce = Reduction::new(gpu, upper, S_P0);
+            let slots = table_slots(upper, (gpu.max_binding_bytes() / 4) as usize);
             for s in 0..2 {
                 self.cells[s] = gpu.zeros("dmcf cells", 2 * upper);
                 self.flags[s] = gpu.zeros("dmcf flags", 16 * upper + 1);
+                self.tables[s] = gpu.zeros("dmcf keys", slots);
+                self.params.caps[s] = slots as u32;
             }
         }
         let mut sizes = [0u32; SIZES];
         sizes[S_N] = n as u32;
         gpu.write(&self.sizes, &sizes);
-        // The first tables: the fluid's box grown by the window and a margin for the step
-        // (later fluids rely on the steps growing them).
-        if n > 0 && self.params.caps[0] == 0 {
+        // The first lattice buffers: the cells of the fluid's box grown by the window and a
+        // margin for the step (later fluids rely on the steps growing them).
+        if n > 0 && self.params.caps[2] == 0 {
             let mut lo = [f32::INFINITY; 3];
             let mut hi = [f32::NEG_INFINITY; 3];
             for p in fluid {
@@ -317,12 +323,11 @@ impl PointStages {
                         (e / spacing as f64).ceil() + 3.0
                     })
                     .product();
-                // A guess: a step that needs more grows the table, or refuses past the limit.
+                // A guess: a step that needs more grows the buffer, or refuses past the limit.
                 let limit = (gpu.max_binding_bytes() / 16) as usize;
-                let cells = (cells as usize).min(64 * upper).min(4 * limit);
-                let rows = cells.min(16 * upper).min(limit);
-                self.grow(gpu, s, cells, rows)
-                    .expect("first tables within the binding limit");
+                let rows = (cells as usize).min(16 * upper).min(limit);
+                self.grow(gpu, s, rows)
+                    .expect("first lattices within the binding limit");
             }
         }
         self.write_params(gpu);
@@ -341,16 +346,8 @@ impl PointStages {
         }
     }
 
-    /// Makes lattice `s`'s key table hold `cells` and its buffer `rows` (×1.5 when grown).
-    fn grow(&mut self, gpu: &Gpu, s: usize, cells: usize, rows: usize) -> Result<(), SimError> {
-        let cap = self.params.caps[s] as usize;
-        if cells > cap {
-            fits(gpu, "a DMCF lattice's key table", 4 * cells as u64)?;
-            let limit = (gpu.max_binding_bytes() / 4) as usize;
-            let len = cells.max(cap + cap / 2).min(limit).min(u32::MAX as usize);
-            self.tables[s] = gpu.zeros("dmcf keys", len);
-            self.params.caps[s] = len as u32;
-        }
+    /// Makes lattice `s`'s buffer hold `rows` (×1.5 when grown).
+    fn grow(&mut self, gpu: &Gpu, s: usize, rows: usize) -> Result<(), SimError> {
         let cap = self.params.caps[2 + s] as usize;
         if rows > cap {
             fits(gpu, "a DMCF lattice", 16 * rows as u64)?;
@@ -473,13 +470,15 @@ impl PointStages {
         }
         for s in 0..2 {
             let lattice = self.lattice_uniforms[s].as_entire_binding();
+            // The key table empty (its slots are O(points), so a clear costs what a step's
+            // claims do).
+            enc.clear_buffer(&self.tables[s].buffer, 0, None);
             {
                 let mut pass = enc.begin_compute_pass(&Default::default());
                 let common = || {
                     vec![
                         (0, self.uniform.as_entire_binding()),
                         (5, self.sizes.binding()),
-                        (16, self.info.binding()),
                         (17, lattice.clone()),
                         (18, self.cells[s].binding()),
                     ]
@@ -487,17 +486,15 @@ impl PointStages {
                 let cells = gpu.pipeline(&SHADER, "lattice_cells");
                 let mut entries = common();
                 entries.push((9, self.p0.binding()));
+                entries.push((16, self.info.binding()));
                 let bind = bind_at(gpu, &cells, &entries);
                 dispatch(&mut pass, &cells, &bind, upper as u32);
-                for entry in ["lattice_claim", "lattice_flag", "lattice_reset"] {
+                for entry in ["lattice_claim", "lattice_flag"] {
                     let pipeline = gpu.pipeline(&SHADER, entry);
                     let mut entries = common();
                     entries.push((19, self.tables[s].binding()));
                     if entry == "lattice_flag" {
                         entries.push((20, self.flags[s].binding()));
-                    } else {
-                        // Claim and reset read no parameters.
-                        entries.remove(0);
                     }
                     let bind = bind_at(gpu, &pipeline, &entries);
                     dispatch(&mut pass, &pipeline, &bind, 2 * upper as u32);
@@ -524,8 +521,8 @@ impl PointStages {
     }
 
     /// Submits `enc` with the copy of the sizes and reads them (the one wait). When a
-    /// lattice outgrew its table or buffer, grows them and runs the lattices again (a
-    /// second wait, once). Sets the outputs' `len` to their live rows.
+    /// lattice outgrew its buffer, grows it and runs the lattices again (a second wait,
+    /// once). Sets the outputs' `len` to their live rows.
     pub fn read_sizes(
         &mut self,
         gpu: &Gpu,
@@ -536,18 +533,11 @@ impl PointStages {
         if lattices {
             let mut grew = false;
             for s in 0..2 {
-                let e = &sizes[S_EXT + 3 * s..S_EXT + 3 * s + 3];
-                let cells = e.iter().map(|&e| e as u64).product::<u64>();
+                // The count is exact (the table holds every corner); only the compaction
+                // past the buffer's rows was dropped.
                 let rows = sizes[S_LAT + s] as usize;
-                let table_short = cells > self.params.caps[s] as u64;
-                if table_short || rows > self.params.caps[2 + s] as usize {
-                    fits(gpu, "a DMCF lattice's key table", cells.saturating_mul(4))?;
-                    // A lattice that did not run has at most min(candidates, cells) rows.
-                    let bound = match table_short {
-                        true => (16 * sizes[S_P0] as usize).min(cells as usize),
-                        false => rows,
-                    };
-                    self.grow(gpu, s, cells as usize, bound)?;
+                if rows > self.params.caps[2 + s] as usize {
+                    self.grow(gpu, s, rows)?;
                     grew = true;
                 }
             }
@@ -559,7 +549,7 @@ impl PointStages {
                 for s in 0..2 {
                     assert!(
                         sizes[S_LAT + s] <= self.params.caps[2 + s],
-                        "a lattice outgrew the buffer sized for its candidates"
+                        "a lattice outgrew the buffer sized for its count"
                     );
                 }
             }
@@ -668,8 +658,8 @@ pub fn window_gpu(
     Ok(gpu.read_range(&st.kept, 0, sizes.kept))
 }
 
-/// The GPU's lattices P1, P2 of `p0` alone (for the tests), the key tables first sized
-/// for the box of `sized_for` (`p0` itself, or less to make the step grow them).
+/// The GPU's lattices P1, P2 of `p0` alone (for the tests), the lattice buffers first
+/// sized for the box of `sized_for` (`p0` itself, or less to make the step grow them).
 pub fn lattices_gpu(
     gpu: &Gpu,
     p0: &[[f32; 3]],

@@ -178,6 +178,8 @@ pub(crate) struct Backward {
     gp: GpuBuf<f32>,
     node_scratch: [GpuBuf<f32>; 2],
     g_feat: GpuBuf<f32>,
+    /// `[e, 4]`: the edge features' gradient (what `lf_train::diff`'s position terms read).
+    g_edge_feat: GpuBuf<f32>,
     g_emb: GpuBuf<f32>,
     ge: GpuBuf<f32>,
     gm: GpuBuf<f32>,
@@ -223,6 +225,7 @@ impl Backward {
             gp: z("gns.bwd.gp"),
             node_scratch: [z("gns.bwd.node_scratch"), z("gns.bwd.node_scratch")],
             g_feat: z("gns.bwd.g_feat"),
+            g_edge_feat: z("gns.bwd.g_edge_feat"),
             g_emb: gpu.zeros(
                 "gns.bwd.g_emb",
                 (c.particle_types * c.embedding_width()).max(1),
@@ -273,11 +276,25 @@ impl Backward {
             self.gm = z("gns.bwd.gm");
             self.g_pre0 = z("gns.bwd.g_pre0");
             self.edge_scratch = [z("gns.bwd.edge_scratch"), z("gns.bwd.edge_scratch")];
+            self.g_edge_feat = gpu.zeros("gns.bwd.g_edge_feat", (e * 4).max(1));
         }
     }
 }
 
 impl GpuSimulator<'_> {
+    /// The gradients of the last [`Self::gradients`]' loss with respect to the network's
+    /// input features: the nodes' `[n, node_inputs]` and the edges' `[e, 4]` (in the
+    /// order of [`Self::neighbour_lists`]); `None` before any backward.
+    pub fn feature_gradients(&self) -> Option<(Vec<f32>, Vec<f32>)> {
+        let bw = self.backward.as_ref()?;
+        let width = self.gns.config.node_inputs();
+        let e = self.search.total() as usize;
+        Some((
+            self.gpu.read_range(&bw.g_feat, 0, self.n * width),
+            self.gpu.read_range(&bw.g_edge_feat, 0, 4 * e),
+        ))
+    }
+
     /// The network's forward on the current state and the gradients of `L = Σ acc·g_acc`
     /// (`g_acc [n, 3]`, every node) with respect to every parameter, on the GPU. Returns
     /// the normalised acceleration and the gradients (haiku's layouts).
@@ -498,7 +515,7 @@ impl GpuSimulator<'_> {
                 layers,
             ),
             es,
-            None,
+            Some((MatView::full(&bw.g_edge_feat, 4), false)),
         );
         let emb = c.embedding_width();
         if emb > 0 {

@@ -309,6 +309,11 @@ impl<'g> GpuSimulator<'g> {
         s
     }
 
+    /// Replaces the state (frames and boundary nodes; their counts may change).
+    pub fn set_state(&mut self, state: &GnsState) {
+        self.load(state);
+    }
+
     /// Uploads `state` (the node buffers resized for its particles).
     fn load(&mut self, state: &GnsState) {
         let (gpu, c) = (self.gpu, &self.gns.config);

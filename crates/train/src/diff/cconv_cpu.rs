@@ -237,6 +237,7 @@ pub(crate) fn check_shapes<T>(b: &Boundary<T>, s: &State<T>) -> Result<(), DiffE
 
 impl<T: Real> DifferentiableStep for CConvStepCpu<T> {
     type T = T;
+    type State = State<T>;
 
     fn parameters(&self) -> Vec<(String, usize)> {
         self.params

@@ -316,6 +316,7 @@ impl<'g> CConvStepGpu<'g> {
 
 impl DifferentiableStep for CConvStepGpu<'_> {
     type T = f32;
+    type State = State<f32>;
 
     fn parameters(&self) -> Vec<(String, usize)> {
         self.weights

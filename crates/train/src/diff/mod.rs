@@ -11,7 +11,16 @@
 //!   finite-difference tests differentiate;
 //! * [`CConvStepGpu`] (`cconv_gpu.rs`): the same step on the GPU, from the simulator's
 //!   forward layers and the existing backward stages (`CConvBackward`, `DenseBackward`,
-//!   `CConvPositionGrad`).
+//!   `CConvPositionGrad`);
+//! * [`GnsStepCpu`] (`gns_cpu.rs`): GNS (`lf_sim::gns`, LagrangeBench's) on the CPU,
+//!   generic over f32 and f64, its state the last frames of positions ([`Frames`]), with
+//!   the gradients w.r.t. every frame, the wall nodes' boundary points and the weights
+//!   (docs/design/gns.md, "Differentiable rollouts");
+//! * [`GnsStepGpu`] (`gns_gpu.rs`): the same step on the GPU, from the engine's GPU step
+//!   and backward, the chain's explicit arithmetic on the host.
+//!
+//! A step's state is its own type ([`DifferentiableStep::State`], a [`StepState`]):
+//! [`State`] (positions, velocities) for CConv, [`Frames`] for GNS.
 //!
 //! Only the paper's layer options (poly6 window, volume-preserving ball-to-cube mapping,
 //! linear interpolation, aligned corners, no normalisation, `ignore_query_points`) are
@@ -19,6 +28,8 @@
 
 mod cconv_cpu;
 mod cconv_gpu;
+mod gns_cpu;
+mod gns_gpu;
 mod layers_cpu;
 mod options;
 mod rollout;
@@ -28,6 +39,8 @@ mod step;
 
 pub use cconv_cpu::{CConvStepCpu, DroppedTerm};
 pub use cconv_gpu::CConvStepGpu;
+pub use gns_cpu::{GnsDroppedTerm, GnsStepCpu};
+pub use gns_gpu::GnsStepGpu;
 pub use layers_cpu::{
     ConvParamGrads, conv_backward_generic_cpu, dense_backward_generic_cpu, dense_generic_cpu,
     neighbors_generic_cpu,
@@ -35,5 +48,5 @@ pub use layers_cpu::{
 pub use options::{DiffError, check_conv_options};
 pub use rollout::{RolloutGrads, rollout_backward, rollout_forward, rollout_gradient};
 pub use scene::block_over_floor;
-pub use state::{Boundary, State, StepGrads};
+pub use state::{Boundary, Frames, State, StepGrads, StepState};
 pub use step::DifferentiableStep;

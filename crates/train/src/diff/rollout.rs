@@ -7,13 +7,14 @@
 use lf_nn::cpu::Real;
 
 use super::state::add3;
-use super::{Boundary, DiffError, DifferentiableStep, State};
+use super::{Boundary, DiffError, DifferentiableStep, State, StepState};
 
-/// The gradient of a scalar of a rollout's states w.r.t. everything that enters it.
+/// The gradient of a scalar of a rollout's states w.r.t. everything that enters it (`S`
+/// the step's state type).
 #[derive(Clone, Debug, PartialEq)]
-pub struct RolloutGrads<T> {
-    /// `∂L/∂x_0`, `∂L/∂v_0`.
-    pub initial: State<T>,
+pub struct RolloutGrads<T, S = State<T>> {
+    /// `∂L/∂s_0` (`∂L/∂x_0`, `∂L/∂v_0` for CConv; `∂L/∂` each initial frame for GNS).
+    pub initial: S,
     /// `∂L/∂b` (boundary points) and `∂L/∂n_b` (their normals), summed over the steps.
     pub boundary_points: Vec<[T; 3]>,
     pub boundary_normals: Vec<[T; 3]>,
@@ -26,9 +27,9 @@ pub struct RolloutGrads<T> {
 pub fn rollout_forward<S>(
     step: &mut S,
     boundary: &Boundary<S::T>,
-    init: &State<S::T>,
+    init: &S::State,
     steps: usize,
-) -> Result<Vec<State<S::T>>, DiffError>
+) -> Result<Vec<S::State>, DiffError>
 where
     S: DifferentiableStep,
     S::T: Real,
@@ -49,9 +50,9 @@ where
 pub fn rollout_backward<S>(
     step: &mut S,
     boundary: &Boundary<S::T>,
-    states: &[State<S::T>],
-    seeds: &[Option<State<S::T>>],
-) -> Result<RolloutGrads<S::T>, DiffError>
+    states: &[S::State],
+    seeds: &[Option<S::State>],
+) -> Result<RolloutGrads<S::T, S::State>, DiffError>
 where
     S: DifferentiableStep,
     S::T: Real,
@@ -63,15 +64,15 @@ where
             states.len()
         )));
     }
-    let n = states[0].n();
     let m = boundary.points.len();
+    let last = states.last().expect("a state");
     let mut g = seeds
         .last()
         .expect("a seed")
         .clone()
-        .unwrap_or_else(|| State::zeros(n));
+        .unwrap_or_else(|| last.zeros_like());
     let mut out = RolloutGrads {
-        initial: State::zeros(n),
+        initial: states[0].zeros_like(),
         boundary_points: vec![[S::T::zero(); 3]; m],
         boundary_normals: vec![[S::T::zero(); 3]; m],
         weights: step
@@ -100,21 +101,22 @@ where
 /// `objective(k, s_k)` returns `(ℓ_k, ∂ℓ_k/∂s_k)` for the states that enter the loss
 /// (`None` for the others; k = 0 … K, 0 being `init`). The forward keeps the K + 1
 /// states, the backward recomputes each step ([`rollout_backward`]).
+#[allow(clippy::type_complexity)] // the step's own scalar and state types, spelled out
 pub fn rollout_gradient<S, F>(
     step: &mut S,
     boundary: &Boundary<S::T>,
-    init: &State<S::T>,
+    init: &S::State,
     steps: usize,
     mut objective: F,
-) -> Result<(S::T, RolloutGrads<S::T>), DiffError>
+) -> Result<(S::T, RolloutGrads<S::T, S::State>), DiffError>
 where
     S: DifferentiableStep,
     S::T: Real,
-    F: FnMut(usize, &State<S::T>) -> Option<(S::T, State<S::T>)>,
+    F: FnMut(usize, &S::State) -> Option<(S::T, S::State)>,
 {
     let states = rollout_forward(step, boundary, init, steps)?;
     let mut loss = S::T::zero();
-    let seeds: Vec<Option<State<S::T>>> = states
+    let seeds: Vec<Option<S::State>> = states
         .iter()
         .enumerate()
         .map(|(k, s)| {

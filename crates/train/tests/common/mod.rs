@@ -1,5 +1,7 @@
 //! Shared by lf-train's tests: the adapter, small synthetic samples and error measures.
-#![allow(dead_code)]
+#![allow(dead_code, unused_imports)]
+
+pub mod diff;
 
 pub use lf_test_support::gpu;
 use lf_train::{Sample, SplitMix64};

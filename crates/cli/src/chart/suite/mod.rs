@@ -131,10 +131,30 @@ impl Method {
             ),
             Method::Model { path, guard } => format!(
                 "model-{}{}",
-                path.file_stem().unwrap_or_default().to_string_lossy(),
+                model_name(path),
                 if *guard { "+guard" } else { "" }
             ),
         }
+    }
+
+    /// Refuses two methods of one id (two model files of one name), naming both files.
+    pub(crate) fn check_unique(methods: &[Method]) -> CliResult {
+        for (i, a) in methods.iter().enumerate() {
+            if let Some(b) = methods[..i].iter().find(|b| b.id() == a.id()) {
+                let file = |m: &Method| match m {
+                    Method::Model { path, .. } => path.display().to_string(),
+                    Method::Dfsph { .. } => m.id(),
+                };
+                return Err(format!(
+                    "--models: {} and {} both make the method `{}`; give them different names",
+                    file(b),
+                    file(a),
+                    a.id()
+                )
+                .into());
+            }
+        }
+        Ok(())
     }
 
     pub(crate) fn kind(&self) -> &'static str {
@@ -169,6 +189,21 @@ fn key(method: &str, scene: &str, seed: usize) -> String {
             .collect::<String>()
     };
     format!("{}__{}__seed{seed}", clean(method), clean(scene))
+}
+
+/// A model file's name in method ids: its stem, with its folder's name before the
+/// trainer's generic stems (`run/model.safetensors` → `run_model`), so the models of two
+/// runs stay apart.
+pub(crate) fn model_name(path: &Path) -> String {
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    let parent = path
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|p| p.to_string_lossy());
+    match parent {
+        Some(dir) if stem == "model" || stem == "checkpoint" => format!("{dir}_{stem}"),
+        _ => stem.into_owned(),
+    }
 }
 
 fn parse_methods(a: &Args, m: &Manifest) -> CliResult<Vec<Method>> {
@@ -212,6 +247,7 @@ fn parse_methods(a: &Args, m: &Manifest) -> CliResult<Vec<Method>> {
     if out.is_empty() {
         return Err("--methods: no method to run".into());
     }
+    Method::check_unique(&out)?;
     Ok(out)
 }
 
@@ -931,6 +967,30 @@ pub(crate) fn solver_rules() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_runs_models_keep_apart_and_one_name_twice_is_refused() {
+        let m = |p: &str| Method::Model {
+            path: p.into(),
+            guard: false,
+        };
+        assert_eq!(
+            m("assets/models/cconv_small.safetensors").id(),
+            "model-cconv_small"
+        );
+        assert_eq!(m("runs/tiny/model.safetensors").id(), "model-tiny_model");
+        let two = [
+            m("runs/tiny/model.safetensors"),
+            m("runs/small/model.safetensors"),
+        ];
+        Method::check_unique(&two).unwrap();
+        let same = [m("a/net.safetensors"), m("b/net.safetensors")];
+        let e = Method::check_unique(&same).unwrap_err().to_string();
+        assert!(
+            e.contains("a/net.safetensors") && e.contains("b/net.safetensors"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn keys_are_file_names_and_jitter_is_seeded() {
