@@ -24,8 +24,8 @@ pub const DMCF: &str = "dmcf";
 
 /// Seconds per step (`timestep`).
 pub const DT: f32 = 0.02;
-/// Gravity, m/s².
-pub const GRAVITY: [f32; 3] = [0.0, -9.81, 0.0];
+/// Gravity, m/s²: the engine's one value.
+pub const GRAVITY: [f32; 3] = crate::reference::GRAVITY;
 /// Filter extents (diameters) of scales 0, 1, 2: `2·particle_radii`.
 pub const EXTENTS: [f32; 3] = [0.2, 0.4, 0.8];
 /// Lattice spacings of the coarse point sets P1 and P2: `voxel_size · stride`.
