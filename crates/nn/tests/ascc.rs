@@ -617,7 +617,7 @@ fn bad_shapes_are_errors() {
         kernel_size: [6, 5, 6],
         ..AsccOptions::dmcf(2, 2)
     };
-    let e = ascc_assemble_cpu(&odd, &[]).unwrap_err();
+    let e = ascc_assemble_cpu::<f32>(&odd, &[]).unwrap_err();
     assert_eq!(e, AsccError::OddSymmetryAxis { axis: 1, size: 5 });
     eprintln!("{e}");
     let axis = AsccOptions {

@@ -6,6 +6,7 @@
 
 use lf_grid::Csr;
 
+use super::Real;
 use super::cconv::cconv_forward_cpu;
 use super::cconv_backward::cconv_backward_cpu;
 use crate::ascc::{AsccError, AsccOptions};
@@ -31,12 +32,13 @@ fn source_cell(opts: &AsccOptions, i: [usize; 3]) -> (usize, bool) {
 
 /// The full kernel `W = concat([−rev(H), H], sym_axis)` `[K_d, K_h, K_w, C_in, C_out]` from
 /// the learned half `H` ([`AsccOptions::half_shape`]); an error where H's length does not
-/// match the options.
-pub fn ascc_assemble_cpu(opts: &AsccOptions, half: &[f32]) -> Result<Vec<f32>, AsccError> {
+/// match the options. Generic over [`Real`] for the differentiable step's f64 twin (a
+/// copy with signs, the same in every precision).
+pub fn ascc_assemble_cpu<T: Real>(opts: &AsccOptions, half: &[T]) -> Result<Vec<T>, AsccError> {
     opts.check_half(half.len())?;
     let k = opts.kernel_size;
     let m = opts.in_channels * opts.out_channels;
-    let mut full = vec![0.0f32; opts.full_len()];
+    let mut full = vec![T::zero(); opts.full_len()];
     for i0 in 0..k[0] {
         for i1 in 0..k[1] {
             for i2 in 0..k[2] {
@@ -55,8 +57,8 @@ pub fn ascc_assemble_cpu(opts: &AsccOptions, half: &[f32]) -> Result<Vec<f32>, A
 /// The half kernel's gradient from the full kernel's gradients of the two CConvs that read
 /// W (the conv's `grad_conv` and the sums' `grad_sums`, both in W's layout):
 /// `grad_H[j] = (a[up] + b[up]) − (a[lo] + b[lo])` (the adjoint of [`ascc_assemble_cpu`],
-/// in `ascc_kernel.wgsl`'s `FOLD` order).
-pub fn ascc_fold_cpu(opts: &AsccOptions, grad_conv: &[f32], grad_sums: &[f32]) -> Vec<f32> {
+/// in `ascc_kernel.wgsl`'s `FOLD` order), in any [`Real`].
+pub fn ascc_fold_cpu<T: Real>(opts: &AsccOptions, grad_conv: &[T], grad_sums: &[T]) -> Vec<T> {
     assert_eq!(grad_conv.len(), opts.full_len());
     assert_eq!(grad_sums.len(), opts.full_len());
     let k = opts.kernel_size;
@@ -77,7 +79,7 @@ pub fn ascc_fold_cpu(opts: &AsccOptions, grad_conv: &[f32], grad_sums: &[f32]) -
             }
         }
     }
-    let mut grad = vec![0.0f32; opts.half_len()];
+    let mut grad = vec![T::zero(); opts.half_len()];
     for (j, (&u, &l)) in up.iter().zip(&lo).enumerate() {
         for r in 0..m {
             let (tu, tl) = (u * m + r, l * m + r);

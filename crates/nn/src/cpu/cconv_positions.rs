@@ -7,7 +7,8 @@
 //! Generic over [`Real`] (f32 and f64): the f32 instance sums in the order of
 //! `shaders/cconv_grad_pos_pairs.wgsl` and `shaders/cconv_grad_pos_gather.wgsl`, the
 //! f64 instance is the same function in double precision for finite differences
-//! (evaluated on the f32 options' constants, so it is the same map). The derivatives are
+//! (evaluated on the f32 options' constants, so it is the same map, but for 4/π, exact in
+//! f64 so that the map is continuous: [`Real::four_over_pi`]). The derivatives are
 //! forward-mode duals ([`D`]) carried through the forward's own operations, so every
 //! branch of the mapping has its exact derivative.
 //!
@@ -48,6 +49,13 @@ pub trait Real:
     /// Rounding half away from zero to an integer.
     fn round_i32(self) -> i32;
     fn is_sign_negative(self) -> bool;
+    /// `4/π` of the volume-preserving map's square stage: the op's `fl(4/π)` in f32, but
+    /// 4/π in f64, so that the f64 map is continuous where the stage switches branch
+    /// (`|x| = |y|`, the square's diagonals). With the f32 constant both branches differ
+    /// there by one rounding of 4/π (2.7e-8 of a cell coordinate); DMCF's lattices have
+    /// node pairs on those diagonals exactly, whose rounding residues then flip the
+    /// branch under any perturbation, which finite differences in f64 would see.
+    fn four_over_pi() -> Self;
     fn zero() -> Self {
         Self::of(0.0)
     }
@@ -60,8 +68,11 @@ pub trait Real:
 }
 
 macro_rules! real {
-    ($t:ty) => {
+    ($t:ty, $four_over_pi:expr) => {
         impl Real for $t {
+            fn four_over_pi() -> Self {
+                $four_over_pi
+            }
             fn of(v: f32) -> Self {
                 v as $t
             }
@@ -89,8 +100,8 @@ macro_rules! real {
         }
     };
 }
-real!(f32);
-real!(f64);
+real!(f32, C4PI);
+real!(f64, 4.0 / std::f64::consts::PI);
 
 /// A value and its gradient w.r.t. the relative position `d` (forward-mode dual). Each
 /// operation computes the value exactly as the forward does and the gradient in a fixed
@@ -240,11 +251,11 @@ fn volume_preserving<T: Real>(p: [D<T>; 3]) -> [D<T>; 3] {
         let m = sq.sqrt();
         if y.v.abs() <= x.v.abs() {
             let t = m.copysign(x.v);
-            y = t.scale(T::of(C4PI)).mul(y.div(x).atan());
+            y = t.scale(T::four_over_pi()).mul(y.div(x).atan());
             x = t;
         } else {
             let t = m.copysign(y.v);
-            x = t.scale(T::of(C4PI)).mul(x.div(y).atan());
+            x = t.scale(T::four_over_pi()).mul(x.div(y).atan());
             y = t;
         }
     }

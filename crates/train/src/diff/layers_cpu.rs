@@ -11,28 +11,51 @@ use lf_nn::cpu::{Extent, Real, interpolate_jet, pair_jet};
 
 /// The lists of `lf_grid::neighbors_cpu` in `T`: for each query, the points with
 /// `(dx² + dy²) + dz² ≤ fl(r·r)` (`r·r` rounded to f32, as the search), ascending; with
-/// `ignore_query_points`, points equal to the query are dropped.
+/// `ignore_query_points`, points equal to the query are dropped. Found through a hash of
+/// cells a little wider than the radius (as `lf_grid::neighbors_by_cells_cpu`), the exact
+/// test in `T` on the 27 cells around each query, so DMCF's lattices and boundary points
+/// (tens of thousands of points) are searched in linear time.
 pub fn neighbors_generic_cpu<T: Real>(
     points: &[[T; 3]],
     queries: &[[T; 3]],
     radius: f32,
     ignore_query_points: bool,
 ) -> Csr {
+    use std::collections::HashMap;
     let r2 = T::of(radius * radius);
+    let inv = 1.0 / (f64::from(radius) * (1.0 + 1e-5));
+    let cell = |p: &[T; 3]| p.map(|c| (c.to_f64() * inv).floor() as i64);
+    let mut cells: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    for (j, p) in points.iter().enumerate() {
+        cells.entry(cell(p)).or_default().push(j as u32);
+    }
     let mut csr = Csr {
         row_splits: vec![0],
         index: Vec::new(),
     };
+    let mut row = Vec::new();
     for q in queries {
-        for (j, p) in points.iter().enumerate() {
-            if ignore_query_points && p == q {
-                continue;
-            }
-            let d: [T; 3] = std::array::from_fn(|a| p[a] - q[a]);
-            if (d[0] * d[0] + d[1] * d[1]) + d[2] * d[2] <= r2 {
-                csr.index.push(j as u32);
+        let c = cell(q);
+        row.clear();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let Some(list) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    row.extend(list.iter().copied().filter(|&j| {
+                        let p = &points[j as usize];
+                        if ignore_query_points && p == q {
+                            return false;
+                        }
+                        let d: [T; 3] = std::array::from_fn(|a| p[a] - q[a]);
+                        (d[0] * d[0] + d[1] * d[1]) + d[2] * d[2] <= r2
+                    }));
+                }
             }
         }
+        row.sort_unstable();
+        csr.index.extend_from_slice(&row);
         csr.row_splits.push(csr.index.len() as u32);
     }
     csr

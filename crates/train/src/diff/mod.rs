@@ -17,17 +17,23 @@
 //!   the gradients w.r.t. every frame, the wall nodes' boundary points and the weights
 //!   (docs/design/gns.md, "Differentiable rollouts");
 //! * [`GnsStepGpu`] (`gns_gpu.rs`): the same step on the GPU, from the engine's GPU step
-//!   and backward, the chain's explicit arithmetic on the host.
+//!   and backward, the chain's explicit arithmetic on the host;
+//! * [`DmcfStepCpu`] (`dmcf_cpu.rs`): DMCF's published network (`lf_sim::dmcf`) on the
+//!   CPU, generic over f32 and f64, with the gradients through every conv's and the
+//!   ASCC's geometry and the lattices' centroid (docs/design/dmcf.md, "Differentiable
+//!   rollouts").
 //!
 //! A step's state is its own type ([`DifferentiableStep::State`], a [`StepState`]):
-//! [`State`] (positions, velocities) for CConv, [`Frames`] for GNS.
+//! [`State`] (positions, velocities) for CConv and DMCF, [`Frames`] for GNS.
 //!
-//! Only the paper's layer options (poly6 window, volume-preserving ball-to-cube mapping,
-//! linear interpolation, aligned corners, no normalisation, `ignore_query_points`) are
-//! accepted ([`check_conv_options`]); any other gives [`DiffError::Options`].
+//! CConv's step accepts only the paper's layer options (poly6 window, volume-preserving
+//! ball-to-cube mapping, linear interpolation, aligned corners, no normalisation,
+//! `ignore_query_points`) ([`check_conv_options`]); any other gives
+//! [`DiffError::Options`]. DMCF's options are fixed by its network.
 
 mod cconv_cpu;
 mod cconv_gpu;
+mod dmcf_cpu;
 mod gns_cpu;
 mod gns_gpu;
 mod layers_cpu;
@@ -39,6 +45,7 @@ mod step;
 
 pub use cconv_cpu::{CConvStepCpu, DroppedTerm};
 pub use cconv_gpu::CConvStepGpu;
+pub use dmcf_cpu::{DmcfDroppedTerm, DmcfStepCpu};
 pub use gns_cpu::{GnsDroppedTerm, GnsStepCpu};
 pub use gns_gpu::GnsStepGpu;
 pub use layers_cpu::{
