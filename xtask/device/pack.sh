@@ -15,7 +15,7 @@ tests=(nn_cconv_gpu_vs_cpu nn_backward_gpu nn_gemm_dense nn_dense_backward nn_fi
   sph_rest_column_gpu train_graph lfluids_dlf_rollout lfluids_train_step lfluids_loss
   lfluids_dmcf lfluids_gns render_twin nn_position_grads train_gns_train train_dmcf_train
   lfluids_boundary_guard interaction_gpu_twin train_diff_rollout train_diff_gns
-  train_parallel)
+  train_diff_dmcf train_parallel)
 
 cargo build --release -p lf-cli
 stage=$(mktemp -d)

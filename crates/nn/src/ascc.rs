@@ -591,9 +591,10 @@ pub struct AsccBackward {
     sums_conv: CConvBackward,
     kernel: AsccKernel,
     geometry: CConvGeometry,
-    ones: GpuBuf<f32>,
-    /// The sums' upstream `f_i ⊗ g_i`, `[N, C_in·C_out]`.
-    g_sums: GpuBuf<f32>,
+    /// The sums' features, ones `[N, 1]` (read by a position gradient of the sums' conv).
+    pub ones: GpuBuf<f32>,
+    /// The sums' upstream `f_i ⊗ g_i`, `[N, C_in·C_out]` (likewise).
+    pub g_sums: GpuBuf<f32>,
     pipes: [wgpu::ComputePipeline; 2],
     slots: [ParamSlot<PointParams>; 2],
 }

@@ -10,12 +10,12 @@
 
 mod common;
 
-use common::diff::{Check, check_of, f32_boundary, rel_max, report, worst};
+use common::diff::{Check, check_of, compare_f32, f32_boundary, f32_state, rel_max, report, worst};
 use lf_sim::ParticleSet;
 use lf_sim::dmcf::{DT, Dmcf, backward::backward_step_cpu, cpu::forward_step_cpu};
 use lf_train::SplitMix64;
 use lf_train::diff::{
-    Boundary, DifferentiableStep, DmcfDroppedTerm, DmcfStepCpu, RolloutGrads, State,
+    Boundary, DifferentiableStep, DmcfDroppedTerm, DmcfStepCpu, DmcfStepGpu, RolloutGrads, State,
     rollout_forward, rollout_gradient,
 };
 
@@ -294,14 +294,6 @@ fn dropped_terms_fail_the_check() {
     }
 }
 
-fn f32_state(s: &State<f64>) -> State<f32> {
-    let c = |v: &Vec<[f64; 3]>| v.iter().map(|p| p.map(|x| x as f32)).collect();
-    State {
-        x: c(&s.x),
-        v: c(&s.v),
-    }
-}
-
 /// The f32 twin's forward is the engine's CPU twin (`forward_step_cpu`, the same
 /// function summed in other orders) at every state of a rollout, each step from the same
 /// input, measured against the step's correction `x' − x*` (what the network
@@ -412,4 +404,109 @@ fn frozen_gradient_is_the_trainers() {
     );
     eprintln!("weights {worst_w:.2e}, v* {e:.2e}");
     assert!(e < 1e-4, "∂L/∂v*: {e:.2e}");
+}
+
+/// The rollout gradient of an f32 step (the f32 twin, the GPU) from the f64 scene.
+fn f32_grads<S: DifferentiableStep<T = f32, State = State<f32>>>(
+    step: &mut S,
+    b: &Boundary<f64>,
+    s0: &State<f64>,
+    obj: &Objective,
+) -> RolloutGrads<f32, State<f32>> {
+    rollout_gradient(step, &f32_boundary(b), &f32_state(s0), STEPS, |k, s| {
+        let (l, g) = obj.term(k, &State::of(&s.x, &s.v))?;
+        Some((l as f32, f32_state(&g)))
+    })
+    .expect("rollout gradient")
+    .1
+}
+
+/// f32 rounding through 3 steps: the f32 twin is 1.1e-6 off the f64 twin at worst (∂L/∂x),
+/// the GPU 7.8e-6 (`conv220_2.kernel`, the smallest gradient; its stages sum in other
+/// orders) (2026-12-24); allow 4× the GPU's.
+const F32_BOUND: f64 = 3e-5;
+
+/// The f32 twin's rollout gradient against the f64 twin's, every tensor (the same
+/// function in f32: the floor the GPU's gradient is held to).
+#[test]
+fn f32_twin_is_near_f64() {
+    let Some(w) = published() else { return };
+    let (b, s0) = tiny_scene(11);
+    let obj = Objective::new(s0.n(), 5);
+    let mut twin = DmcfStepCpu::<f64>::new(&w);
+    let want = grads(&mut twin, &b, &s0, &obj);
+    let mut step = DmcfStepCpu::<f32>::new(&w);
+    let g = f32_grads(&mut step, &b, &s0, &obj);
+    let checks = compare_f32("f32 twin vs f64 twin", &g, &want, &twin.parameters());
+    let w = worst(&checks);
+    assert!(
+        w.err < F32_BOUND,
+        "{}: relative error {:.2e}",
+        w.name,
+        w.err
+    );
+}
+
+/// The GPU step's rollout gradient (the engine's GPU step and backward, a position
+/// stage per conv, the chain's rest on the host) against the f64 twin's, beside the f32
+/// twin's; the same bits when run twice; each dropped term changes it as the twin's.
+#[test]
+fn gpu_rollout_gradient_matches_twin() {
+    let Some(w) = published() else { return };
+    let gpu = lf_test_support::gpu();
+    let (b, s0) = tiny_scene(11);
+    let obj = Objective::new(s0.n(), 5);
+    let mut twin = DmcfStepCpu::<f64>::new(&w);
+    let want = grads(&mut twin, &b, &s0, &obj);
+    let names = twin.parameters();
+    let mut cpu32 = DmcfStepCpu::<f32>::new(&w);
+    let floor = compare_f32(
+        "f32 twin vs f64 twin",
+        &f32_grads(&mut cpu32, &b, &s0, &obj),
+        &want,
+        &names,
+    );
+    let mut step = DmcfStepGpu::new(&gpu, &w).expect("GPU step");
+    assert_eq!(step.parameters(), names);
+    let t = std::time::Instant::now();
+    let g = f32_grads(&mut step, &b, &s0, &obj);
+    let secs = t.elapsed().as_secs_f64();
+    let checks = compare_f32("GPU vs f64 twin", &g, &want, &names);
+    let (wf, wg) = (worst(&floor), worst(&checks));
+    eprintln!(
+        "GPU rollout gradient {secs:.3} s; worst: f32 twin {} {:.2e}, GPU {} {:.2e}",
+        wf.name, wf.err, wg.name, wg.err
+    );
+    assert!(
+        wg.err < F32_BOUND,
+        "GPU {}: relative error {:.2e}",
+        wg.name,
+        wg.err
+    );
+    let again = f32_grads(&mut step, &b, &s0, &obj);
+    assert!(
+        again == g,
+        "the GPU step's gradient differs between two runs"
+    );
+    // Each dropped term: the GPU's ∂L/∂x moves with the twin's.
+    for term in [
+        DmcfDroppedTerm::Positions,
+        DmcfDroppedTerm::Centroid,
+        DmcfDroppedTerm::AsccSums,
+    ] {
+        let mut twin = DmcfStepCpu::<f64>::new(&w);
+        twin.dropped = Some(term);
+        let want = grads(&mut twin, &b, &s0, &obj);
+        step.dropped = Some(term);
+        let g = f32_grads(&mut step, &b, &s0, &obj);
+        let x = |v: &[[f32; 3]]| v.iter().flatten().map(|&x| x as f64).collect::<Vec<_>>();
+        let e = rel_max(
+            x(&g.initial.x).into_iter(),
+            want.initial.x.iter().flatten().copied(),
+        );
+        assert!(
+            e < F32_BOUND,
+            "{term:?} dropped: GPU ∂L/∂x {e:.2e} from the twin's"
+        );
+    }
 }

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::diff::{Check, f32_boundary, rel_max, report, worst};
+use common::diff::{Check, compare_f32, f32_boundary, f32_state, rel_max, report, worst};
 use lf_sim::{NetworkConfig, Weights};
 use lf_train::diff::{
     Boundary, CConvStepCpu, DiffError, DifferentiableStep, DroppedTerm, RolloutGrads, State,
@@ -355,55 +355,6 @@ fn bad_input_is_refused() {
         e.to_string().contains("27 positions but 26 velocities"),
         "{e}"
     );
-}
-
-/// Every tensor of an f32 rollout gradient against the f64 twin's.
-fn compare_f32(
-    what: &str,
-    g: &RolloutGrads<f32>,
-    want: &RolloutGrads<f64>,
-    names: &[(String, usize)],
-) -> Vec<Check> {
-    let p3 = |v: &Vec<[f32; 3]>| v.iter().flatten().map(|&x| x as f64).collect::<Vec<_>>();
-    let q3 = |v: &Vec<[f64; 3]>| v.iter().flatten().copied().collect::<Vec<_>>();
-    let mut out = Vec::new();
-    let mut push = |name: String, a: Vec<f64>, b: Vec<f64>| {
-        let scale = b.iter().map(|x| x.abs()).fold(0.0, f64::max);
-        out.push(Check {
-            name,
-            err: rel_max(a.into_iter(), b.into_iter()),
-            scale,
-        });
-    };
-    push("x0".into(), p3(&g.initial.x), q3(&want.initial.x));
-    push("v0".into(), p3(&g.initial.v), q3(&want.initial.v));
-    push(
-        "boundary points".into(),
-        p3(&g.boundary_points),
-        q3(&want.boundary_points),
-    );
-    push(
-        "boundary normals".into(),
-        p3(&g.boundary_normals),
-        q3(&want.boundary_normals),
-    );
-    for (t, (name, _)) in names.iter().enumerate() {
-        push(
-            name.clone(),
-            g.weights[t].iter().map(|&x| x as f64).collect(),
-            want.weights[t].clone(),
-        );
-    }
-    report(what, &out);
-    out
-}
-
-fn f32_state(s: &State<f64>) -> State<f32> {
-    let c = |v: &Vec<[f64; 3]>| v.iter().map(|p| p.map(|x| x as f32)).collect();
-    State {
-        x: c(&s.x),
-        v: c(&s.v),
-    }
 }
 
 fn f32_grads<S: DifferentiableStep<T = f32, State = State<f32>>>(

@@ -36,14 +36,22 @@ pub struct Args {
     /// Also run the cross-entropy method with the same simulator budget.
     #[arg(long)]
     pub cem: bool,
-    /// Step the learned simulator on the GPU (`lf_train::diff::CConvStepGpu`, the adapter
-    /// from LF_ADAPTER or the first one) instead of its CPU twin; DFSPH stays on the CPU.
+    /// Step the learned simulator on the GPU (`lf_train::diff::CConvStepGpu` or
+    /// `DmcfStepGpu`, the adapter from LF_ADAPTER or the first one) instead of its CPU
+    /// twin; DFSPH stays on the CPU.
     #[arg(long)]
     pub gpu: bool,
+    /// The learned simulator's model file instead of the task's `model`: the CConv
+    /// paper's architecture or DMCF's (its published network, e.g. from `lf import-model`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 pub fn run(a: Args) -> CliResult {
-    let task = Task::load(&a.task)?;
+    let mut task = Task::load(&a.task)?;
+    if let Some(m) = &a.model {
+        task.common.model = m.clone();
+    }
     if let Some(dir) = &a.out
         && dir.exists()
         && !dir.is_dir()
@@ -60,18 +68,17 @@ pub fn run(a: Args) -> CliResult {
     } else {
         None
     };
-    println!(
-        "{}; task `{}` ({}), {} steps, {} parameters",
-        match gpu {
-            Some(_) => "simulator: the GPU differentiable CConv step (f32, on the adapter above)",
-            None => "adapter: none (the CPU twin of the differentiable CConv step, f32)",
-        },
+    let (name, file, steps, n_params) = (
         task.task_name(),
-        task.file.display(),
+        task.file.display().to_string(),
         task.common.steps,
-        task.init.len()
+        task.init.len(),
     );
     let mut problem = Problem::with_gpu(task, gpu)?;
+    println!(
+        "simulator: {}; task `{name}` ({file}), {steps} steps, {n_params} parameters",
+        problem.simulator()
+    );
     let init = problem.task.init.clone();
     println!(
         "{} fluid particles, {} boundary points, model {}",

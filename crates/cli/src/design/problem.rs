@@ -5,10 +5,11 @@
 use glam::Vec3;
 use lf_gpu::Gpu;
 use lf_sim::Weights;
+use lf_sim::dmcf::Dmcf;
 use lf_sph::{DfsphConfig, Solver};
 use lf_train::diff::{
-    Boundary, CConvStepCpu, CConvStepGpu, DiffError, DifferentiableStep, RolloutGrads, State,
-    StepGrads, rollout_forward, rollout_gradient,
+    Boundary, CConvStepCpu, CConvStepGpu, DiffError, DifferentiableStep, DmcfStepCpu, DmcfStepGpu,
+    RolloutGrads, State, StepGrads, rollout_forward, rollout_gradient,
 };
 
 use super::cup::{CupSamples, cylinder_sdf, softplus};
@@ -62,31 +63,51 @@ impl Obstacle {
 /// the target is `τ ln(1 + e^{d/τ})` with τ = this × the particle radius.
 pub const CONTAIN_SOFTNESS: f64 = 0.5;
 
-/// The learned simulator's step: the CPU twin (f32) or the GPU step
-/// (`lf_train::diff::CConvStepGpu`, `lf design --gpu`), the same network behind one trait.
+/// The learned simulator's step: the model file's network (the CConv paper's or DMCF's)
+/// as its CPU twin (f32) or its GPU step (`lf design --gpu`), behind one trait.
 pub enum Step {
     Cpu(CConvStepCpu<f32>),
     Gpu(Box<CConvStepGpu<'static>>),
+    DmcfCpu(Box<DmcfStepCpu<f32>>),
+    DmcfGpu(Box<DmcfStepGpu<'static>>),
+}
+
+/// `$body` with `$s` bound to the step inside whichever variant `$step` is.
+macro_rules! each_step {
+    ($step:expr, $s:ident => $body:expr) => {
+        match $step {
+            Step::Cpu($s) => $body,
+            Step::Gpu($s) => $body,
+            Step::DmcfCpu($s) => $body,
+            Step::DmcfGpu($s) => $body,
+        }
+    };
+}
+
+impl Step {
+    /// What the run's first line calls it.
+    pub fn describe(&self) -> &'static str {
+        match self {
+            Step::Cpu(_) => "the CPU twin of the differentiable CConv step (f32)",
+            Step::Gpu(_) => "the GPU differentiable CConv step (f32, on the adapter above)",
+            Step::DmcfCpu(_) => "the CPU twin of DMCF's differentiable step (f32)",
+            Step::DmcfGpu(_) => "DMCF's GPU differentiable step (f32, on the adapter above)",
+        }
+    }
 }
 
 impl DifferentiableStep for Step {
     type T = f32;
     type State = State<f32>;
     fn parameters(&self) -> Vec<(String, usize)> {
-        match self {
-            Step::Cpu(s) => s.parameters(),
-            Step::Gpu(s) => s.parameters(),
-        }
+        each_step!(self, s => s.parameters())
     }
     fn forward(
         &mut self,
         boundary: &Boundary<f32>,
         state: &State<f32>,
     ) -> Result<State<f32>, DiffError> {
-        match self {
-            Step::Cpu(s) => s.forward(boundary, state),
-            Step::Gpu(s) => s.forward(boundary, state),
-        }
+        each_step!(self, s => s.forward(boundary, state))
     }
     fn backward(
         &mut self,
@@ -94,11 +115,31 @@ impl DifferentiableStep for Step {
         state: &State<f32>,
         grad_out: &State<f32>,
     ) -> Result<StepGrads<f32, State<f32>>, DiffError> {
-        match self {
-            Step::Cpu(s) => s.backward(boundary, state, grad_out),
-            Step::Gpu(s) => s.backward(boundary, state, grad_out),
-        }
+        each_step!(self, s => s.backward(boundary, state, grad_out))
     }
+}
+
+/// The task's model as a step on `gpu` (or the CPU), with its time step and particle
+/// radius: DMCF's published network or the CConv paper's, by the file's architecture.
+fn load_step(task: &Task, gpu: Option<&'static Gpu>) -> CliResult<(Step, f32, f32)> {
+    let path = &task.common.model;
+    let field = |e: &dyn std::fmt::Display| format!("{}: field `model`: {e}", task.file.display());
+    let bytes = std::fs::read(path).map_err(|e| field(&format!("{}: {e}", path.display())))?;
+    let arch = lf_sim::learned::architecture_of(&bytes, path).map_err(|e| field(&e))?;
+    if arch == lf_sim::dmcf::DMCF {
+        let w = Dmcf::from_bytes(&bytes, path).map_err(|e| field(&e))?;
+        let step = match gpu {
+            None => Step::DmcfCpu(Box::new(DmcfStepCpu::new(&w))),
+            Some(g) => Step::DmcfGpu(Box::new(DmcfStepGpu::new(g, &w).map_err(|e| field(&e))?)),
+        };
+        return Ok((step, lf_sim::dmcf::DT, lf_sim::dmcf::PARTICLE_RADIUS));
+    }
+    let w = Weights::load_described(path).map_err(|e| field(&e))?;
+    let step = match gpu {
+        None => Step::Cpu(CConvStepCpu::<f32>::new(&w).map_err(|e| field(&e))?),
+        Some(g) => Step::Gpu(Box::new(CConvStepGpu::new(g, &w).map_err(|e| field(&e))?)),
+    };
+    Ok((step, w.config.dt, w.config.particle_radius))
 }
 
 impl Problem {
@@ -110,22 +151,15 @@ impl Problem {
 
     /// [`Self::new`] with the GPU step on `gpu` when given.
     pub fn with_gpu(task: Task, gpu: Option<&'static Gpu>) -> CliResult<Self> {
-        let w = Weights::load_described(&task.common.model)
-            .map_err(|e| format!("{}: field `model`: {e}", task.file.display()))?;
-        if (w.config.particle_radius - task.radius).abs() > 1e-6 {
+        let (step, dt, radius) = load_step(&task, gpu)?;
+        if (radius - task.radius).abs() > 1e-6 {
             return Err(format!(
-                "{}: field `model`: particle radius {} (this build's tasks are laid out for {})",
+                "{}: field `model`: particle radius {radius} (this build's tasks are laid out for {})",
                 task.file.display(),
-                w.config.particle_radius,
                 task.radius
             )
             .into());
         }
-        let model_err = |e: DiffError| format!("{}: field `model`: {e}", task.file.display());
-        let step = match gpu {
-            None => Step::Cpu(CConvStepCpu::<f32>::new(&w).map_err(model_err)?),
-            Some(g) => Step::Gpu(Box::new(CConvStepGpu::new(g, &w).map_err(model_err)?)),
-        };
         let r = task.radius;
         let spacing = boundary_spacing(r);
         let c = &task.common.container;
@@ -144,7 +178,6 @@ impl Problem {
                 }
             }
         }
-        let dt = w.config.dt;
         let mut p = Problem {
             task,
             step: Some(step),
@@ -168,6 +201,11 @@ impl Problem {
             p.observed = steps.iter().map(|&k| (k, states[k].clone())).collect();
         }
         Ok(p)
+    }
+
+    /// The learned simulator, in words.
+    pub fn simulator(&self) -> &'static str {
+        self.step.as_ref().expect("the step").describe()
     }
 
     /// The initial state and boundary for parameters `p`.

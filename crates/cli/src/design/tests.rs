@@ -103,6 +103,29 @@ fn identify_recovers_a_known_velocity() {
     );
 }
 
+/// DMCF's published network as the simulator (`--model`, `../shared/fixtures/dmcf`): the
+/// task picks `DmcfStepCpu` by the file's architecture, and one Adam iteration lowers the
+/// *identify* loss by more than a tenth (3×3×3 particles, 2 steps, 745 boundary points;
+/// 8.8 s an iteration in release, 2026-12-24).
+#[test]
+fn dmcf_is_a_design_simulator() {
+    let Some(dmcf) = lf_test_support::shared("fixtures/dmcf/dmcf_liquid3d.safetensors") else {
+        return;
+    };
+    let mut v = identify_json();
+    v["model"] = json!(dmcf);
+    v["steps"] = json!(2);
+    v["identify"]["observed_steps"] = json!([2]);
+    let mut p = Problem::new(parse(&v).unwrap()).unwrap();
+    assert!(p.simulator().contains("DMCF"), "{}", p.simulator());
+    let init = p.task.init.clone();
+    let l0 = p.loss_at(&init).unwrap();
+    let out = adam(&mut p, &init, 1, 0.05);
+    assert!(out.error.is_none(), "{:?}", out.error);
+    eprintln!("DMCF identify: loss {l0} → {}", out.best_loss);
+    assert!(out.best_loss < 0.9 * l0, "loss {l0} → {}", out.best_loss);
+}
+
 /// The gradient of the whole *direct* chain (the rollout's gradient w.r.t. the boundary,
 /// pulled back to the heights) on a tiny case (8 particles, 3 steps): in f64
 /// (`CConvStepCpu<f64>`, the heightfield sampled in f64) against central differences of
@@ -337,6 +360,7 @@ fn bad_file_writes_nothing() {
         iterations: Some(1),
         cem: false,
         gpu: false,
+        model: None,
     });
     let e = r.expect_err("refused").to_string();
     assert!(e.contains("bad.json") && e.contains("`task`"), "{e}");
@@ -736,6 +760,7 @@ fn run_with_cem(file: std::path::PathBuf, out: &std::path::Path) -> Value {
         iterations: Some(2),
         cem: true,
         gpu: false,
+        model: None,
     })
     .unwrap();
     for f in [

@@ -12,7 +12,9 @@
 //! added into its input scale's gradient), the same-scale dense's [`DenseBackward`] (its
 //! ReLU mask applied and accumulated in place) and the residual; the input layer's
 //! branches (channel slices of h0's gradient), the fluid conv with its feature gradient,
-//! which the fluid dense adds to (→ ∂/∂v*), the obstacle conv without, the obstacle dense.
+//! which the fluid dense adds to (→ ∂/∂v*), the obstacle conv without (with
+//! [`GpuBackward::boundary_features`], a differentiable rollout's, with, and the obstacle
+//! dense adding to it: ∂/∂n'), the obstacle dense.
 //! The element-wise joins run `shaders/grad_axpy.wgsl` and `shaders/grad_relu_mask.wgsl`,
 //! the backward's element-wise stages (`lf_nn::chain::GradOps`), shared with CConv's trainer.
 
@@ -53,19 +55,22 @@ pub struct GpuBackward {
     fluid_dense: DenseBackward,
     obs_dense: DenseBackward,
     hrnet: Vec<Vec<Term>>,
-    ascc: AsccBackward,
+    pub(super) ascc: AsccBackward,
     ops: GradOps,
     /// `∂/∂o`, `[P0, 3]`.
-    g_o: GpuBuf<f32>,
+    pub(super) g_o: GpuBuf<f32>,
     /// h0's gradient `[P0, 24]` and each HRNet layer's outputs' (per scale).
     g_h0: GpuBuf<f32>,
-    g_layers: Vec<Vec<GpuBuf<f32>>>,
+    pub(super) g_layers: Vec<Vec<GpuBuf<f32>>>,
     /// A masked feature gradient before it is added in.
     scratch: GpuBuf<f32>,
     /// The fluid and obstacle convs' upstream: h0's gradient's channel slices.
-    slices: [GpuBuf<f32>; 2],
+    pub(super) slices: [GpuBuf<f32>; 2],
     /// The fluid rows of the last call.
     n: usize,
+    /// Also the gradient of the boundary's features `[1, n']` (the normals'; a
+    /// differentiable rollout's, not the trainer's): the obstacle conv's and dense's.
+    pub boundary_features: bool,
 }
 
 impl GpuBackward {
@@ -116,6 +121,7 @@ impl GpuBackward {
             scratch: gpu.zeros("dmcf.bwd.scratch", 0),
             slices: [0, 1].map(|_| gpu.zeros("dmcf.bwd.slice", 0)),
             n: 0,
+            boundary_features: false,
         })
     }
 
@@ -364,7 +370,7 @@ impl GpuBackward {
                 index,
                 n_pairs,
                 upstream: slice,
-                grad_features: fluid,
+                grad_features: fluid || self.boundary_features,
                 geometry,
             };
             bwd.record(gpu, &mut enc, &ci);
@@ -383,8 +389,10 @@ impl GpuBackward {
             upstream: MatView::slice(g_h0, w0, w0 * n + 2 * c),
             rows: rows[BOUNDARY],
             relu: false,
-            grad_x: None,
-            accumulate: false,
+            grad_x: self
+                .boundary_features
+                .then(|| MatView::full(&self.obs_conv.grad_inp_features, 4)),
+            accumulate: self.boundary_features,
         };
         self.obs_dense.record(gpu, &mut enc, &di);
         gpu.submit(enc);
@@ -429,6 +437,20 @@ impl GpuBackward {
             params,
             v_star: f.chunks(4).map(|f| [f[1], f[2], f[3]]).collect(),
         }
+    }
+
+    /// `∂/∂n'` of the last call's kept boundary points (`m'` rows), with
+    /// [`Self::boundary_features`] set.
+    pub fn read_boundary_features(&self, gpu: &Gpu, m: usize) -> Vec<[f32; 3]> {
+        assert!(
+            self.boundary_features,
+            "the boundary's feature gradient was not asked for"
+        );
+        if m == 0 {
+            return Vec::new();
+        }
+        let f = gpu.read_range(&self.obs_conv.grad_inp_features, 0, 4 * m);
+        f.chunks(4).map(|f| [f[1], f[2], f[3]]).collect()
     }
 
     /// [`Self::run`], then [`Self::read`].

@@ -8,6 +8,7 @@ pub mod backward;
 pub mod cpu;
 pub mod gpu;
 pub mod gpu_backward;
+pub mod gpu_positions;
 pub mod lattice;
 pub mod points;
 

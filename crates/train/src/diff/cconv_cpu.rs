@@ -217,6 +217,18 @@ pub(crate) fn check_options(cfg: &NetworkConfig) -> Result<(), DiffError> {
     Ok(())
 }
 
+/// An output gradient of the state's shape: `n` particles' positions and velocities.
+pub(crate) fn check_grad_out<T>(grad_out: &State<T>, n: usize) -> Result<(), DiffError> {
+    if grad_out.x.len() != n || grad_out.v.len() != n {
+        return Err(DiffError::Shape(format!(
+            "output gradient of {} positions and {} velocities for a state of {n}",
+            grad_out.x.len(),
+            grad_out.v.len()
+        )));
+    }
+    Ok(())
+}
+
 pub(crate) fn check_shapes<T>(b: &Boundary<T>, s: &State<T>) -> Result<(), DiffError> {
     if s.x.len() != s.v.len() {
         return Err(DiffError::Shape(format!(
@@ -260,12 +272,7 @@ impl<T: Real> DifferentiableStep for CConvStepCpu<T> {
         let cfg = &self.config;
         let ch = &cfg.layer_channels;
         let n = s.n();
-        if grad_out.n() != n || grad_out.v.len() != n {
-            return Err(DiffError::Shape(format!(
-                "output gradient of {} particles for a state of {n}",
-                grad_out.n()
-            )));
-        }
+        check_grad_out(grad_out, n)?;
         let positions = self.dropped != Some(DroppedTerm::Positions);
         let dt = T::of(cfg.dt);
         let inv128 = T::of(1.0 / 128.0);

@@ -23,7 +23,7 @@ use lf_nn::{
 use lf_sim::integrate::{Integrator, IntegratorBuffers};
 use lf_sim::{LayerInputs, NetworkLayers, SceneBoundary, SimError, Weights, conv_options};
 
-use super::cconv_cpu::{check_options, check_shapes};
+use super::cconv_cpu::{check_grad_out, check_options, check_shapes};
 use super::state::add3;
 use super::{Boundary, DiffError, DifferentiableStep, State, StepGrads};
 
@@ -343,12 +343,7 @@ impl DifferentiableStep for CConvStepGpu<'_> {
         grad_out: &State<f32>,
     ) -> Result<StepGrads<f32>, DiffError> {
         let n = s.n();
-        if grad_out.n() != n || grad_out.v.len() != n {
-            return Err(DiffError::Shape(format!(
-                "output gradient of {} particles for a state of {n}",
-                grad_out.n()
-            )));
-        }
+        check_grad_out(grad_out, n)?;
         // Recompute the step's forward from its input state (the checkpoint).
         let mut since = std::time::Instant::now();
         if let Some(p) = &mut self.profile {

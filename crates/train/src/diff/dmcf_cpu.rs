@@ -36,7 +36,7 @@ use lf_sim::dmcf::{
     ascc_options, conv_options, hrnet_convs, parameter_shapes,
 };
 
-use super::cconv_cpu::check_shapes;
+use super::cconv_cpu::{check_grad_out, check_shapes};
 use super::layers_cpu::{ConvParamGrads, conv_backward_generic_cpu, neighbors_generic_cpu};
 use super::state::add3;
 use super::{Boundary, DiffError, DifferentiableStep, State, StepGrads};
@@ -94,6 +94,8 @@ struct Trace<T> {
     f_bound: Vec<T>,
     /// Every layer's outputs by scale before their ReLU: `[h0]`, then each HRNet layer's.
     layers: Vec<Vec<Vec<T>>>,
+    /// The ASCC's per-point sums `S_i = Σ_j a_ij W(d_ij)`, `[P0, C_in·C_out]`.
+    sums: Vec<T>,
     out: State<T>,
 }
 
@@ -434,6 +436,7 @@ impl<T: Real> DmcfStepCpu<T> {
             f_fluid,
             f_bound,
             layers,
+            sums,
             out,
         })
     }
@@ -466,15 +469,9 @@ impl<T: Real> DifferentiableStep for DmcfStepCpu<T> {
     ) -> Result<StepGrads<T>, DiffError> {
         let t = self.trace(b, s)?;
         let n = s.n();
-        if grad_out.n() != n || grad_out.v.len() != n {
-            return Err(DiffError::Shape(format!(
-                "output gradient of {} particles for a state of {n}",
-                grad_out.n()
-            )));
-        }
+        check_grad_out(grad_out, n)?;
         let geo = &t.geo;
         let positions = self.dropped != Some(DmcfDroppedTerm::Positions);
-        let dt = T::of(DT);
         let mut weights: Vec<Vec<T>> = self
             .params
             .iter()
@@ -511,17 +508,11 @@ impl<T: Real> DifferentiableStep for DmcfStepCpu<T> {
             }
         };
 
-        // v' = (x' − x)/dt, x' = x* + o/128.
-        let mut gx = vec![[T::zero(); 3]; n];
-        let mut gx_star = vec![[T::zero(); 3]; n];
+        // v' = (x' − x)/dt, x' = x* + o/128: ∂/∂o = ḡx'/128 on the fluid rows.
         let mut g_o = vec![T::zero(); 3 * geo.rows(0)];
-        for i in 0..n {
+        for (i, g) in new_position_grads(grad_out).iter().enumerate() {
             for k in 0..3 {
-                let gv = grad_out.v[i][k] / dt;
-                let gxn = grad_out.x[i][k] + gv;
-                gx[i][k] = -gv;
-                gx_star[i][k] = gxn;
-                g_o[3 * i + k] = T::of(OUT_SCALE) * gxn;
+                g_o[3 * i + k] = T::of(OUT_SCALE) * g[k];
             }
         }
 
@@ -536,15 +527,7 @@ impl<T: Real> DifferentiableStep for DmcfStepCpu<T> {
         let (co, so) = (opts.conv_options(), opts.sums_options());
         let p0 = &geo.sets[0];
         let ones = vec![T::one(); p0.len()];
-        let sums = cconv_forward_generic_cpu(
-            &so,
-            p0,
-            &ones,
-            p0,
-            csr,
-            &full,
-            &vec![T::zero(); so.out_channels],
-        );
+        let sums = &t.sums;
         let mut g_s = vec![T::zero(); p0.len() * cin * cout];
         for i in 0..p0.len() {
             for c in 0..cin {
@@ -663,50 +646,106 @@ impl<T: Real> DifferentiableStep for DmcfStepCpu<T> {
             add_to(gf, &gd.features);
         }
 
-        // The lattice nodes are fl(g·s) + c with c the centroid of P0: each point of P0
-        // moves every node by 1/|P0| of its own motion.
-        if self.dropped != Some(DmcfDroppedTerm::Centroid) {
-            let mut total = [T::zero(); 3];
-            for p in g_pos[1].iter().chain(&g_pos[2]) {
-                for k in 0..3 {
-                    total[k] = total[k] + p[k];
-                }
-            }
-            let share = total.map(|t| t / T::of(geo.rows(0) as f32));
-            for p in &mut g_pos[0] {
-                for k in 0..3 {
-                    p[k] = p[k] + share[k];
-                }
-            }
-        }
-        // P0 = [x*; b']; the fluid and boundary sets are its rows.
-        let m = geo.kept.len();
-        let (g_p0_fluid, g_p0_bound) = g_pos[0].split_at(n);
-        add3(&mut gx_star, g_p0_fluid);
-        add3(&mut gx_star, &g_pos[FLUID]);
-        let mut g_points = vec![[T::zero(); 3]; b.points.len()];
-        let mut g_normals = vec![[T::zero(); 3]; b.points.len()];
-        for (k, &i) in geo.kept.iter().enumerate() {
-            for a in 0..3 {
-                g_points[i][a] = g_p0_bound[k][a] + g_pos[BOUNDARY][k][a];
-                g_normals[i][a] = g_fb[4 * k + 1 + a];
-            }
-        }
-        debug_assert_eq!(g_p0_bound.len(), m);
-
-        // F_f = [1, v*]; x* = x + dt·v*; v* = v + fl(dt·g).
-        let mut gv = vec![[T::zero(); 3]; n];
-        for i in 0..n {
-            for k in 0..3 {
-                gx[i][k] = gx[i][k] + gx_star[i][k];
-                gv[i][k] = g_ff[4 * i + 1 + k] + dt * gx_star[i][k];
-            }
-        }
-        Ok(StepGrads {
-            state: State { x: gx, v: gv },
-            boundary_points: g_points,
-            boundary_normals: g_normals,
+        let g_v_star: Vec<[T; 3]> = (0..n)
+            .map(|i| std::array::from_fn(|k| g_ff[4 * i + 1 + k]))
+            .collect();
+        let g_normals: Vec<[T; 3]> = (0..geo.kept.len())
+            .map(|i| std::array::from_fn(|k| g_fb[4 * i + 1 + k]))
+            .collect();
+        let network = NetworkGrads {
+            positions: g_pos,
+            v_star: g_v_star,
+            normals: g_normals,
             weights,
-        })
+        };
+        let centroid = self.dropped != Some(DmcfDroppedTerm::Centroid);
+        Ok(input_grads(
+            grad_out,
+            &geo.kept,
+            b.points.len(),
+            network,
+            centroid,
+        ))
+    }
+}
+
+/// `ḡx' = ∂L/∂x' + (∂L/∂v')/dt`: the whole gradient of the new positions, the velocity
+/// being `(x' − x)/dt`.
+pub(crate) fn new_position_grads<T: Real>(grad_out: &State<T>) -> Vec<[T; 3]> {
+    let dt = T::of(DT);
+    grad_out
+        .x
+        .iter()
+        .zip(&grad_out.v)
+        .map(|(x, v)| std::array::from_fn(|k| x[k] + v[k] / dt))
+        .collect()
+}
+
+/// What a DMCF step's network backward gives the rest of the chain: `∂L/∂` the positions
+/// of each point set (P0, P1, P2, x*, b', `lf_sim::dmcf::cpu`'s order) through the convs'
+/// geometry, `∂L/∂v*` from the fluid's features `[1, v*]`, `∂L/∂n'` from the kept
+/// boundary's `[1, n']`, and the parameters' gradients.
+pub(crate) struct NetworkGrads<T> {
+    pub positions: Vec<Vec<[T; 3]>>,
+    pub v_star: Vec<[T; 3]>,
+    pub normals: Vec<[T; 3]>,
+    pub weights: Vec<Vec<T>>,
+}
+
+/// The step's input gradients from its network's (the CPU and GPU steps share it): the
+/// lattices' nodes `fl(g·s) + c` through the centroid c of P0 (`centroid`: each point of
+/// P0 moves every node by 1/|P0| of its own motion), P0's rows into x* and the kept
+/// boundary, the boundary window (`kept` of `n_boundary` points) back to all points, then
+/// `x* = x + dt·v*`, `v* = v + fl(dt·g)` and `v' = (x' − x)/dt`.
+pub(crate) fn input_grads<T: Real>(
+    grad_out: &State<T>,
+    kept: &[usize],
+    n_boundary: usize,
+    net: NetworkGrads<T>,
+    centroid: bool,
+) -> StepGrads<T> {
+    let n = grad_out.n();
+    let dt = T::of(DT);
+    let mut g_pos = net.positions;
+    if centroid {
+        let mut total = [T::zero(); 3];
+        for p in g_pos[1].iter().chain(&g_pos[2]) {
+            for k in 0..3 {
+                total[k] = total[k] + p[k];
+            }
+        }
+        let share = total.map(|t| t / T::of(g_pos[0].len() as f32));
+        for p in &mut g_pos[0] {
+            for k in 0..3 {
+                p[k] = p[k] + share[k];
+            }
+        }
+    }
+    // x' = x* + o/128: gx* = ḡx' and the convs' terms at x* (P0's fluid rows, the fluid set).
+    let mut gx_star = new_position_grads(grad_out);
+    let (g_p0_fluid, g_p0_bound) = g_pos[0].split_at(n);
+    add3(&mut gx_star, g_p0_fluid);
+    add3(&mut gx_star, &g_pos[FLUID]);
+    let mut g_points = vec![[T::zero(); 3]; n_boundary];
+    let mut g_normals = vec![[T::zero(); 3]; n_boundary];
+    for (k, &i) in kept.iter().enumerate() {
+        for a in 0..3 {
+            g_points[i][a] = g_p0_bound[k][a] + g_pos[BOUNDARY][k][a];
+            g_normals[i][a] = net.normals[k][a];
+        }
+    }
+    let mut gx = vec![[T::zero(); 3]; n];
+    let mut gv = vec![[T::zero(); 3]; n];
+    for i in 0..n {
+        for k in 0..3 {
+            gx[i][k] = gx_star[i][k] - grad_out.v[i][k] / dt;
+            gv[i][k] = net.v_star[i][k] + dt * gx_star[i][k];
+        }
+    }
+    StepGrads {
+        state: State { x: gx, v: gv },
+        boundary_points: g_points,
+        boundary_normals: g_normals,
+        weights: net.weights,
     }
 }

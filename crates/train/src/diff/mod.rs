@@ -21,7 +21,10 @@
 //! * [`DmcfStepCpu`] (`dmcf_cpu.rs`): DMCF's published network (`lf_sim::dmcf`) on the
 //!   CPU, generic over f32 and f64, with the gradients through every conv's and the
 //!   ASCC's geometry and the lattices' centroid (docs/design/dmcf.md, "Differentiable
-//!   rollouts").
+//!   rollouts");
+//! * [`DmcfStepGpu`] (`dmcf_gpu.rs`): the same step on the GPU, from the engine's GPU
+//!   step and backward and a position-gradient stage per conv
+//!   (`lf_sim::dmcf::gpu_positions`), the rest of the chain on the host.
 //!
 //! A step's state is its own type ([`DifferentiableStep::State`], a [`StepState`]):
 //! [`State`] (positions, velocities) for CConv and DMCF, [`Frames`] for GNS.
@@ -34,6 +37,7 @@
 mod cconv_cpu;
 mod cconv_gpu;
 mod dmcf_cpu;
+mod dmcf_gpu;
 mod gns_cpu;
 mod gns_gpu;
 mod layers_cpu;
@@ -46,6 +50,7 @@ mod step;
 pub use cconv_cpu::{CConvStepCpu, DroppedTerm};
 pub use cconv_gpu::CConvStepGpu;
 pub use dmcf_cpu::{DmcfDroppedTerm, DmcfStepCpu};
+pub use dmcf_gpu::DmcfStepGpu;
 pub use gns_cpu::{GnsDroppedTerm, GnsStepCpu};
 pub use gns_gpu::GnsStepGpu;
 pub use layers_cpu::{
