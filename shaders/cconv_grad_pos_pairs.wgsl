@@ -37,13 +37,20 @@ struct Params {
 @group(0) @binding(3) var<storage, read> row_splits: array<u32>;
 @group(0) @binding(4) var<storage, read> nbr_index: array<u32>;
 // `beta` (the BETA variant) binds the pair buffer right after the lists.
+// `main`'s CACHED variant reads U_i[s, c] = Σ_o W[s, c, o]·G_i[o] from
+// cconv_grad_pos_transform.wgsl instead of the kernel and the upstream gradient.
 //!if BETA
 @group(0) @binding(5) var<storage, read_write> pair_grad: array<vec4<f32>>;
 //!else
 @group(0) @binding(5) var<storage, read> feat: array<f32>;
+//!if CACHED
+@group(0) @binding(6) var<storage, read> transformed: array<f32>;
+@group(0) @binding(7) var<storage, read_write> pair_grad: array<vec4<f32>>;
+//!else
 @group(0) @binding(6) var<storage, read> kernel: array<f32>;
 @group(0) @binding(7) var<storage, read> upstream: array<f32>;
 @group(0) @binding(8) var<storage, read_write> pair_grad: array<vec4<f32>>;
+//!endif
 //!endif
 
 const C4PI: f32 = 1.2732394933700562;
@@ -184,6 +191,19 @@ fn row_psi(i: u32, y: vec3<f32>) -> f32 {
 }
 
 //!if !BETA
+//!if CACHED
+// H[s] = Σ_c f_j[c]·U_i[s, c], the inner sums U precomputed per output point.
+fn cell_value(s: u32, j: u32, i: u32, psi: f32, scaled: bool) -> f32 {
+    var acc = 0.0;
+    let u0 = (i * (P.kw * P.kh * P.kd) + s) * P.cin;
+    for (var c = 0u; c < P.cin; c++) {
+        var f = feat[j * P.feat_stride + P.feat_offset + c];
+        if ((P.flags & 8u) != 0u) { f = max(f, 0.0); }
+        acc = acc + f * transformed[u0 + c];
+    }
+    return acc;
+}
+//!else
 // H[s] = Σ_c f_j[c]·(Σ_o W[s, c, o]·G'_i[o]), inner sum over o, outer over c.
 fn cell_value(s: u32, j: u32, i: u32, psi: f32, scaled: bool) -> f32 {
     var acc = 0.0;
@@ -201,6 +221,7 @@ fn cell_value(s: u32, j: u32, i: u32, psi: f32, scaled: bool) -> f32 {
     }
     return acc;
 }
+//!endif
 
 // One invocation per pair (its output point by bisection of the row splits): a row's
 // pairs run in parallel, so no invocation carries a whole row's C_in·C_out work per

@@ -595,8 +595,8 @@ fn gpu_stages_match_their_twins() {
 }
 
 /// Timing (not a test): the position gradients of the paper's conv1 shape (C_in 96,
-/// C_out 64) on a jittered lattice of `LF_POS_N`³ points (default 10³) against the layer's
-/// forward, on the current adapter:
+/// C_out 64) on a jittered lattice of `LF_POS_N`³ points (default 10³), without and with
+/// the transform stage, against the layer's forward, on the current adapter:
 /// `cargo test -p lf-nn --test position_grads -- --ignored --nocapture`.
 #[test]
 #[ignore]
@@ -661,25 +661,32 @@ fn timing_conv1() {
             &Default::default(),
         );
     });
-    let bwd = time(&mut |enc| {
-        let inputs = PositionGradInputs {
-            inp_positions: &p4,
-            inp_features: MatView::full(&fb, 96),
-            n_in: n,
-            relu: false,
-            out_positions: &p4,
-            n_out: n,
-            row_splits: &rs,
-            index: &ix,
-            n_pairs: csr.index.len(),
-            upstream: &up,
-            transposed: None,
-        };
-        stage.record(gpu, enc, &inputs);
-    });
+    let mut bwd_of = |transform: bool| {
+        stage.set_transform(Some(transform));
+        time(&mut |enc| {
+            let inputs = PositionGradInputs {
+                inp_positions: &p4,
+                inp_features: MatView::full(&fb, 96),
+                n_in: n,
+                relu: false,
+                out_positions: &p4,
+                n_out: n,
+                row_splits: &rs,
+                index: &ix,
+                n_pairs: csr.index.len(),
+                upstream: &up,
+                transposed: None,
+            };
+            stage.record(gpu, enc, &inputs);
+        })
+    };
+    let (direct, cached) = (bwd_of(false), bwd_of(true));
+    let best = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     println!(
-        "{n} points, {:.1} neighbours each: forward {fwd:.1?} ms, position gradients {bwd:.1?} ms",
-        csr.index.len() as f64 / n as f64
+        "{n} points, {:.1} neighbours each: forward {fwd:.1?} ms; position gradients direct \
+         {direct:.1?} ms, with the transform {cached:.1?} ms ({:.2}× faster, best of 3)",
+        csr.index.len() as f64 / n as f64,
+        best(&direct) / best(&cached)
     );
 }
 
@@ -753,4 +760,45 @@ fn gpu_matches_twin_network_layers() {
         eprintln!("{cin} → {cout}: {e:e}");
         assert!(e <= GPU_TOL, "{cin} → {cout}: {e:e}");
     }
+}
+
+/// The transform path (`cconv_grad_pos_transform.wgsl`, then the pairs stage's CACHED
+/// variant) against the direct one: the same bits of both position gradients for every
+/// option without normalisation and for the network's layer widths; U against its twin
+/// (`cconv_position_transform_cpu`).
+#[test]
+fn transform_path_gives_the_same_bits() {
+    let gpu = lf_test_support::shared_gpu();
+    let mut cases: Vec<CConvOptions> = all_options(5, 4)
+        .into_iter()
+        .filter(|o| !o.normalize)
+        .collect();
+    cases.extend([(24, 16), (96, 64), (2, 64)].map(|(i, o)| CConvOptions::dlf(i, o)));
+    for (n, opts) in cases.iter().enumerate() {
+        let c = case(opts, 1700 + n as u64, 300, 200, 0.4);
+        let mut stage = CConvPositionGrad::new(gpu, opts.clone(), &c.kernel);
+        stage.set_transform(Some(false));
+        let direct = run_gpu(gpu, &mut stage, &c, &c.inp_feat, true, true);
+        assert!(!stage.took_transform());
+        stage.set_transform(Some(true));
+        let cached = run_gpu(gpu, &mut stage, &c, &c.inp_feat, true, true);
+        assert!(stage.took_transform());
+        assert_eq!(bits(&direct), bits(&cached), "{opts:?}");
+        let u_len = c.out_pos.len() * opts.cells() * opts.in_channels;
+        let u = gpu.read_range(&stage.transformed, 0, u_len);
+        let want = lf_nn::cpu::cconv_position_transform_cpu(opts, &c.kernel, &c.upstream);
+        let e = rel_err(&u, &want);
+        assert!(e <= GPU_TOL, "{opts:?}: U {e:e}");
+    }
+    // The default takes it where rows are long (here ~40 pairs a row against 64 cells / 8).
+    let opts = CConvOptions::dlf(5, 4);
+    let c = case(&opts, 1799, 300, 200, 0.4);
+    let mut stage = CConvPositionGrad::new(gpu, opts, &c.kernel);
+    run_gpu(gpu, &mut stage, &c, &c.inp_feat, false, true);
+    let rows = c.csr.index.len() as f64 / c.out_pos.len() as f64;
+    assert_eq!(
+        stage.took_transform(),
+        rows * 8.0 >= 64.0,
+        "{rows} pairs a row"
+    );
 }

@@ -8,33 +8,54 @@
 //! 1. the inverted lists ([`CsrTranspose`], ascending i per input j), unless the caller
 //!    brings them (e.g. the feature backward's, [`super::CConvBackward::transpose`]);
 //! 2. `cconv_grad_pos_pairs.wgsl`: per pair, `v_e = ∂L/∂d_e` into a per-pair buffer
-//!    (`main`), then, normalising with a window, ψ's term per output point (`beta`);
+//!    (`main`), then, normalising with a window, ψ's term per output point (`beta`).
+//!    Without normalisation, where rows are long enough to pay for it and the result fits
+//!    one binding, `cconv_grad_pos_transform.wgsl` first forms `U_i[s, c] = Σ_o W[s, c,
+//!    o]·G_i[o]` once per output point and the pairs stage reads it (its CACHED variant):
+//!    `8·C_in` multiply-adds a pair instead of `8·C_in·C_out`, the same sums in the same
+//!    order, so the same bits either way ([`CConvPositionGrad::set_transform`]);
 //! 3. `cconv_grad_pos_gather.wgsl`: `∂L/∂y_i = −Σ v_e` over the forward row and
 //!    `∂L/∂x_j = Σ v_e` over the inverted row, sequential sums in list order.
 //!
-//! CPU twins: [`crate::cpu::cconv_position_pairs_cpu`], [`crate::cpu::cconv_position_gather_cpu`].
+//! CPU twins: [`crate::cpu::cconv_position_transform_cpu`],
+//! [`crate::cpu::cconv_position_pairs_cpu`], [`crate::cpu::cconv_position_gather_cpu`].
 
 use bytemuck::{Pod, Zeroable};
 use lf_gpu::{Gpu, GpuBuf, ParamSlot, Shader, dispatch, wgpu};
 use lf_grid::CsrTranspose;
 
 use super::mapping::ExtentScalars;
-use super::{CConvOptions, CoordinateMapping, Window};
+use super::{CConvOptions, CoordinateMapping, Interpolation, Window};
 use crate::MatView;
 use crate::cpu::PositionGrads;
 
 const PAIRS: Shader = lf_gpu::shader!("cconv_grad_pos_pairs");
 const GATHER: Shader = lf_gpu::shader!("cconv_grad_pos_gather");
+const TRANSFORM: Shader = lf_gpu::shader!("cconv_grad_pos_transform");
 
-/// The pairs stage (`main`) or ψ's term (`beta`, which binds only the lists and pairs).
-fn pairs(beta: bool) -> lf_gpu::Variant {
-    PAIRS.variant().define("BETA", beta)
+/// The pairs stage (`main`, reading the transform's `U` when `cached`) or ψ's term
+/// (`beta`, which binds only the lists and pairs).
+fn pairs(beta: bool, cached: bool) -> lf_gpu::Variant {
+    PAIRS
+        .variant()
+        .define("BETA", beta)
+        .define("CACHED", cached)
 }
 
-/// Both variants of the pairs stage, composed and checked by naga.
+/// Every variant of the pairs stage, composed and checked by naga.
 #[test]
 fn pairs_variants_validate() {
-    lf_gpu::check_variants(&[pairs(false), pairs(true)]).unwrap();
+    let v = [(false, false), (false, true), (true, false)].map(|(b, c)| pairs(b, c));
+    lf_gpu::check_variants(&v).unwrap();
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+struct TransformParams {
+    n_out: u32,
+    cells: u32,
+    cin: u32,
+    cout: u32,
 }
 
 #[repr(C)]
@@ -98,9 +119,16 @@ pub struct CConvPositionGrad {
     pub pair_grad: GpuBuf<[f32; 4]>,
     /// The inverted lists of the last call where this stage made them.
     pub transpose: CsrTranspose,
+    /// `U [N_out, cells, C_in]` of the last call that took the transform (see
+    /// [`Self::took_transform`]).
+    pub transformed: GpuBuf<f32>,
     kernel: GpuBuf<f32>,
-    /// `main` and `beta` of the pairs stage, the gather.
-    pipes: [wgpu::ComputePipeline; 3],
+    /// `main`, `main` reading U, `beta` of the pairs stage, the gather, the transform.
+    pipes: [wgpu::ComputePipeline; 5],
+    /// Take the transform: `None` where it pays (the default), or always / never.
+    transform: Option<bool>,
+    took_transform: bool,
+    transform_slot: ParamSlot<TransformParams>,
     pair_slot: ParamSlot<PairParams>,
     beta_slot: ParamSlot<PairParams>,
     gather_slots: [ParamSlot<GatherParams>; 2],
@@ -125,12 +153,18 @@ impl CConvPositionGrad {
             grad_out_positions: gpu.zeros("cconv.pos.grad_out", 1),
             pair_grad: gpu.zeros("cconv.pos.pair_grad", 1),
             transpose: CsrTranspose::new(gpu),
+            transformed: gpu.zeros("cconv.pos.transformed", 1),
             kernel: gpu.upload("cconv.pos.kernel", kernel),
             pipes: [
-                gpu.pipeline(&pairs(false), "main"),
-                gpu.pipeline(&pairs(true), "beta"),
+                gpu.pipeline(&pairs(false, false), "main"),
+                gpu.pipeline(&pairs(false, true), "main"),
+                gpu.pipeline(&pairs(true, false), "beta"),
                 gpu.pipeline(&GATHER, "main"),
+                gpu.pipeline(&TRANSFORM, "main"),
             ],
+            transform: None,
+            took_transform: false,
+            transform_slot: ParamSlot::new(gpu, "cconv.pos.transform", TransformParams::zeroed()),
             pair_slot: ParamSlot::new(gpu, "cconv.pos.pairs", PairParams::zeroed()),
             beta_slot: ParamSlot::new(gpu, "cconv.pos.beta", PairParams::zeroed()),
             gather_slots: [
@@ -139,6 +173,19 @@ impl CConvPositionGrad {
             ],
             opts,
         }
+    }
+
+    /// Whether to form `U` first (`cconv_grad_pos_transform.wgsl`): `None` (the default)
+    /// where the pairs' corners outnumber U's entries per output point (rows longer than
+    /// `cells/8` with linear interpolation) and U fits one binding; `Some` forces it
+    /// (tests: both paths give the same bits). Never when normalising.
+    pub fn set_transform(&mut self, transform: Option<bool>) {
+        self.transform = transform;
+    }
+
+    /// Whether the last call formed `U`.
+    pub fn took_transform(&self) -> bool {
+        self.took_transform
     }
 
     /// Replaces the kernel (e.g. after an update).
@@ -225,28 +272,84 @@ impl CConvPositionGrad {
             _pad1: 0.0,
             offset: [o.offset[0], o.offset[1], o.offset[2], 0.0],
         };
+        // U [N_out, cells, C_in] where the pairs' corners outnumber its entries.
+        let u_len = n_out * o.cells() * cin;
+        let corners = if o.interpolation == Interpolation::NearestNeighbor {
+            1
+        } else {
+            8
+        };
+        let pays = inp.n_pairs * corners >= n_out * o.cells();
+        let fits = 4 * u_len as u64 <= gpu.max_binding_bytes();
+        let cached = !o.normalize && fits && self.transform.unwrap_or(pays) && inp.n_pairs > 0;
+        self.took_transform = cached;
+        if cached {
+            if self.transformed.len < u_len {
+                self.transformed = gpu.zeros("cconv.pos.transformed", u_len);
+            }
+            self.transform_slot.set(
+                gpu,
+                TransformParams {
+                    n_out: n_out as u32,
+                    cells: o.cells() as u32,
+                    cin: cin as u32,
+                    cout: cout as u32,
+                },
+            );
+        }
         let mut pass = encoder.begin_compute_pass(&Default::default());
         if n_out > 0 && inp.n_pairs > 0 {
             self.pair_slot.set(gpu, pp);
-            let pipe = &self.pipes[0];
-            let b = self.pair_slot.bind(
-                gpu,
-                pipe,
-                &[
-                    inp.inp_positions.binding(),
-                    inp.out_positions.binding(),
-                    inp.row_splits.binding(),
-                    inp.index.binding(),
-                    fv.buf.binding(),
-                    self.kernel.binding(),
-                    inp.upstream.binding(),
-                    self.pair_grad.binding(),
-                ],
+            let b = if cached {
+                let pipe = &self.pipes[4];
+                let b = self.transform_slot.bind(
+                    gpu,
+                    pipe,
+                    &[
+                        self.kernel.binding(),
+                        inp.upstream.binding(),
+                        self.transformed.binding(),
+                    ],
+                );
+                dispatch(&mut pass, pipe, b, u_len as u32);
+                self.pair_slot.bind(
+                    gpu,
+                    &self.pipes[1],
+                    &[
+                        inp.inp_positions.binding(),
+                        inp.out_positions.binding(),
+                        inp.row_splits.binding(),
+                        inp.index.binding(),
+                        fv.buf.binding(),
+                        self.transformed.binding(),
+                        self.pair_grad.binding(),
+                    ],
+                )
+            } else {
+                self.pair_slot.bind(
+                    gpu,
+                    &self.pipes[0],
+                    &[
+                        inp.inp_positions.binding(),
+                        inp.out_positions.binding(),
+                        inp.row_splits.binding(),
+                        inp.index.binding(),
+                        fv.buf.binding(),
+                        self.kernel.binding(),
+                        inp.upstream.binding(),
+                        self.pair_grad.binding(),
+                    ],
+                )
+            };
+            dispatch(
+                &mut pass,
+                &self.pipes[usize::from(cached)],
+                b,
+                inp.n_pairs as u32,
             );
-            dispatch(&mut pass, pipe, b, inp.n_pairs as u32);
             if o.normalize && o.window.is_some() {
                 self.beta_slot.set(gpu, pp);
-                let pipe = &self.pipes[1];
+                let pipe = &self.pipes[2];
                 let b = self.beta_slot.bind(
                     gpu,
                     pipe,
@@ -261,7 +364,7 @@ impl CConvPositionGrad {
                 dispatch(&mut pass, pipe, b, n_out as u32);
             }
         }
-        let pipe = &self.pipes[2];
+        let pipe = &self.pipes[3];
         let [slot_out, slot_inp] = &mut self.gather_slots;
         let stages = [
             (

@@ -458,6 +458,36 @@ fn cell_value<T: Real>(kernel: &[T], s: usize, f: &[T], g: &[T], cout: usize) ->
     acc
 }
 
+/// `cconv_grad_pos_transform.wgsl`: `U_i[s, c] = Σ_o W[s, c, o]·G_i[o]` (o ascending from
+/// 0), `[N_out, cells, C_in]`, the inner sums of [`cconv_position_pairs_cpu`]'s cells
+/// formed once per output point (without normalisation, where `G'` is `G`).
+pub fn cconv_position_transform_cpu<T: Real>(
+    opts: &CConvOptions,
+    kernel: &[T],
+    upstream: &[T],
+) -> Vec<T> {
+    let (cin, cout, cells) = (opts.in_channels, opts.out_channels, opts.cells());
+    assert!(
+        !opts.normalize,
+        "the transform is of the unnormalised upstream"
+    );
+    assert_eq!(kernel.len(), cells * cin * cout);
+    let n_out = upstream.len() / cout;
+    let mut u = vec![T::zero(); n_out * cells * cin];
+    for i in 0..n_out {
+        let g = &upstream[i * cout..][..cout];
+        for sc in 0..cells * cin {
+            let w = &kernel[sc * cout..][..cout];
+            let mut inner = T::zero();
+            for (&wo, &go) in w.iter().zip(g) {
+                inner = inner + wo * go;
+            }
+            u[i * cells * cin + sc] = inner;
+        }
+    }
+    u
+}
+
 /// Stage 1: per forward pair e, `v_e = ∂L/∂d_e` (`[n_pairs]`, forward CSR order):
 ///
 /// `v_e = (h_e·∇a_e + a_e·J_uᵀ·Σ_k ∇_u w_k·H_e[s_k]) − β_i·∇a_e`,

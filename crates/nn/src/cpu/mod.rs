@@ -12,7 +12,7 @@
 //! | `cconv_backward_permute` + `cconv_columns` (transposed) | [`cconv_transposed_columns_cpu`] |
 //! | `gemm` with `Wᵀ` | [`cconv_grad_inp_features_cpu`] |
 //! | `cconv_backward_kernel_t` + `cconv_backward_kernel` | [`cconv_grad_kernel_transposed_cpu`] |
-//! | `cconv_grad_pos_pairs`, `cconv_grad_pos_gather` | [`cconv_position_pairs_cpu`], [`cconv_position_gather_cpu`] (both: [`cconv_grad_positions_cpu`]) |
+//! | `cconv_grad_pos_transform`, `cconv_grad_pos_pairs`, `cconv_grad_pos_gather` | [`cconv_position_transform_cpu`], [`cconv_position_pairs_cpu`], [`cconv_position_gather_cpu`] (both: [`cconv_grad_positions_cpu`]) |
 //! | `gemm`, `gemm_tiled` | [`gemm_cpu`] |
 //! | `gemm` + `dense_backward_relu` | [`dense_grad_input_cpu`] |
 //! | `dense_backward_params` | [`dense_grad_params_cpu`] |
@@ -43,8 +43,8 @@ pub use cconv_backward::{
 };
 pub use cconv_positions::{
     D, Extent, PairJet, PairsJet, PositionGrads, Real, cconv_forward_generic_cpu,
-    cconv_grad_positions_cpu, cconv_position_gather_cpu, cconv_position_pairs_cpu, interpolate_jet,
-    pair_jet, window_jet,
+    cconv_grad_positions_cpu, cconv_position_gather_cpu, cconv_position_pairs_cpu,
+    cconv_position_transform_cpu, interpolate_jet, pair_jet, window_jet,
 };
 pub use dense::{dense_cpu, dense_grad_input_cpu, dense_grad_params_cpu};
 pub use gemm::{CpuView, gemm_cpu};
