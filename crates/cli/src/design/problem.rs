@@ -134,6 +134,14 @@ fn load_step(task: &Task, gpu: Option<&'static Gpu>) -> CliResult<(Step, f32, f3
         };
         return Ok((step, lf_sim::dmcf::DT, lf_sim::dmcf::PARTICLE_RADIUS));
     }
+    if arch != lf_sim::learned::CCONV {
+        return Err(field(&format!(
+            "{}: a `{arch}` network; `lf design` steps the CConv paper's architecture or \
+             DMCF's (a state of positions and velocities)",
+            path.display()
+        ))
+        .into());
+    }
     let w = Weights::load_described(path).map_err(|e| field(&e))?;
     let step = match gpu {
         None => Step::Cpu(CConvStepCpu::<f32>::new(&w).map_err(|e| field(&e))?),

@@ -126,6 +126,30 @@ fn dmcf_is_a_design_simulator() {
     assert!(out.best_loss < 0.9 * l0, "loss {l0} → {}", out.best_loss);
 }
 
+/// A model of another architecture (a GNS) is refused by name, not as a malformed CConv.
+#[test]
+fn other_architectures_are_refused() {
+    let dir = std::env::temp_dir().join(format!("lf-design-gns-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let stats = [[0.0; 3], [1e-3; 3], [0.0; 3], [1e-3; 3]];
+    let bounds = [[-0.2, 0.2], [0.0, 0.4], [-0.2, 0.2]];
+    let config = lf_sim::gns::GnsConfig::lagrangebench(0.05, bounds, stats);
+    let gns = lf_sim::gns::Gns::seeded(config, 1);
+    let file = dir.join("gns.safetensors");
+    std::fs::write(&file, gns.to_bytes()).unwrap();
+    let mut v = identify_json();
+    v["model"] = json!(file);
+    let e = Problem::new(parse(&v).unwrap())
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("field `model`") && e.contains("`gns` network"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// The gradient of the whole *direct* chain (the rollout's gradient w.r.t. the boundary,
 /// pulled back to the heights) on a tiny case (8 particles, 3 steps): in f64
 /// (`CConvStepCpu<f64>`, the heightfield sampled in f64) against central differences of
