@@ -258,17 +258,7 @@ mod tests {
             l
         };
         let grad = s.pullback(c.joints(), &cp, &cn);
-        let h = 1e-6;
-        let (mut worst, mut scale) = (0f64, 0f64);
-        for k in 0..radii.len() {
-            let mut rp = radii.to_vec();
-            rp[k] += h;
-            let mut rm = radii.to_vec();
-            rm[k] -= h;
-            let fd = (loss(&rp) - loss(&rm)) / (2.0 * h);
-            worst = worst.max((fd - grad[k] as f64).abs());
-            scale = scale.max(fd.abs());
-        }
+        let (worst, scale) = crate::design::central_difference_error(&radii, 1e-6, &grad, loss);
         assert!(scale > 1.0, "the functional must depend on the radii");
         assert!(
             worst / scale < 1e-5,

@@ -228,3 +228,24 @@ fn fmt(p: &[f32]) -> Vec<String> {
 
 #[cfg(test)]
 mod tests;
+
+/// Tests' central differences of `loss` at `x` (step `h` per component) against `grad`:
+/// (max |difference − grad|, max |difference|).
+#[cfg(test)]
+fn central_difference_error(
+    x: &[f64],
+    h: f64,
+    grad: &[f32],
+    loss: impl Fn(&[f64]) -> f64,
+) -> (f64, f64) {
+    let (mut worst, mut scale) = (0f64, 0f64);
+    for k in 0..x.len() {
+        let (mut xp, mut xm) = (x.to_vec(), x.to_vec());
+        xp[k] += h;
+        xm[k] -= h;
+        let fd = (loss(&xp) - loss(&xm)) / (2.0 * h);
+        worst = worst.max((fd - grad[k] as f64).abs());
+        scale = scale.max(fd.abs());
+    }
+    (worst, scale)
+}

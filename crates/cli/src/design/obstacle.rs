@@ -252,18 +252,8 @@ mod tests {
                 l
             };
             let grad = s.pullback(g, &cp, &cn);
-            let h = 1e-4f64;
-            let mut worst = 0f64;
-            let mut scale = 0f64;
-            for k in 0..g * g {
-                let mut hp = heights.clone();
-                hp[k] += h;
-                let mut hm = heights.clone();
-                hm[k] -= h;
-                let fd = (loss(&hp) - loss(&hm)) / (2.0 * h);
-                worst = worst.max((fd - grad[k] as f64).abs());
-                scale = scale.max(fd.abs());
-            }
+            let (worst, scale) =
+                crate::design::central_difference_error(&heights, 1e-4, &grad, loss);
             assert!(scale > 1.0, "the functional must depend on the heights");
             assert!(
                 worst / scale < 1e-5,

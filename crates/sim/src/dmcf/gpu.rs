@@ -400,6 +400,21 @@ impl<'g> GpuSimulator<'g> {
         self.lists.iter().map(|l| l.n_chunks).collect()
     }
 
+    /// The rows of P0, P1, P2, x* and b' in the last step.
+    pub fn set_rows(&self) -> [usize; 5] {
+        self.rows
+    }
+
+    /// The indices of the boundary points the last step's window kept, in order (one
+    /// readback of `m'` indices, for a backward that needs no other value of the step).
+    pub fn kept_boundary(&self) -> Vec<u32> {
+        let m = self.rows[BOUNDARY];
+        if m == 0 {
+            return Vec::new();
+        }
+        self.gpu.read_range(&self.points.kept, 0, m)
+    }
+
     /// One step, reading back its intermediate values (for tests against the twin).
     pub fn step_traced(&mut self) -> Result<GpuTrace, SimError> {
         self.step_inner(true)

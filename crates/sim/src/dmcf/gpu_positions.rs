@@ -86,7 +86,7 @@ impl GpuPositionGrads {
         sim: &GpuSimulator<'_>,
         bwd: &GpuBackward,
         without_sums: bool,
-    ) -> Result<SetGrads, SimError> {
+    ) -> SetGrads {
         let rows = sim.rows;
         let pt = &sim.points;
         let sets = [&pt.p0, &pt.lattices[0], &pt.lattices[1], &pt.x_star, &pt.b];
@@ -163,7 +163,7 @@ impl GpuPositionGrads {
         }
         add(&self.fluid_conv, FLUID, 0);
         add(&self.obs_conv, BOUNDARY, 0);
-        Ok(grads)
+        grads
     }
 }
 

@@ -108,23 +108,16 @@ impl DifferentiableStep for DmcfStepGpu<'_> {
             !without(DmcfDroppedTerm::Centroid),
         );
         let sim = self.load(b, s)?;
-        let trace = sim.step_traced()?;
+        sim.step()?;
         let sim = &self.sim.as_ref().expect("loaded").0;
         self.bwd.run(gpu, sim, &new_position_grads(grad_out))?;
         let g = self.bwd.read(gpu);
-        let kept: Vec<usize> = trace.boundary_kept.iter().map(|&i| i as usize).collect();
+        let kept: Vec<usize> = sim.kept_boundary().iter().map(|&i| i as usize).collect();
         let normals = self.bwd.read_boundary_features(gpu, kept.len());
         let positions = if positions_on {
-            Vec::from(self.pos.run(gpu, sim, &self.bwd, !sums_on)?)
+            Vec::from(self.pos.run(gpu, sim, &self.bwd, !sums_on))
         } else {
-            let rows = [
-                trace.sets[0].len(),
-                trace.sets[1].len(),
-                trace.sets[2].len(),
-                n,
-                kept.len(),
-            ];
-            rows.iter().map(|&r| vec![[0.0; 3]; r]).collect()
+            sim.set_rows().iter().map(|&r| vec![[0.0; 3]; r]).collect()
         };
         let weights = parameter_shapes()
             .into_iter()
